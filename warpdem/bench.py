@@ -18,6 +18,7 @@ import time
 import numpy as np
 import warp as wp
 
+from warpdem import bench_scenes
 from warpdem.builder import ModelBuilder, resolve_device
 from warpdem.solver import Solver
 
@@ -127,7 +128,7 @@ def bench_scaling(n_values, steps: int, device=None, settle_time: float = 0.05, 
     }
 
 
-BENCHMARKS = {"settle": bench_settle, "scaling": bench_scaling}
+BENCHMARKS = {"settle": bench_settle, "scaling": bench_scaling, **bench_scenes.BENCHMARKS}
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -145,6 +146,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--baseline", default=None, help="(compare) previous JSON")
     parser.add_argument("--current", default=None, help="(compare) new JSON")
     parser.add_argument("--threshold", type=float, default=0.2, help="(compare) slowdown fraction to flag")
+    bench_scenes.register(parser)  # --preset, --rpm, --sim-time
 
 
 def compare(baseline: dict, current: dict, threshold: float = 0.2) -> tuple[bool, str]:
@@ -174,7 +176,9 @@ def run(args) -> int:
         raise ParameterError("--n", min(args.n), "integers ≥ 1")
     if args.steps < 1:
         raise ParameterError("--steps", args.steps, "an integer ≥ 1")
-    if args.benchmark == "scaling":
+    if args.benchmark in bench_scenes.BENCHMARKS:
+        result = bench_scenes.run(args)
+    elif args.benchmark == "scaling":
         result = bench_scaling(args.n, args.steps, args.device, args.settle_time, args.jitter)
     else:
         if len(args.n) != 1:

@@ -57,9 +57,14 @@ def _array_bytes(*objects) -> int:
 
 
 def bench_settle(n: int, steps: int, device=None, settle_time: float = SETTLE_TIME, jitter: float = 0.0,
-                 skin: float | None = None) -> dict:
+                 skin: float | None = None, contact_slots: int = 16, wall_slots: int = 8,
+                 profile_steps: int = 0) -> dict:
+    """Build, settle (untimed), time ``steps`` steps; with ``profile_steps`` > 0 also time each stage over that
+    many un-captured steps (:meth:`Solver.profile_steps`)."""
     device = resolve_device(device)
-    model, state = build_settle(n, device, jitter=jitter)
+    t0 = time.perf_counter()
+    model, state = build_settle(n, device, jitter=jitter, contact_slots=contact_slots, wall_slots=wall_slots)
+    build_wall = time.perf_counter() - t0
     # the bed settles from < 0.1 m: relative speeds stay below 2 m/s, so dt = 1e-5 s passes the Hertz check there
     solver = Solver(model, state, dt=SETTLE_DT, impact_speed=2.0, steps_per_graph=100, skin=skin)
     t0 = time.perf_counter()
@@ -73,6 +78,7 @@ def bench_settle(n: int, steps: int, device=None, settle_time: float = SETTLE_TI
     solver.step(steps)
     wp.synchronize_device(device)
     wall = time.perf_counter() - t0
+    profile = solver.profile_steps(profile_steps) if profile_steps > 0 else None
     counts = state.particle_contact_count.numpy()
     active = state.particle_active.numpy().astype(bool)
     if device.is_cuda:
@@ -95,6 +101,10 @@ def bench_settle(n: int, steps: int, device=None, settle_time: float = SETTLE_TI
         "array_bytes": arrays,
         "array_bytes_per_particle": arrays / n,
         "settle_wall_s": settle_wall,
+        "build_wall_s": build_wall,
+        "contact_slots": contact_slots,
+        "wall_slots": wall_slots,
+        "profile": profile,
         "dt": SETTLE_DT,
         "warp_version": wp.__version__,
         "cpu_threads": 1 if not device.is_cuda else None,
@@ -112,9 +122,10 @@ def _cpu_name() -> str:
     return platform.processor() or "cpu"
 
 
-def bench_scaling(n_values, steps: int, device=None, settle_time: float = 0.05, jitter: float = 0.0) -> dict:
+def bench_scaling(n_values, steps: int, device=None, settle_time: float = 0.05, jitter: float = 0.0,
+                  skin: float | None = None) -> dict:
     """``settle`` at several N: cost per sphere-step and its spread (flat within 1.5x is the target)."""
-    runs = [bench_settle(int(n), steps, device, settle_time, jitter) for n in n_values]
+    runs = [bench_settle(int(n), steps, device, settle_time, jitter, skin) for n in n_values]
     cost = [1.0 / r["sphere_steps_per_s"] for r in runs]
     return {
         "benchmark": "scaling",
@@ -141,6 +152,10 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="random lattice offset in radii (0: the literal lattice, which settles into columns; "
                              "0.05 gives a dense random bed); the same as the peers' --jitter")
     parser.add_argument("--skin", type=float, default=None, help="neighbour skin [m] (default: the solver's)")
+    parser.add_argument("--contact-slots", type=int, default=16, help="contact slots per sphere (settle)")
+    parser.add_argument("--wall-slots", type=int, default=8, help="wall contact slots per sphere (settle)")
+    parser.add_argument("--profile", type=int, default=0, metavar="STEPS",
+                        help="also time each stage over STEPS un-captured steps (settle)")
     parser.add_argument("--device", default=None)
     parser.add_argument("--json", default=None, help="write the result to this JSON file")
     parser.add_argument("--baseline", default=None, help="(compare) previous JSON")
@@ -179,11 +194,16 @@ def run(args) -> int:
     if args.benchmark in bench_scenes.BENCHMARKS:
         result = bench_scenes.run(args)
     elif args.benchmark == "scaling":
-        result = bench_scaling(args.n, args.steps, args.device, args.settle_time, args.jitter)
+        result = bench_scaling(args.n, args.steps, args.device, args.settle_time, args.jitter, args.skin)
     else:
         if len(args.n) != 1:
             raise ParameterError("--n", args.n, "one particle count for settle (several for scaling)")
-        result = bench_settle(args.n[0], args.steps, args.device, args.settle_time, args.jitter, args.skin)
+        for flag, value, lo in (("--contact-slots", args.contact_slots, 1), ("--wall-slots", args.wall_slots, 1),
+                                ("--profile", args.profile, 0)):
+            if value < lo:
+                raise ParameterError(flag, value, f"an integer ≥ {lo}")
+        result = bench_settle(args.n[0], args.steps, args.device, args.settle_time, args.jitter, args.skin,
+                              args.contact_slots, args.wall_slots, args.profile)
     print(json.dumps(result, indent=2))
     if args.json:
         with open(args.json, "w") as f:

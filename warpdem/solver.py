@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import warp as wp
@@ -84,9 +85,10 @@ class Solver:
     arrays in place (``array.assign(...)``, ``wp.copy``), never replace them, or build a new Solver.
 
     ``skin`` [m] keeps contact candidates closer than R_i + R_j + skin in the slots and searches the grid again
-    only once a particle has moved more than skin / 2 (a Verlet list). Default: 0.1 × the smallest radius on the
-    CPU, where the host reads the search flag for free; 0 on CUDA (search every step, no host read inside a
-    captured graph). Results do not depend on the skin beyond float rounding of the summation order.
+    only once a particle has moved more than skin / 2 (a Verlet list). Default: 0.1 × the smallest radius. The
+    decision to search is taken on the device (``wp.capture_if``: a conditional node inside a captured CUDA graph,
+    so no host synchronisation; a host read of the flag outside a graph). Results do not depend on the skin
+    beyond float rounding of the summation order.
     ``newton3`` computes each particle pair once and adds the reaction to the partner (default on the CPU, where
     Warp runs one thread, so the adds are deterministic); on CUDA each particle gathers its own contacts.
     """
@@ -115,10 +117,8 @@ class Solver:
         self.check_every = steps_per_graph if check_every is None else max(1, int(check_every))
         self.use_graph = self.device.is_cuda if use_graph is None else (use_graph and self.device.is_cuda)
         if skin is None:
-            skin = 0.0 if self.device.is_cuda else 0.1 * float(model.particle_radius.numpy().min())
+            skin = 0.1 * float(model.particle_radius.numpy().min()) if model.particle_count else 0.0
         check_range("skin", skin, 0.0, None)
-        if skin > 0.0 and self.device.is_cuda:
-            raise ParameterError("skin", skin, "0 on CUDA (the neighbour search runs every step inside the graph)")
         self.skin = float(skin)
         # one thread on the CPU: compute each pair once and add the reaction (no contention); on CUDA gather
         self.newton3 = (not self.device.is_cuda) if newton3 is None else bool(newton3)
@@ -134,6 +134,7 @@ class Solver:
             self.first_invalid = wp.full(1, n, dtype=wp.int32)
             self.search_flag = wp.ones(1, dtype=wp.int32)
         self._graph = None
+        self._profile = None
         self._commands = {}
         self._warm = False
         self._since_check = 0
@@ -147,7 +148,20 @@ class Solver:
         if cmd is None:
             cmd = wp.launch(kernel, dim, inputs=inputs, outputs=list(outputs), device=self.device, record_cmd=True)
             self._commands[key] = cmd
-        cmd.launch()
+        self._run(key, cmd.launch)
+
+    def _run(self, key: str, fn) -> None:
+        """Run one stage; while :meth:`profile_steps` runs, time it (device synchronised before and after)."""
+        if self._profile is None:
+            fn()
+            return
+        wp.synchronize_device(self.device)
+        t0 = time.perf_counter()
+        fn()
+        wp.synchronize_device(self.device)
+        acc = self._profile.setdefault(key, [0.0, 0])
+        acc[0] += time.perf_counter() - t0
+        acc[1] += 1
 
     def _broad_phase(self):
         m, s = self.model, self.state
@@ -160,7 +174,7 @@ class Solver:
                     s.particle_q, s.particle_active],
             outputs=[self.keys, self.values],
         )
-        wp.utils.radix_sort_pairs(self.keys, self.values, n, 0, self._sort_bits)
+        self._run("sort", lambda: wp.utils.radix_sort_pairs(self.keys, self.values, n, 0, self._sort_bits))
         self._launch("cell_starts", find_cell_starts, n, inputs=[n, self.table_size, self.keys],
                      outputs=[self.cell_start])
 
@@ -170,18 +184,20 @@ class Solver:
                 m.particle_world, m.material_count, m.pair_youngs, m.pair_shear, m.pair_damping, m.pair_sliding,
                 m.pair_rolling, m.pair_cohesion, m.rolling_model_id, m.rolling_damping, self.dt]
 
-    def _neighbor_search_due(self) -> bool:
-        """With a skin: whether any particle moved more than skin / 2 since the last search (host read of a
-        CPU array: free). Without: always."""
+    def _flag_neighbor_search(self):
+        """With a skin: set ``search_flag`` when any particle moved more than skin / 2 since the last search.
+        Without a skin the flag stays 1 (a search every step)."""
         if self.skin <= 0.0:
-            return True
+            return
         s = self.state
-        flag = self.search_flag.numpy()
-        flag[0] = 0
+        self.search_flag.zero_()
         self._launch("neighbor_flag", flag_neighbor_search, self.model.particle_count,
                      inputs=[0.5 * self.skin, s.particle_q, s.particle_active, s.neighbor_reference_q],
                      outputs=[self.search_flag])
-        return bool(self.search_flag.numpy()[0])
+
+    def _search(self):
+        self._broad_phase()
+        self._contact_search()
 
     def _contact_search(self):
         m, s = self.model, self.state
@@ -246,9 +262,10 @@ class Solver:
     def _launch_step(self):
         for ext in self.model.extensions:
             ext.before_contacts(self)
-        if self._neighbor_search_due():
-            self._broad_phase()
-            self._contact_search()
+        self._flag_neighbor_search()
+        # the branch is decided on the device: inside a captured CUDA graph it is a conditional node, so the
+        # Verlet list costs no host synchronisation; outside a graph (CPU, eager CUDA steps) it reads the flag
+        wp.capture_if(self.search_flag, on_true=self._search)
         self._particle_forces()
         self._plane_contacts()
         for ext in self.model.extensions:
@@ -273,6 +290,26 @@ class Solver:
                 done = 1
             self._advance_clock(done)
             remaining -= done
+
+    def profile_steps(self, steps: int) -> dict:
+        """Advance ``steps`` steps one by one (no graph) and time every stage with the device synchronised around
+        it (``warpdem bench … --profile``). Returns {stage: {"ms_per_step", "launches"}}, stages in launch order;
+        "search" counts the steps whose neighbour search ran. The synchronisation adds each launch's latency, so
+        the sum exceeds the graph-replayed step time; the shares show where the time goes."""
+        self._profile = {}
+        searches = 0
+        try:
+            for _ in range(int(steps)):
+                before = self._profile.get("contact_slots", [0.0, 0])[1]
+                self._launch_step()
+                self._warm = True
+                self._advance_clock(1)
+                searches += self._profile.get("contact_slots", [0.0, 0])[1] > before
+        finally:
+            profile, self._profile = self._profile, None
+        out = {key: {"ms_per_step": 1e3 * t / steps, "launches": count} for key, (t, count) in profile.items()}
+        out["search"] = {"steps_with_search": searches, "steps": int(steps)}
+        return out
 
     def _advance_clock(self, steps: int) -> None:
         for ext in self.model.extensions:

@@ -23,6 +23,9 @@ from warpdem.kernels.contact_law import contact_response
 wp.set_module_options({"enable_backward": False})
 
 SURVIVOR_CAPACITY = 8
+# a query box of one sphere's size meets a few dozen triangles of a sane mesh; a traversal that returns more is
+# stopped and counted as an overflow (an error on the host), so a broken tree cannot hang the device
+MAX_QUERY_TRIANGLES = 4096
 mat_survivor3 = wp.types.matrix(shape=(SURVIVOR_CAPACITY, 3), dtype=float)
 vec_survivor = wp.types.vector(SURVIVOR_CAPACITY, dtype=float)
 vec_survivor_i = wp.types.vector(SURVIVOR_CAPACITY, dtype=wp.int32)
@@ -91,7 +94,11 @@ def is_dominated(mesh: wp.uint64, lower: wp.vec3, upper: wp.vec3, x: wp.vec3, fa
     index (rule 1 of the module docstring). ``tol`` [m] is the float32 round-off allowance."""
     query = wp.mesh_query_aabb(mesh, lower, upper)
     g = int(0)
+    seen = int(0)
     while wp.mesh_query_aabb_next(query, g):
+        seen += 1
+        if seen > MAX_QUERY_TRIANGLES:
+            return True
         if g == face:
             continue
         if wp.length(triangle_closest(mesh, g, p) - p) > tol:
@@ -189,7 +196,12 @@ def particle_mesh_contacts(
             survivors = int(0)
             query = wp.mesh_query_aabb(mesh, lower, upper)
             face = int(0)
+            seen = int(0)
             while wp.mesh_query_aabb_next(query, face):
+                seen += 1
+                if seen > MAX_QUERY_TRIANGLES:
+                    wp.atomic_add(overflow_out, 0, 1)
+                    break
                 p = triangle_closest(mesh, face, x)
                 d = wp.length(x - p)
                 if d >= r_i:

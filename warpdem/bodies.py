@@ -322,8 +322,11 @@ class MeshBodiesStage(Stage):
             v, idx = _mesh_arrays(specs[k].mesh, f"mesh ({specs[k].name})")
             key = _mesh_key(v, idx)
             if key not in self.meshes:
+                # the SAH tree is built on the host for every device, so CPU and CUDA query the same tree (the
+                # CUDA default, an LBVH built on the GPU, hung the metering scene's wheel queries on an H100)
                 self.meshes[key] = wp.Mesh(points=wp.array(v, dtype=wp.vec3, device=device),
-                                           indices=wp.array(idx, dtype=wp.int32, device=device))
+                                           indices=wp.array(idx, dtype=wp.int32, device=device),
+                                           bvh_constructor="sah")
             mesh_ids.append(self.meshes[key].id)
             lo, hi = v.min(axis=0).astype(np.float64), v.max(axis=0).astype(np.float64)
             centers.append((lo + hi) / 2)

@@ -43,8 +43,10 @@ def update_contact_slots(
     # State in:
     particle_q_in: wp.array(dtype=wp.vec3),
     particle_active_in: wp.array(dtype=wp.int32),
-    # Contacts in/out (slots [particle_count * slot_count]):
+    # Contacts in/out (slots [particle_count * slot_count]; slot s of particle i at i·particle_stride + s·slot_stride):
     slot_count: int,
+    particle_stride: int,
+    slot_stride: int,
     contact_partner: wp.array(dtype=wp.int32),
     contact_tangential_spring: wp.array(dtype=wp.vec3),
     contact_rolling_spring: wp.array(dtype=wp.vec3),
@@ -55,7 +57,7 @@ def update_contact_slots(
     """Narrow phase and history bookkeeping: every partner closer than R_i + R_j + skin (same world, not the
     same clump) gets a slot; slots of partners that left are freed."""
     i = wp.tid()
-    base = i * slot_count
+    base = i * particle_stride
     touched = int(0)
     inf = float(1.0e30)
     neighbor_reference_q_out[i] = wp.vec3(inf, inf, inf)
@@ -92,7 +94,7 @@ def update_contact_slots(
                 slot = int(-1)
                 free = int(-1)
                 for s in range(slot_count):
-                    p = contact_partner[base + s]
+                    p = contact_partner[base + s * slot_stride]
                     if p == j:
                         slot = s
                         break  # the first free slot matters only when j has none
@@ -103,17 +105,17 @@ def update_contact_slots(
                         wp.atomic_add(overflow_out, 0, 1)
                         continue
                     slot = free
-                    contact_partner[base + slot] = j
-                    contact_tangential_spring[base + slot] = wp.vec3(0.0)
-                    contact_rolling_spring[base + slot] = wp.vec3(0.0)
+                    contact_partner[base + slot * slot_stride] = j
+                    contact_tangential_spring[base + slot * slot_stride] = wp.vec3(0.0)
+                    contact_rolling_spring[base + slot * slot_stride] = wp.vec3(0.0)
                 touched = touched | (1 << slot)
     # free the slots of contacts that ended (history zeroed explicitly on separation)
     for s in range(slot_count):
         if (touched >> s) & 1 == 0:
-            if contact_partner[base + s] >= 0:
-                contact_partner[base + s] = -1
-                contact_tangential_spring[base + s] = wp.vec3(0.0)
-                contact_rolling_spring[base + s] = wp.vec3(0.0)
+            if contact_partner[base + s * slot_stride] >= 0:
+                contact_partner[base + s * slot_stride] = -1
+                contact_tangential_spring[base + s * slot_stride] = wp.vec3(0.0)
+                contact_rolling_spring[base + s * slot_stride] = wp.vec3(0.0)
 
 
 @wp.kernel
@@ -142,6 +144,8 @@ def particle_particle_forces(
     particle_active_in: wp.array(dtype=wp.int32),
     # Contacts in/out:
     slot_count: int,
+    particle_stride: int,
+    slot_stride: int,
     contact_partner: wp.array(dtype=wp.int32),
     contact_tangential_spring: wp.array(dtype=wp.vec3),
     contact_rolling_spring: wp.array(dtype=wp.vec3),
@@ -163,7 +167,7 @@ def particle_particle_forces(
     torque = wp.vec3(0.0)
     count = int(0)
     if particle_active_in[i] != 0:
-        base = i * slot_count
+        base = i * particle_stride
         x_i = particle_q_in[i]
         v_i = particle_qd_in[i]
         w_i = particle_omega_in[i]
@@ -172,7 +176,7 @@ def particle_particle_forces(
         ii_i = particle_inv_inertia[i]
         pair_row = (particle_world[i] * material_count + particle_material[i]) * material_count
         for s in range(slot_count):
-            j = contact_partner[base + s]
+            j = contact_partner[base + s * slot_stride]
             if j < 0:
                 continue
             if newton3 != 0 and j < i:
@@ -183,8 +187,8 @@ def particle_particle_forces(
             overlap = r_i + r_j - dist
             if overlap <= 0.0 or dist <= 0.0:
                 # in the skin, not touching: a contact that ends loses its history
-                contact_tangential_spring[base + s] = wp.vec3(0.0)
-                contact_rolling_spring[base + s] = wp.vec3(0.0)
+                contact_tangential_spring[base + s * slot_stride] = wp.vec3(0.0)
+                contact_rolling_spring[base + s * slot_stride] = wp.vec3(0.0)
                 continue
             count += 1
             n = d / dist
@@ -212,14 +216,14 @@ def particle_particle_forces(
                 pair_sliding[pair],
                 pair_rolling[pair],
                 pair_cohesion[pair],
-                contact_tangential_spring[base + s],
-                contact_rolling_spring[base + s],
+                contact_tangential_spring[base + s * slot_stride],
+                contact_rolling_spring[base + s * slot_stride],
                 rolling_model,
                 rolling_damping,
                 dt,
             )
-            contact_tangential_spring[base + s] = ts
-            contact_rolling_spring[base + s] = rs
+            contact_tangential_spring[base + s * slot_stride] = ts
+            contact_rolling_spring[base + s * slot_stride] = rs
             force = force + f
             torque = torque + t
             if newton3 != 0:

@@ -16,6 +16,8 @@ def watchdog_scan(
     particle_inv_inertia: wp.array(dtype=float),
     particle_world: wp.array(dtype=wp.int32),
     contact_slot_count: int,
+    contact_particle_stride: int,
+    contact_slot_stride: int,
     world_plane_start: wp.array(dtype=wp.int32),
     plane_point: wp.array(dtype=wp.vec3),
     plane_normal: wp.array(dtype=wp.vec3),
@@ -58,7 +60,7 @@ def watchdog_scan(
     r = particle_radius[i]
     deep = int(0)
     for k in range(contact_slot_count):
-        j = contact_partner[i * contact_slot_count + k]
+        j = contact_partner[i * contact_particle_stride + k * contact_slot_stride]
         if j >= 0:
             if particle_active[j] != 0:
                 rj = particle_radius[j]

@@ -39,7 +39,7 @@ def test_contacts_equal_brute_force(seed, n, worlds):
     solver._broad_phase()
     solver._contact_search()
     solver._particle_forces()
-    partner = state.contact_partner.numpy().reshape(model.particle_count, model.contact_slot_count)
+    partner = model.contact_slot_table(state.contact_partner.numpy())
     found = {(i, int(j)) for i in range(model.particle_count) for j in partner[i] if j >= 0}
     expected = _brute_force_pairs(pos, rad, wid)
     assert len(expected) > n // 2  # the cloud really is dense

@@ -27,7 +27,7 @@ SETTLE_TIME = 0.3
 
 
 def build_settle(n: int, device=None, worlds: int = 1, contact_slots: int = 16, wall_slots: int = 8,
-                 jitter: float = 0.0, seed: int = 0):
+                 jitter: float = 0.0, seed: int = 0, contact_layout: str | None = None):
     """The settle scene of :mod:`warpdem.peers.scene` (the one definition shared with LIGGGHTS and Yade)."""
     from warpdem.peers.scene import settle_scene
     from warpdem.scenes.materials import FERTILIZER, MATERIALS, PAIRS
@@ -44,7 +44,8 @@ def build_settle(n: int, device=None, worlds: int = 1, contact_slots: int = 16, 
     hi = (scene.box_side, scene.box_side, scene.lattice_height + 2 * scene.lattice_spacing)
     b.add_box(lo, hi, FERTILIZER, open_top=True)
     b.set_domain(np.array(lo) - 0.05, np.array(hi) + 0.5)
-    return b.finalize(device, rolling_model="epsd", contact_slots=contact_slots, wall_slots=wall_slots)
+    return b.finalize(device, rolling_model="epsd", contact_slots=contact_slots, wall_slots=wall_slots,
+                      contact_layout=contact_layout)
 
 
 def _array_bytes(*objects) -> int:
@@ -58,12 +59,13 @@ def _array_bytes(*objects) -> int:
 
 def bench_settle(n: int, steps: int, device=None, settle_time: float = SETTLE_TIME, jitter: float = 0.0,
                  skin: float | None = None, contact_slots: int = 16, wall_slots: int = 8,
-                 profile_steps: int = 0) -> dict:
+                 profile_steps: int = 0, contact_layout: str | None = None) -> dict:
     """Build, settle (untimed), time ``steps`` steps; with ``profile_steps`` > 0 also time each stage over that
     many un-captured steps (:meth:`Solver.profile_steps`)."""
     device = resolve_device(device)
     t0 = time.perf_counter()
-    model, state = build_settle(n, device, jitter=jitter, contact_slots=contact_slots, wall_slots=wall_slots)
+    model, state = build_settle(n, device, jitter=jitter, contact_slots=contact_slots, wall_slots=wall_slots,
+                                contact_layout=contact_layout)
     build_wall = time.perf_counter() - t0
     # the bed settles from < 0.1 m: relative speeds stay below 2 m/s, so dt = 1e-5 s passes the Hertz check there
     solver = Solver(model, state, dt=SETTLE_DT, impact_speed=2.0, steps_per_graph=100, skin=skin)
@@ -104,6 +106,7 @@ def bench_settle(n: int, steps: int, device=None, settle_time: float = SETTLE_TI
         "build_wall_s": build_wall,
         "contact_slots": contact_slots,
         "wall_slots": wall_slots,
+        "contact_layout": "slot-major" if model.contact_slot_major else "particle-major",
         "profile": profile,
         "dt": SETTLE_DT,
         "warp_version": wp.__version__,
@@ -154,6 +157,8 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--skin", type=float, default=None, help="neighbour skin [m] (default: the solver's)")
     parser.add_argument("--contact-slots", type=int, default=16, help="contact slots per sphere (settle)")
     parser.add_argument("--wall-slots", type=int, default=8, help="wall contact slots per sphere (settle)")
+    parser.add_argument("--contact-layout", choices=["particle-major", "slot-major"], default=None,
+                        help="contact slot layout (settle; default: slot-major on CUDA, particle-major on the CPU)")
     parser.add_argument("--profile", type=int, default=0, metavar="STEPS",
                         help="also time each stage over STEPS un-captured steps (settle)")
     parser.add_argument("--device", default=None)
@@ -203,7 +208,7 @@ def run(args) -> int:
             if value < lo:
                 raise ParameterError(flag, value, f"an integer ≥ {lo}")
         result = bench_settle(args.n[0], args.steps, args.device, args.settle_time, args.jitter, args.skin,
-                              args.contact_slots, args.wall_slots, args.profile)
+                              args.contact_slots, args.wall_slots, args.profile, args.contact_layout)
     print(json.dumps(result, indent=2))
     if args.json:
         with open(args.json, "w") as f:

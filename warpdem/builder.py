@@ -221,14 +221,19 @@ class ModelBuilder:
         contact_slots: int = 16,
         wall_slots: int = 8,
         cell_size: float | None = None,
+        contact_layout: str | None = None,
     ) -> tuple[Model, State]:
-        """Build the device arrays. ``rolling_model`` is 'none', 'standard' or 'epsd'."""
+        """Build the device arrays. ``rolling_model`` is 'none', 'standard' or 'epsd'. ``contact_layout``:
+        'particle-major' or 'slot-major' contact slots (default: slot-major on CUDA, particle-major on the CPU;
+        see :attr:`Model.contact_slot_major`; results are the same either way)."""
         for hook in _FINALIZE_HOOKS.get():
             hook(self)
         device = resolve_device(device)
         if rolling_model not in ROLLING_MODELS:
             raise ParameterError("rolling_model", rolling_model, f"one of {sorted(ROLLING_MODELS)}")
         check_range("rolling_damping", rolling_damping, 0.0, None)
+        if contact_layout not in (None, "particle-major", "slot-major"):
+            raise ParameterError("contact_layout", contact_layout, "'particle-major', 'slot-major' or None")
         for name, value, hi in (("contact_slots", contact_slots, 32), ("wall_slots", wall_slots, 32)):
             if not isinstance(value, int) or not 1 <= value <= hi:
                 raise ParameterError(name, value, f"an integer in [1, {hi}]")
@@ -326,6 +331,7 @@ class ModelBuilder:
             cell_size=float(cell_size),
             contact_slot_count=contact_slots,
             wall_slot_count=wall_slots,
+            contact_slot_major=(device.is_cuda if contact_layout is None else contact_layout == "slot-major"),
         )
         zeros3 = lambda k: wp.zeros(k, dtype=wp.vec3, device=device)  # noqa: E731
         state = State(

@@ -168,6 +168,9 @@ def _model_arrays(model) -> dict[str, wp.array]:
     return {k: v for k, v in vars(model).items() if isinstance(v, wp.array) and v.dtype != wp.uint64}
 
 
+SLOT_ARRAYS = ("contact_partner", "contact_tangential_spring", "contact_rolling_spring")
+
+
 def _state_arrays(state) -> dict[str, wp.array]:
     return {k: v for k, v in vars(state).items() if isinstance(v, wp.array)}
 
@@ -179,7 +182,10 @@ def snapshot(sim, run: dict | None = None, loop: dict | None = None) -> dict[str
     model, state, solver = sim.model, sim.state, sim.solver
     out: dict[str, np.ndarray] = {}
     for name, arr in _state_arrays(state).items():
-        out[f"state/{name}"] = np.array(arr.numpy(), copy=True)  # on the CPU .numpy() is a live view
+        values = arr.numpy()
+        if name in SLOT_ARRAYS:  # stored particle-major, so a checkpoint moves between devices
+            values = model.contact_slot_table(values).reshape(values.shape)
+        out[f"state/{name}"] = np.array(values, copy=True)  # on the CPU .numpy() is a live view
     out["state/time"] = np.array(float(state.time))
     out["state/step_count"] = np.array(int(state.step_count), dtype=np.int64)
     for name, arr in _model_arrays(model).items():
@@ -325,7 +331,11 @@ def restore(sim, checkpoint: Checkpoint | str | Path, run: dict | None = None) -
         if meta[name] != here:
             raise _mismatch(name, here, meta[name], ck.path)
     for name, arr in _state_arrays(state).items():
-        arr.assign(e[f"state/{name}"])
+        values = e[f"state/{name}"]
+        if name in SLOT_ARRAYS:
+            values = model.contact_slot_values(values.reshape((model.particle_count, model.contact_slot_count)
+                                                              + values.shape[1:]))
+        arr.assign(values)
     state.time = float(e["state/time"])
     state.step_count = int(e["state/step_count"])
     for name, arr in _model_arrays(model).items():

@@ -24,6 +24,8 @@ def _activate_slots(
     # Model in:
     density: float,
     contact_slot_count: int,
+    contact_particle_stride: int,
+    contact_slot_stride: int,
     wall_slot_count: int,
     # Data in:
     slot_in: wp.array(dtype=wp.int32),
@@ -57,7 +59,7 @@ def _activate_slots(
     particle_omega_out[i] = wp.vec3(0.0, 0.0, 0.0)
     # a new particle carries no contact history
     for s in range(contact_slot_count):
-        contact_partner_out[i * contact_slot_count + s] = -1
+        contact_partner_out[i * contact_particle_stride + s * contact_slot_stride] = -1
     for s in range(wall_slot_count):
         wall_key_out[i * wall_slot_count + s] = -1
     particle_active_out[i] = 1
@@ -102,7 +104,7 @@ def activate_particles(model, state, idx, position, velocity, radius, density: f
     device = model.device
     wp.launch(
         _activate_slots, k,
-        inputs=[float(density), model.contact_slot_count, model.wall_slot_count,
+        inputs=[float(density), model.contact_slot_count, *model.contact_strides, model.wall_slot_count,
                 wp.array(idx.astype(np.int32), dtype=wp.int32, device=device),
                 wp.array(pos.astype(np.float32), dtype=wp.vec3, device=device),
                 wp.array(np.ascontiguousarray(vel, dtype=np.float32), dtype=wp.vec3, device=device),

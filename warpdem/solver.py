@@ -202,7 +202,7 @@ class Solver:
     def _contact_search(self):
         m, s = self.model, self.state
         n = m.particle_count
-        slots = [m.contact_slot_count, s.contact_partner, s.contact_tangential_spring, s.contact_rolling_spring]
+        slots = [m.contact_slot_count, *m.contact_strides, s.contact_partner, s.contact_tangential_spring, s.contact_rolling_spring]
         self._launch(
             "contact_slots",
             update_contact_slots,
@@ -220,7 +220,7 @@ class Solver:
             s.particle_force.zero_()
             s.particle_torque.zero_()
             s.particle_contact_count.zero_()
-        slots = [m.contact_slot_count, s.contact_partner, s.contact_tangential_spring, s.contact_rolling_spring]
+        slots = [m.contact_slot_count, *m.contact_strides, s.contact_partner, s.contact_tangential_spring, s.contact_rolling_spring]
         self._launch(
             "particle_forces",
             particle_particle_forces,

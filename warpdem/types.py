@@ -84,6 +84,11 @@ class Model:
     """Particle–particle contact slots per particle."""
     wall_slot_count: int = 8
     """Particle–wall contact slots per particle."""
+    contact_slot_major: bool = False
+    """Layout of the particle–particle slot arrays: False, particle-major (slot s of particle i at
+    i · slots + s: on the CPU one particle's slots share cache lines); True, slot-major (at s · n + i: on CUDA
+    the threads of a warp read slot s of consecutive particles in one transaction). Set by finalize from the
+    device; kernels index through :attr:`contact_strides`, host code through :meth:`contact_slot_table`."""
     extensions: list = field(default_factory=list)
     """Extra contact / force stages (meshes, clumps, effects) added after finalize."""
 
@@ -94,6 +99,27 @@ class Model:
     @property
     def rolling_model_id(self) -> int:
         return ROLLING_MODELS[self.rolling_model]
+
+    @property
+    def contact_strides(self) -> tuple[int, int]:
+        """(particle stride, slot stride) of the slot arrays: slot s of particle i is at i·ps + s·ss."""
+        n = self.particle_radius.shape[0]
+        return (1, n) if self.contact_slot_major else (self.contact_slot_count, 1)
+
+    def contact_slot_table(self, values: np.ndarray) -> np.ndarray:
+        """The host values of a slot array (``state.contact_partner.numpy()`` …) as [particle, slot(, 3)],
+        whatever the layout."""
+        n = self.particle_radius.shape[0]
+        values = np.asarray(values)
+        if self.contact_slot_major:
+            return np.swapaxes(values.reshape((self.contact_slot_count, n) + values.shape[1:]), 0, 1)
+        return values.reshape((n, self.contact_slot_count) + values.shape[1:])
+
+    def contact_slot_values(self, table: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`contact_slot_table`: a [particle, slot(, 3)] table as the flat array values."""
+        table = np.asarray(table)
+        flat = np.swapaxes(table, 0, 1) if self.contact_slot_major else table
+        return np.ascontiguousarray(flat).reshape((-1,) + table.shape[2:])
 
     def pair_index(self, world: int, a: int, b: int) -> int:
         return (world * self.material_count + a) * self.material_count + b

@@ -172,7 +172,7 @@ class Watchdog(Stage):
             watchdog_scan,
             n,
             inputs=[m.particle_radius, m.particle_mass, m.particle_inv_inertia, m.particle_world,
-                    m.contact_slot_count, m.world_plane_start, m.plane_point, m.plane_normal,
+                    m.contact_slot_count, *m.contact_strides, m.world_plane_start, m.plane_point, m.plane_normal,
                     float(self.speed_limit), float(self.overlap_fraction),
                     s.particle_q, s.particle_qd, s.particle_omega, s.particle_active, s.contact_partner,
                     self.world_failed],
@@ -276,7 +276,7 @@ class Watchdog(Stage):
         q = s.particle_q.numpy()
         r = m.particle_radius.numpy()
         best, other = -math.inf, ""
-        slots = s.contact_partner.numpy()[i * m.contact_slot_count:(i + 1) * m.contact_slot_count]
+        slots = m.contact_slot_table(s.contact_partner.numpy())[i]
         for j in slots[slots >= 0]:
             ratio = (r[i] + r[j] - np.linalg.norm(q[i] - q[j])) / min(r[i], r[j])
             if ratio > best:

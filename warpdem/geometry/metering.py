@@ -1,26 +1,45 @@
-"""Geometry of the fluted-wheel fertilizer metering device (study Fig. 1, Table 1): hopper, housing (PC),
-fluted wheel (PLA), blocking wheel, discharge flap and baffle (PA), and the outlet.
+"""Geometry of the fluted-wheel fertilizer metering device (study Fig. 1, Table 1): hopper, housing (PC) with its
+brush, fluted wheel (PLA), blocking wheel, discharge flap and baffle (PA), and the outlet.
 
 The paper gives the wheel's parameters (D, Z, theta, L, the flap angle alpha) but no drawing dimensions of the
 rest, so the layout below is a documented, parametric default. Frame: wheel axis along +x through the origin,
 gravity along -z, cross-sections in the (y, z) plane. The wheel turns by positive rotation about +x (the top
-of the wheel moves towards -y), which is the direction this layout is built for:
+of the wheel moves towards -y), which is the direction this layout is built for. The particle path:
 
-* fertilizer falls from the hopper slot (``inlet_width`` in y, ``housing_width`` in x) onto the wheel top;
-* on the -y side the housing hugs the tip circle at ``wheel_clearance`` (1.5 mm, below the 4 mm small-particle
-  class, so fertilizer passes only inside the grooves - the forcing layer of the study's Fig. 14), down to the
-  flap hinge at y = ``hinge_y``;
-* the flap starts at the hinge ``flap_gap`` below the wheel's lowest point and runs towards +y, tilted by alpha
-  (alpha > 0 lowers its tip and opens the discharge, alpha < 0 raises it); the layer dragged between flap and
-  wheel (the driving layer) is pushed over the flap tip and falls through the outlet;
-* on the +y side a vertical wall at ``right_gap`` from the tip circle and the baffle, a plate from that wall to
-  ``baffle_clearance`` from the wheel at height ``baffle_z``, stop fertilizer from bypassing the wheel;
+* fertilizer falls from the hopper slot (``inlet_width`` in y, ``housing_width`` in x, ``inlet_height`` above
+  the tip circle) onto the wheel top and is dragged towards -y into the **chamber**, an open space between the
+  tip circle and the -y housing wall ``chamber_gap`` away: here the grooves fill (the forcing layer of the
+  study's Fig. 14) and the fertilizer around them moves slower (the driving layer);
+* at ``brush_angle_deg`` (150 deg from +y, 30 deg above the axis) the **brush** (Fig. 1 item 6; not in Table 1,
+  modelled as a rigid plate of the housing) runs radially from the -y wall to ``wheel_clearance`` from the tip
+  circle, its top sloping down to the wheel more steeply than the 22.6 deg angle of repose, and from it the
+  housing hugs the tip circle at that clearance (1.5 mm, below the 3.6 mm smallest particle: a **seal**,
+  fertilizer passes only inside the grooves) down to the radial line through the flap hinge, 260 deg from +y
+  by default, just before the lowest point (the study's Fig. 14 groove discharges about 0.7 s = 150 deg of
+  rotation after it starts filling under the inlet);
+* the flap starts at the hinge (y = ``hinge_y``, ``flap_gap`` below the wheel's lowest point) and runs towards
+  +y, tilted by alpha (alpha > 0 lowers its tip and opens the discharge, alpha < 0 raises it); the groove
+  contents fall on it and the layer dragged between flap and wheel is pushed over the flap tip and falls through
+  the outlet, the opening between the flap tip and the +y wall (``right_gap`` from the tip circle);
+* on the +y side, where the wheel turns upwards, the **baffle** stands radially under the inlet's +y edge, its
+  edge ``baffle_clearance`` from the tip circle (a second seal): fertilizer cannot bypass the wheel;
 * the housing is ``housing_width`` wide in x: the fluted wheel fills x in [0, L] and the blocking wheel (same
   diameter, smooth, turning with the shaft) the rest, x in [L, housing_width], which is how L is set in the
   study (Table 15 up to 40 mm, so 50 mm by default);
 * the hopper is a rectangular frustum (200 x 200 mm top, 150 mm high, 50 mm vertical rim): 4.4 L, room for the
   study's 2 kg of fertilizer (about 2.5 L at a bulk density near 800 kg/m^3). Its material is not in Table 1;
   it is PC like the housing it belongs to.
+
+No pinch: every gap on the path is at least 2.5 times the largest particle diameter (inlet, chamber, outlet,
+the housing top, the +y wall), except the seals, which are narrower than the smallest particle, and the
+clearance between the flap and the wheel below it, which stays above 1.5 times the largest (10 mm at alpha =
+0, 9.1 mm at -5 deg): the flap and its short 28 mm run keep little fertilizer parked under the wheel. Both
+seals meet the wheel with a radial wall, so a particle riding a land is pushed against a face square to its
+motion and slides, never wedged between the wall and the land; the old layout (a vertical inlet wall running
+into a 1.5 mm arc at 56 deg) wedged particles there. :func:`flow_passages` gives the narrowest gaps; the
+particle sizes they are checked against are fields (``particle_diameter_min`` / ``_max``, the study's size
+classes by default), and a layout that breaks the rules is refused with a :class:`ParameterError` naming the
+field and its accepted range.
 """
 
 from __future__ import annotations
@@ -70,23 +89,31 @@ class MeteringDeviceParams:
     housing_width: float = 0.050
     """Inner width of the housing along the axis [m]; the blocking wheel fills what L leaves."""
     inlet_width: float = 0.040
-    """Width of the inlet slot (the hopper outlet) across the axis [m]."""
+    """Width of the inlet slot (the hopper outlet) across the axis [m], centred over the axis."""
     inlet_height: float = 0.015
     """Height of the housing top above the wheel's tip circle [m]."""
+    chamber_gap: float = 0.015
+    """Gap between the tip circle and the -y housing wall above the brush [m] (the filling chamber)."""
+    brush_angle_deg: float = 150.0
+    """Angle of the radial brush from +y towards +z [deg], where the seal starts (150: 30 deg above the axis, so
+    its upper face slopes 30 deg down to the wheel, steeper than the 22.6 deg angle of repose)."""
     wheel_clearance: float = 0.0015
-    """Radial gap between the tip circle and the housing arc on the -y side [m]."""
-    hinge_y: float = -0.017
-    """y of the flap hinge [m] (-R/2 for the default 68 mm wheel)."""
-    flap_gap: float = 0.008
-    """Vertical distance from the wheel's lowest point down to the flap hinge [m] (about two particle sizes)."""
-    flap_length: float = 0.040
+    """Radial gap between the tip circle and the brush edge and housing arc below it [m] (the seal)."""
+    hinge_y: float = -0.008
+    """y of the flap hinge [m]; the seal ends on the radial line through the hinge (260 deg by default)."""
+    flap_gap: float = 0.010
+    """Vertical distance from the wheel's lowest point down to the flap hinge [m]: the clearance below the
+    wheel, 1.85 x the largest particle at alpha = 0 (9.1 mm at alpha = -5 deg, 10.5 mm at +5 deg)."""
+    flap_length: float = 0.028
     """Length of the flap from its hinge [m]."""
-    right_gap: float = 0.012
+    right_gap: float = 0.015
     """Gap between the tip circle and the +y wall [m]."""
-    baffle_z: float = 0.0
-    """Height of the baffle above the axis [m]."""
     baffle_clearance: float = 0.0015
-    """Gap between the baffle's edge and the tip circle [m]."""
+    """Gap between the baffle's edge and the tip circle [m] (the +y seal)."""
+    particle_diameter_min: float = 0.0036
+    """Smallest particle diameter [m] the gaps are checked against (the study's small class, from 3.6 mm)."""
+    particle_diameter_max: float = 0.0054
+    """Largest particle diameter [m] the gaps are checked against (the study's large class, up to 5.4 mm)."""
     hopper_top: float = 0.200
     """Side of the hopper's square top opening [m]."""
     hopper_height: float = 0.150
@@ -140,51 +167,139 @@ def _join(parts):
     return to_trimesh(np.concatenate(verts), np.concatenate(faces))
 
 
+PASSAGE_FACTOR = 2.5
+"""Every gap on the particle path is at least this many largest particle diameters (wide enough not to arch)."""
+CLEARANCE_FACTOR = 1.5
+"""A clearance to the wheel that is not a seal (narrower than the smallest particle) is at least this many
+largest particle diameters, so the particles it passes are never wedged between the wall and the wheel."""
+
+
+def _seal_or_clearance(field: str, value, d_min: float, d_max: float) -> float:
+    """A wheel-to-wall gap [m]: a seal below the smallest particle ``d_min`` or a clearance of at least
+    ``CLEARANCE_FACTOR`` times the largest ``d_max``; anything between wedges particles and is refused."""
+    v = positive(field, value)
+    if d_min <= v < CLEARANCE_FACTOR * d_max:
+        raise ParameterError(field, value, f"a seal in (0, {d_min:g}) m (below the smallest particle) or a "
+                             f"clearance >= {CLEARANCE_FACTOR * d_max:g} m ({CLEARANCE_FACTOR:g} x the largest)",
+                             "a gap between the particle sizes wedges particles against the wheel")
+    return v
+
+
+def _segment_clearance(a: np.ndarray, b: np.ndarray, r: float) -> float:
+    """Gap [m] between the segment from ``a`` to ``b`` (y, z) and the circle of radius ``r`` about the axis."""
+    d = b - a
+    s = np.clip(-np.dot(a, d) / np.dot(d, d), 0.0, 1.0)
+    return float(np.linalg.norm(a + s * d)) - r
+
+
+def _flap_tip(hinge: np.ndarray, length: float, angle_deg: float) -> np.ndarray:
+    a = np.radians(angle_deg)
+    return hinge + length * np.array([np.cos(a), -np.sin(a)])
+
+
 def housing_outline(p: MeteringDeviceParams) -> dict:
     """Key points of the housing section (y, z) [m] and the validated layout; raises :class:`ParameterError`
-    when the parts would intersect the wheel or each other.
+    naming the field and its accepted range when the parts would intersect the wheel or each other, or leave a
+    gap on the particle path that is neither a seal nor wide enough (see the module docstring).
 
-    Returns a dict with ``chamber`` (counter-clockwise polyline [n, 2] of the walls, from the inlet's -y edge
-    down the -y wall and arc to the hinge, then the +y wall from its foot up to the top and across to the
-    inlet's +y edge), ``hinge``, ``flap_tip``, ``right_wall_foot``, ``baffle`` (2 points) and ``z_top``.
+    Returns a dict with ``left`` (polyline [n, 2] from the inlet's -y edge along the housing top, down the -y
+    wall, along the brush and the seal arc to the hinge), ``right`` (the +y wall from its foot up to the top and
+    along it to the inlet's +y edge), ``chamber`` (counter-clockwise polygon of the end walls: ``left``, the
+    flap tip, ``right``), ``hinge``, ``flap_tip``, ``right_wall_foot``, ``brush`` and ``baffle`` (2 points
+    each, the wall end first, the edge by the wheel last), ``seal_deg`` (the seal arc's start and end, from +y
+    towards +z), ``z_top`` and ``passages`` (:func:`flow_passages`).
     """
     validate_fluted_wheel(p.wheel)
+    d_min = positive("particle_diameter_min", p.particle_diameter_min)
+    d_max = check_range("particle_diameter_max", p.particle_diameter_max, d_min, None)
+    passage = PASSAGE_FACTOR * d_max
     r = p.wheel.outer_diameter / 2
-    rho = r + positive("wheel_clearance", p.wheel_clearance)
-    w = check_range("inlet_width", p.inlet_width, 0.0, 2 * rho, lo_open=True, hi_open=True)
-    z_top = r + positive("inlet_height", p.inlet_height)
-    y_h = check_range("hinge_y", p.hinge_y, -rho, 0.0, lo_open=True, hi_open=True)
-    z_h = -(r + positive("flap_gap", p.flap_gap))
-    if -np.sqrt(rho**2 - y_h**2) <= z_h:
-        raise ParameterError("hinge_y", y_h, f"a hinge whose arc end lies above the flap hinge (z = {z_h:g} m)",
-                             "move the hinge towards y = 0 or increase flap_gap")
-    y_r = r + positive("right_gap", p.right_gap)
-    alpha = np.radians(check_range("flap_angle_deg", p.flap_angle_deg, -30.0, 30.0))
+    c = _seal_or_clearance("wheel_clearance", p.wheel_clearance, d_min, d_max)
+    rho = r + c
+    g_chamber = check_range("chamber_gap", p.chamber_gap, max(passage, c), None, lo_open=c >= passage)
+    g_right = check_range("right_gap", p.right_gap, passage, None)
+    phi0 = np.radians(check_range("brush_angle_deg", p.brush_angle_deg, 90.0, 180.0, lo_open=True))
+    brush_out = (r + g_chamber) * np.array([np.cos(phi0), np.sin(phi0)])
+    y_w, y_r = float(brush_out[0]), r + g_right
+    z_top = r + check_range("inlet_height", p.inlet_height, passage, None)
+    if brush_out[1] >= z_top:  # the -y wall runs down from the housing top to the brush
+        lowest = 180.0 - np.degrees(np.arcsin(z_top / (r + g_chamber)))
+        raise ParameterError("brush_angle_deg", p.brush_angle_deg, f"a value in ({lowest:g}, 180] deg",
+                             "the brush's wall end must lie below the housing top")
+    w = check_range("inlet_width", p.inlet_width, passage, 2 * min(-y_w, y_r), hi_open=True)
+    g_flap = check_range("flap_gap", p.flap_gap, max(CLEARANCE_FACTOR * d_max, c), None,
+                         lo_open=c >= CLEARANCE_FACTOR * d_max)
+    y_h = check_range("hinge_y", p.hinge_y, y_w, 0.0, lo_open=True, hi_open=True)
+    hinge = np.array([y_h, -(r + g_flap)])
+    phi1 = np.arctan2(hinge[1], hinge[0]) + 2 * np.pi  # the seal's end, on the radial line through the hinge
     lf = positive("flap_length", p.flap_length)
-    tip = np.array([y_h + lf * np.cos(alpha), z_h - lf * np.sin(alpha)])
-    if tip[0] >= y_r:
-        raise ParameterError("flap_length", lf, f"a flap whose tip stays before the +y wall at y = {y_r:g} m")
-    # closest point of the flap segment to the axis must stay outside the tip circle
-    hinge = np.array([y_h, z_h])
-    d = tip - hinge
-    s = np.clip(-np.dot(hinge, d) / np.dot(d, d), 0.0, 1.0)
-    if np.linalg.norm(hinge + s * d) <= r + 0.0005:
-        raise ParameterError("flap_angle_deg", p.flap_angle_deg, "an angle that keeps the flap clear of the wheel")
-    z_b = check_range("baffle_z", p.baffle_z, -r, r, lo_open=True, hi_open=True)
-    y_b = np.sqrt(r**2 - z_b**2) + positive("baffle_clearance", p.baffle_clearance)
-    if y_b >= y_r:
-        raise ParameterError("baffle_clearance", p.baffle_clearance, f"a baffle edge before the +y wall at y = {y_r:g} m")
-    phi0 = np.arccos(-w / 2 / rho)  # arc start, upper -y quadrant
-    phi1 = 2 * np.pi - np.arccos(y_h / rho)  # arc end, lower -y quadrant
-    n_arc = max(8, int(np.ceil((phi1 - phi0) / np.radians(5.0))))
+    alpha = check_range("flap_angle_deg", p.flap_angle_deg, -30.0, 30.0)
+    tip = _flap_tip(hinge, lf, alpha)
+    flap_gap_min = CLEARANCE_FACTOR * d_max
+    if _segment_clearance(hinge, tip, r) < flap_gap_min:
+        def allowed(a):
+            return _segment_clearance(hinge, _flap_tip(hinge, lf, a), r) >= flap_gap_min
+
+        lo = hi = 0.0  # flap_gap keeps alpha = 0 allowed; widen in 0.1 deg steps
+        while lo > -30.0 and allowed(lo - 0.1):
+            lo = round(lo - 0.1, 1)
+        while hi < 30.0 and allowed(hi + 0.1):
+            hi = round(hi + 0.1, 1)
+        raise ParameterError("flap_angle_deg", p.flap_angle_deg, f"a value in [{lo:g}, {hi:g}] deg",
+                             f"the flap must stay {flap_gap_min:g} m ({CLEARANCE_FACTOR:g} x the largest particle) "
+                             f"from the wheel with flap_gap = {g_flap:g} m, hinge_y = {y_h:g} m, "
+                             f"flap_length = {lf:g} m")
+    if y_r - tip[0] < passage:
+        longest = (y_r - passage - y_h) / np.cos(np.radians(alpha))
+        raise ParameterError("flap_length", lf, f"a value in (0, {longest:g}] m",
+                             f"the outlet between the flap tip and the +y wall must stay >= {passage:g} m")
+    # the baffle: radial, under the inlet's +y edge, its edge baffle_clearance from the tip circle
+    top_edge = np.array([w / 2, z_top])
+    cb = _seal_or_clearance("baffle_clearance", p.baffle_clearance, d_min, d_max)
+    if r + cb >= np.linalg.norm(top_edge):
+        raise ParameterError("baffle_clearance", cb, f"a value below {np.linalg.norm(top_edge) - r:g} m",
+                             "the baffle runs from the inlet's +y edge towards the wheel")
+    baffle = np.stack([top_edge, (r + cb) * top_edge / np.linalg.norm(top_edge)])
+    n_arc = max(4, int(np.ceil((phi1 - phi0) / np.radians(5.0))))
     phi = np.linspace(phi0, phi1, n_arc + 1)
-    left = np.concatenate([[[-w / 2, z_top]], np.column_stack([rho * np.cos(phi), rho * np.sin(phi)]), [hinge]])
-    z_foot = min(z_h - lf / 2, tip[1] - 0.005)
-    right = np.array([[y_r, z_foot], [y_r, z_b], [y_r, z_top], [w / 2, z_top]])
-    return {
-        "left": left, "right": right, "chamber": np.concatenate([left, right]), "hinge": hinge, "flap_tip": tip,
-        "right_wall_foot": right[0], "baffle": np.array([[y_r, z_b], [y_b, z_b]]), "z_top": z_top,
+    left = np.concatenate([[[-w / 2, z_top], [y_w, z_top], brush_out],
+                           np.column_stack([rho * np.cos(phi), rho * np.sin(phi)]), [hinge]])
+    z_foot = min(hinge[1] - lf / 2, tip[1] - 0.005)
+    right = np.array([[y_r, z_foot], [y_r, z_top], [w / 2, z_top]])
+    passages = {
+        "inlet": w,
+        "chamber": _segment_clearance(left[1], left[2], r),
+        "top": min(_segment_clearance(left[0], left[1], r), _segment_clearance(right[1], right[2], r)),
+        "right": _segment_clearance(right[0], right[1], r),
+        "flap": _segment_clearance(hinge, tip, r),
+        "outlet": float(y_r - tip[0]),
+        "seal": c,
+        "baffle": cb,
     }
+    return {
+        "left": left, "right": right, "chamber": np.concatenate([left, [tip], right]), "hinge": hinge,
+        "flap_tip": tip, "right_wall_foot": right[0], "brush": np.stack([brush_out, left[3]]),
+        "baffle": baffle, "seal_deg": (float(np.degrees(phi0)), float(np.degrees(phi1))), "z_top": z_top,
+        "passages": passages,
+    }
+
+
+def flow_passages(params: MeteringDeviceParams | dict | None = None) -> dict:
+    """The narrowest gap [m] of each passage of the particle path, by name: ``inlet`` (slot width), ``top``
+    (housing top to the tip circle), ``chamber`` (-y wall to the tip circle), ``flap`` (flap to the tip circle,
+    the clearance below the wheel), ``outlet`` (flap tip to the +y wall), ``right`` (+y wall to the tip circle),
+    and the two seals, ``seal`` (brush edge and housing arc) and ``baffle`` (baffle edge)."""
+    return housing_outline(_as_device_params(params))["passages"]
+
+
+def _as_device_params(params) -> MeteringDeviceParams:
+    if params is None:
+        return MeteringDeviceParams()
+    if isinstance(params, dict):
+        return MeteringDeviceParams.from_dict(params)
+    if isinstance(params, MeteringDeviceParams):
+        return params
+    raise ParameterError("params", type(params).__name__, "MeteringDeviceParams, a dict, or None")
 
 
 def metering_device_geometry(params: MeteringDeviceParams | dict | None = None) -> dict:
@@ -198,14 +313,7 @@ def metering_device_geometry(params: MeteringDeviceParams | dict | None = None) 
     wheel are closed solids with outward normals; hopper, housing walls, flap and baffle are open surfaces
     whose normals face the fertilizer.
     """
-    if params is None:
-        p = MeteringDeviceParams()
-    elif isinstance(params, dict):
-        p = MeteringDeviceParams.from_dict(params)
-    elif isinstance(params, MeteringDeviceParams):
-        p = params
-    else:
-        raise ParameterError("params", type(params).__name__, "MeteringDeviceParams, a dict, or None")
+    p = _as_device_params(params)
     o = housing_outline(p)
     length = p.wheel.working_length
     width = check_range("housing_width", p.housing_width, length, None, lo_open=True)
@@ -219,7 +327,8 @@ def metering_device_geometry(params: MeteringDeviceParams | dict | None = None) 
         _wall_plate(end_polygon, 0.0, normal_plus_x=True),
         _wall_plate(end_polygon, width, normal_plus_x=False),
     ])
-    # the flap runs towards +y: its left-hand side (flip) is the top, facing the wheel; the baffle runs towards -y
+    # the flap runs towards +y: its left-hand side (flip) is the top, facing the wheel; the baffle is a plate
+    # (contact is two-sided) from the inlet's +y edge to the wheel
     flap = _join([_extrude_polyline(np.stack([o["hinge"], o["flap_tip"]]), 0.0, width, flip=True)])
     baffle = _join([_extrude_polyline(o["baffle"], 0.0, width)])
 

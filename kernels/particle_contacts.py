@@ -53,10 +53,13 @@ def update_contact_slots(
     # Out:
     neighbor_reference_q_out: wp.array(dtype=wp.vec3),
     overflow_out: wp.array(dtype=wp.int32),
+    # Particle range of this launch (a CPU thread's share; all particles on CUDA):
+    first: int,
+    last: int,
 ):
     """Narrow phase and history bookkeeping: every partner closer than R_i + R_j + skin (same world, not the
     same clump) gets a slot; slots of partners that left are freed."""
-    i = wp.tid()
+    i = first + wp.tid()
     base = i * particle_stride
     touched = int(0)
     inf = float(1.0e30)
@@ -153,6 +156,9 @@ def particle_particle_forces(
     particle_force_out: wp.array(dtype=wp.vec3),
     particle_torque_out: wp.array(dtype=wp.vec3),
     particle_contact_count_out: wp.array(dtype=wp.int32),
+    # Particle range of this launch (a CPU thread's share; all particles on CUDA):
+    first: int,
+    last: int,
 ):
     """Hertz–Mindlin force and torque on each particle from the partners in its slots.
 
@@ -160,9 +166,11 @@ def particle_particle_forces(
     atomics. ``newton3`` = 1 (CPU, one thread): each pair is computed once, by its lower-index partner, which also
     adds the reaction to the other (force −F, torque (R_j n) × F_t plus the partner's own rolling torque) — half
     the contact-law work; the output arrays must be zeroed before the launch. The pair's history then lives in the
-    lower-index partner's slot only.
+    lower-index partner's slot only. Threads that split the particles into ranges [first, last) use newton3 only
+    for pairs inside their range; a pair across two ranges is computed by each side for itself (no write
+    outside the range, so the threads never race).
     """
-    i = wp.tid()
+    i = first + wp.tid()
     force = wp.vec3(0.0)
     torque = wp.vec3(0.0)
     count = int(0)
@@ -179,7 +187,8 @@ def particle_particle_forces(
             j = contact_partner[base + s * slot_stride]
             if j < 0:
                 continue
-            if newton3 != 0 and j < i:
+            reaction = newton3 != 0 and j >= first and j < last
+            if reaction and j < i:
                 continue  # computed by j
             d = particle_q_in[j] - x_i
             r_j = particle_radius[j]
@@ -226,7 +235,7 @@ def particle_particle_forces(
             contact_rolling_spring[base + s * slot_stride] = rs
             force = force + f
             torque = torque + t
-            if newton3 != 0:
+            if reaction:
                 # reaction on j: −F; the tangential part acts at j's contact point, rolling as j's own law gives
                 f_t = f - wp.dot(f, n) * n
                 roll_i = t - wp.cross(n * r_i, f_t)

@@ -46,8 +46,11 @@ def particle_plane_contacts(
     particle_torque: wp.array(dtype=wp.vec3),
     particle_contact_count: wp.array(dtype=wp.int32),
     overflow_out: wp.array(dtype=wp.int32),
+    # Particle range of this launch (a CPU thread's share; all particles on CUDA):
+    first: int,
+    last: int,
 ):
-    i = wp.tid()
+    i = first + wp.tid()
     base = i * slot_count
     touched = int(0)
     if particle_active_in[i] != 0:

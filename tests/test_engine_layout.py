@@ -75,3 +75,28 @@ def test_checkpoint_moves_between_layouts(tmp_path):
     solver_a.step(500)
     solver_b.step(500)
     np.testing.assert_array_equal(state_a.particle_q.numpy(), state_b.particle_q.numpy())
+
+
+def test_cpu_threads_split_the_particles_deterministically():
+    """threads=3 runs the particle stages in three index ranges at once (the cuts fall inside the worlds, so
+    pairs cross ranges): the same trajectories as one thread to float rounding over a short run (before a dense
+    bed's chaos amplifies rounding), and bit-identical between two runs (no race, nothing depends on timing)."""
+    runs = []
+    for threads in (1, 3, 3):
+        model, state, _ = _bed("particle-major", True)
+        solver = Solver(model, state, dt=5e-6, threads=threads)
+        assert len(solver._ranges) == threads
+        solver.step(800)
+        runs.append((state.particle_q.numpy().copy(), state.particle_omega.numpy().copy()))
+        partner = model.contact_slot_table(state.contact_partner.numpy())
+        cuts = [r[0] for r in solver._ranges[1:]]
+        side = np.searchsorted(cuts, np.arange(model.particle_count), side="right")
+        i, s = np.nonzero(partner >= 0)
+        if threads > 1:
+            assert np.any(side[i] != side[partner[i, s]])  # some pairs cross ranges
+    np.testing.assert_allclose(runs[1][0], runs[0][0], rtol=0, atol=2e-6)  # < 0.1 % of the radius
+    np.testing.assert_allclose(runs[1][1], runs[0][1], rtol=1e-3, atol=2e-2)  # spins reach 200 rad/s
+    np.testing.assert_array_equal(runs[1][0], runs[2][0])
+    np.testing.assert_array_equal(runs[1][1], runs[2][1])
+    with pytest.raises(ParameterError, match="threads"):
+        Solver(model, state, dt=5e-6, threads=0)

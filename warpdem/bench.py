@@ -59,7 +59,7 @@ def _array_bytes(*objects) -> int:
 
 def bench_settle(n: int, steps: int, device=None, settle_time: float = SETTLE_TIME, jitter: float = 0.0,
                  skin: float | None = None, contact_slots: int = 16, wall_slots: int = 8,
-                 profile_steps: int = 0, contact_layout: str | None = None) -> dict:
+                 profile_steps: int = 0, contact_layout: str | None = None, threads: int = 1) -> dict:
     """Build, settle (untimed), time ``steps`` steps; with ``profile_steps`` > 0 also time each stage over that
     many un-captured steps (:meth:`Solver.profile_steps`)."""
     device = resolve_device(device)
@@ -68,7 +68,7 @@ def bench_settle(n: int, steps: int, device=None, settle_time: float = SETTLE_TI
                                 contact_layout=contact_layout)
     build_wall = time.perf_counter() - t0
     # the bed settles from < 0.1 m: relative speeds stay below 2 m/s, so dt = 1e-5 s passes the Hertz check there
-    solver = Solver(model, state, dt=SETTLE_DT, impact_speed=2.0, steps_per_graph=100, skin=skin)
+    solver = Solver(model, state, dt=SETTLE_DT, impact_speed=2.0, steps_per_graph=100, skin=skin, threads=threads)
     t0 = time.perf_counter()
     solver.step(int(round(settle_time / SETTLE_DT)))
     wp.synchronize_device(device)
@@ -110,7 +110,7 @@ def bench_settle(n: int, steps: int, device=None, settle_time: float = SETTLE_TI
         "profile": profile,
         "dt": SETTLE_DT,
         "warp_version": wp.__version__,
-        "cpu_threads": 1 if not device.is_cuda else None,
+        "cpu_threads": threads if not device.is_cuda else None,
     }
 
 
@@ -159,6 +159,8 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--wall-slots", type=int, default=8, help="wall contact slots per sphere (settle)")
     parser.add_argument("--contact-layout", choices=["particle-major", "slot-major"], default=None,
                         help="contact slot layout (settle; default: slot-major on CUDA, particle-major on the CPU)")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="CPU threads for the particle stages (settle; Solver(threads=…)); 1 on CUDA")
     parser.add_argument("--profile", type=int, default=0, metavar="STEPS",
                         help="also time each stage over STEPS un-captured steps (settle)")
     parser.add_argument("--device", default=None)
@@ -208,7 +210,8 @@ def run(args) -> int:
             if value < lo:
                 raise ParameterError(flag, value, f"an integer ≥ {lo}")
         result = bench_settle(args.n[0], args.steps, args.device, args.settle_time, args.jitter, args.skin,
-                              args.contact_slots, args.wall_slots, args.profile, args.contact_layout)
+                              args.contact_slots, args.wall_slots, args.profile, args.contact_layout,
+                              args.threads)
     print(json.dumps(result, indent=2))
     if args.json:
         with open(args.json, "w") as f:

@@ -91,6 +91,9 @@ class Solver:
     beyond float rounding of the summation order.
     ``newton3`` computes each particle pair once and adds the reaction to the partner (default on the CPU, where
     Warp runs one thread, so the adds are deterministic); on CUDA each particle gathers its own contacts.
+    ``threads`` (CPU only) splits the particle-contact, slot-search and plane stages into that many index ranges
+    run at once on as many cores (pairs across two ranges are computed by each side, so results differ from one
+    thread by float rounding only, and do not depend on timing); checkpoints restore into the same ``threads``.
     """
 
     def __init__(
@@ -105,6 +108,7 @@ class Solver:
         use_graph: bool | None = None,
         skin: float | None = None,
         newton3: bool | None = None,
+        threads: int = 1,
     ):
         self.model = model
         self.state = state
@@ -123,6 +127,17 @@ class Solver:
         # one thread on the CPU: compute each pair once and add the reaction (no contention); on CUDA gather
         self.newton3 = (not self.device.is_cuda) if newton3 is None else bool(newton3)
         self.search_cell_size = model.cell_size + self.skin
+        if not isinstance(threads, int) or threads < 1 or (threads > 1 and self.device.is_cuda):
+            raise ParameterError("threads", threads, "an integer ≥ 1 on the CPU, 1 on CUDA")
+        self.threads = threads
+        n_all = model.particle_count
+        cuts = [n_all * k // threads for k in range(threads + 1)]
+        self._ranges = [(cuts[k], cuts[k + 1]) for k in range(threads) if cuts[k + 1] > cuts[k]] or [(0, n_all)]
+        self._pool = None
+        if len(self._ranges) > 1:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._pool = ThreadPoolExecutor(max_workers=len(self._ranges) - 1, thread_name_prefix="warpdem-cpu")
         n = model.particle_count
         self.table_size = 1 << max(10, int(math.ceil(math.log2(2 * n))))
         self._sort_bits = int(math.log2(self.table_size)) + 1  # keys in [0, table_size]
@@ -140,15 +155,30 @@ class Solver:
         self._since_check = 0
 
     # -- one step, as a sequence of stages ------------------------------------------------------------------------
-    def _launch(self, key: str, kernel, dim, inputs, outputs=()):
+    def _launch(self, key: str, kernel, dim, inputs, outputs=(), split: bool = False):
         """Launch a stage kernel. Its arguments never change between steps (arrays are fixed, dt is fixed), so
         the launch is recorded once and replayed: this removes Python's per-launch cost, which dominates small
-        CPU runs (tests, single-particle rigs)."""
-        cmd = self._commands.get(key)
-        if cmd is None:
-            cmd = wp.launch(kernel, dim, inputs=inputs, outputs=list(outputs), device=self.device, record_cmd=True)
-            self._commands[key] = cmd
-        self._run(key, cmd.launch)
+        CPU runs (tests, single-particle rigs). ``split``: a per-particle kernel whose last two parameters are
+        its particle range [first, last); with ``threads`` > 1 each CPU thread runs one range (Warp releases
+        the GIL while a CPU kernel runs)."""
+        cmds = self._commands.get(key)
+        if cmds is None:
+            args = list(inputs) + list(outputs)
+            ranges = self._ranges if split else [None]
+            cmds = [wp.launch(kernel, dim if r is None else r[1] - r[0], inputs=args + ([] if r is None else list(r)),
+                              device=self.device, record_cmd=True) for r in ranges]
+            self._commands[key] = cmds
+        if len(cmds) == 1:
+            self._run(key, cmds[0].launch)
+        else:
+            self._run(key, lambda: self._parallel(cmds))
+
+    def _parallel(self, cmds) -> None:
+        """Run recorded CPU launches at once, one per thread (this thread takes the first)."""
+        futures = [self._pool.submit(cmd.launch) for cmd in cmds[1:]]
+        cmds[0].launch()
+        for f in futures:
+            f.result()
 
     def _run(self, key: str, fn) -> None:
         """Run one stage; while :meth:`profile_steps` runs, time it (device synchronised before and after)."""
@@ -211,6 +241,7 @@ class Solver:
                     1.0 / self.search_cell_size, self.table_size - 1, n, self.keys, self.values, self.cell_start,
                     self.skin, s.particle_q, s.particle_active] + slots,
             outputs=[s.neighbor_reference_q, self.overflow],
+            split=True,
         )
 
     def _particle_forces(self):
@@ -228,6 +259,7 @@ class Solver:
             inputs=self._pair_arrays() + [int(self.newton3), s.particle_q, s.particle_qd, s.particle_omega,
                                           s.particle_active] + slots,
             outputs=[s.particle_force, s.particle_torque, s.particle_contact_count],
+            split=True,
         )
 
     def _plane_contacts(self):
@@ -243,6 +275,7 @@ class Solver:
                s.particle_q, s.particle_qd, s.particle_omega, s.particle_active,
                m.wall_slot_count, s.wall_key, s.wall_tangential_spring, s.wall_rolling_spring,
                s.particle_force, s.particle_torque, s.particle_contact_count, self.overflow],
+            split=True,
         )
 
     def _integrate(self):

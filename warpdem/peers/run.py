@@ -355,7 +355,10 @@ def _label(rec: dict) -> str:
             label += f" jitter {rec['jitter']:g}"
         return label
     device = rec.get("device_name")
-    return f"warpdem ({device})" if device else "warpdem"
+    label = f"warpdem ({device})" if device else "warpdem"
+    if (rec.get("cpu_threads") or 1) != 1:
+        label += f" {rec['cpu_threads']} threads"
+    return label
 
 
 def _load(path) -> dict:

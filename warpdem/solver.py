@@ -148,7 +148,7 @@ class Solver:
             self.overflow = wp.zeros(1, dtype=wp.int32)
             self.first_invalid = wp.full(1, n, dtype=wp.int32)
             self.search_flag = wp.ones(1, dtype=wp.int32)
-        self._graph = None
+        self._graphs = {}
         self._profile = None
         self._commands = {}
         self._warm = False
@@ -312,11 +312,14 @@ class Solver:
         """Advance ``steps`` time steps (graph-replayed on CUDA when ``steps`` is a multiple of the graph)."""
         remaining = int(steps)
         while remaining > 0:
-            if self.use_graph and remaining >= self.steps_per_graph and self._warm:
-                if self._graph is None:
-                    self._capture()
-                wp.capture_launch(self._graph)
-                done = self.steps_per_graph
+            if self.use_graph and self._warm and remaining > 1:
+                # one graph per chunk length (steps_per_graph, and the remainder a run loop keeps asking for,
+                # e.g. the steps of a hook interval), so no step runs eagerly after the first
+                done = min(remaining, self.steps_per_graph)
+                graph = self._graphs.get(done)
+                if graph is None:
+                    graph = self._graphs[done] = self._capture(done)
+                wp.capture_launch(graph)
             else:
                 self._launch_step()
                 self._warm = True
@@ -353,13 +356,13 @@ class Solver:
         if self._since_check >= self.check_every:
             self.check()
 
-    def _capture(self):
+    def _capture(self, steps: int):
         # Capture records the launches without running them. At least one plain step ran before (self._warm),
         # so the modules are loaded and the sort's scratch memory is allocated outside the capture.
         with wp.ScopedCapture(device=self.device) as capture:
-            for _ in range(self.steps_per_graph):
+            for _ in range(steps):
                 self._launch_step()
-        self._graph = capture.graph
+        return capture.graph
 
     def run(self, duration: float, callback=None, callback_interval: float | None = None) -> None:
         """Advance by ``duration`` [s] (rounded to whole steps); call ``callback(solver)`` every

@@ -10,7 +10,9 @@ The model, as the study sets it up in EDEM:
   fluted wheel and the blocking wheel turn with the shaft about +x at n r/min from t = 0, the rest is fixed.
 * **fertilizer**: a Factory (:mod:`warpdem.particles`) in a box inside the hopper generates ``fertilizer_mass_g``
   at ``generation_rate_kg_per_s`` (paper: 2 kg at 5 kg/s) with the 15 / 80 / 5 % size classes
-  (:func:`~warpdem.particles.paper_size_distribution`), into slots reserved per world.
+  (:func:`~warpdem.particles.paper_size_distribution`), into slots reserved per world; the box spans the
+  hopper (``factory_span="hopper"``) or only the fluted wheel's length (``"wheel"``, the ``tiny`` preset: no
+  fertilizer parked over the blocking wheel).
 * **ground**: an analytic plane ``ground_drop_mm`` below the outlet whose surface moves at
   ``forward_speed_m_per_s`` towards −y (the device drives towards +y): particles that land are carried by
   friction, as on the study's ground under a moving device. Default drop 200 mm: the study's Fig. 15 particle
@@ -30,6 +32,17 @@ The model, as the study sets it up in EDEM:
   the particles' reaction about the axis, mean over that window) and ``shaft_torque_over_time_N_m``; a mass
   balance ``generated_g`` = ``in_device_g`` (active, not landed: in the device or falling) + ``on_ground_g``
   (landed) + ``left_domain_g`` (left the domain without landing).
+
+Flow: the device meters what its grooves carry through the seal (the layout is in the geometry's docstring; no gap
+on the particle path pinches a particle). The study's eq. 1, q = L γ S ψ Z per turn, with the default wheel's flute
+area S = 2.59 cm² (D 38 mm, tip circle 68 mm, so 15 mm deep grooves; Z 6), L = 3 cm and the bulk density γ = 0.6 ×
+1580 = 948 kg/m³ gives 44 ψ g per turn, 25.8 ψ g/s at 35 rpm; the ``small`` preset measures 23 g/s at the centre
+point (CVFU 10 %, one seed), a filling coefficient ψ ≈ 0.9. Table 20's soil-bin cells (21.6 g per 200 mm at 1 m/s)
+imply 108 g/s for its wheel (D 37 mm, Z 7, L 30 mm, 35 rpm; eq. 1 at ψ = 1: 29 g/s). No fluted wheel of that size
+can deliver it: even the whole annulus between the root circle and a 68 mm tip circle (the study's 70 mm mounting
+hole is the largest it can be) filled at every turn gives 42 g/s, 2.5 × too little. So the soil-bin cells, 200 mm ×
+1000 mm wide, must have collected more than one such wheel's discharge (or a faster shaft); the scene does not
+scale its flow to match it.
 
 Fidelity: ``stiffness_scale`` multiplies the fertilizer's Young's modulus (Table 13: 98 MPa); the time step
 follows its Rayleigh and Hertz times (dt ∝ E^-0.4 to E^-0.5). The ``tiny`` preset softens the fertilizer 100 ×
@@ -113,6 +126,8 @@ PARAMS = register_params(ParamSet("metering", (
     ParamSpec("factory_height_mm", 150.0, "mm", lo=0.0, hi=190.0,
               help="bottom of the factory box above the hopper outlet (hopper: 150 sloped + 50 rim)"),
     ParamSpec("factory_depth_mm", 45.0, "mm", lo=6.0, hi=200.0, help="height of the factory box"),
+    ParamSpec("factory_span", "hopper", "", kind="choice", choices=("hopper", "wheel"),
+              help="factory box across the hopper's whole width in x, or only over the fluted wheel's length L"),
     ParamSpec("ground_drop_mm", 200.0, "mm", lo=10.0, hi=5000.0, help="height of the outlet above the ground"),
     ParamSpec("cell_length_mm", 200.0, "mm", lo=1.0, hi=10000.0,
               help="length of a sampling cell along the travel (paper: 200)"),
@@ -133,8 +148,12 @@ SHARED = ("stiffness_scale", "dt", "fertilizer_mass_g", "cell_length_mm", "cell_
 
 
 def device_params(p) -> dict:
-    """The :class:`~warpdem.geometry.MeteringDeviceParams` fields (SI) of one world's parameters."""
+    """The :class:`~warpdem.geometry.MeteringDeviceParams` fields (SI) of one world's parameters; the device's
+    gaps are checked against the scene's particle sizes."""
+    sizes = paper_size_distribution()
     return {
+        "particle_diameter_min": sizes.diameter_min,
+        "particle_diameter_max": sizes.diameter_max,
         "inscribed_diameter": 1e-3 * p["inscribed_diameter_mm"],
         "grooves": int(p["grooves"]),
         "lead_angle_deg": float(p["lead_angle_deg"]),
@@ -145,10 +164,11 @@ def device_params(p) -> dict:
     }
 
 
-def factory_box(geometry: dict, device: dict, height: float, depth: float) -> BoxRegion:
+def factory_box(geometry: dict, device: dict, height: float, depth: float, span: str = "hopper") -> BoxRegion:
     """The largest axis-aligned box inside the hopper frustum between ``height`` and ``height + depth`` [m]
     above its outlet: the frustum's cross-section grows linearly from the outlet slot (housing width in x,
-    inlet width in y) to the square top over the sloped height, then stays (the rim)."""
+    inlet width in y) to the square top over the sloped height, then stays (the rim). ``span="wheel"`` keeps
+    only its part over the fluted wheel, x in [0, L], so no fertilizer is generated over the blocking wheel."""
     from warpdem.geometry import MeteringDeviceParams
 
     d = MeteringDeviceParams.from_dict(device)
@@ -162,7 +182,10 @@ def factory_box(geometry: dict, device: dict, height: float, depth: float) -> Bo
     half_x = 0.5 * (d.housing_width + (d.hopper_top - d.housing_width) * frac)
     half_y = 0.5 * (d.inlet_width + (d.hopper_top - d.inlet_width) * frac)
     cx = 0.5 * float(lo_mesh[0] + hi_mesh[0])
-    return BoxRegion((cx - half_x, -half_y, z0 + height), (cx + half_x, half_y, z0 + top))
+    x0, x1 = cx - half_x, cx + half_x
+    if span == "wheel":
+        x0, x1 = max(x0, 0.0), min(x1, d.wheel.working_length)
+    return BoxRegion((x0, -half_y, z0 + height), (x1, half_y, z0 + top))
 
 
 def time_step_advice(fertilizer, walls, radius: float, impact_speed: float = IMPACT_SPEED) -> TimeStepAdvice:
@@ -251,15 +274,18 @@ class MeteringScene(Scene):
     params = PARAMS
     force_dt = False
     presets = {
-        # CI: ~230 particles dropped straight onto a coarser wheel turning fast (the first grooves empty within
-        # 0.4 s), a 200 mm strip of five 40 mm cells
-        "tiny": {"fertilizer_mass_g": 15.0, "factory_height_mm": 0.0, "factory_depth_mm": 40.0,
-                 "shaft_speed_rpm": 90.0, "wheel_resolution": 9, "wheel_twist_step_deg": 6.0,
-                 "cell_length_mm": 40.0, "sampling_start_s": 0.6, "stiffness_scale": 0.01,
-                 "ground_drop_mm": 60.0, "frame_interval_s": 0.05},
-        # minutes on a CPU: ~2300 particles over the wheel keep it flooded for the five 200 mm cells
+        # CI: 25 g (~380 particles) dropped straight onto the fluted part of a coarser wheel turning fast, so its
+        # grooves and the flap fill within 0.5 s and the five 40 mm cells of a 200 mm strip all receive mass
+        # (also at the structural BBD's corners, D 34-42 mm, Z 5-7, theta 60-70 deg); a shaft at the operating
+        # BBD's 25 rpm has not filled the device by then (it takes about 1.3 s)
+        "tiny": {"fertilizer_mass_g": 25.0, "factory_height_mm": 0.0, "factory_depth_mm": 40.0,
+                 "factory_span": "wheel", "shaft_speed_rpm": 90.0, "wheel_resolution": 9,
+                 "wheel_twist_step_deg": 6.0, "cell_length_mm": 40.0, "sampling_start_s": 0.65,
+                 "stiffness_scale": 0.01, "ground_drop_mm": 60.0, "frame_interval_s": 0.05},
+        # minutes on a CPU: ~2300 particles over the wheel keep it flooded for the five 200 mm cells; the flow
+        # is steady from about 1.55 s, so the strip starts at 1.8 s (it samples what left the outlet from 1.6 s)
         "small": {"fertilizer_mass_g": 150.0, "factory_height_mm": 10.0, "factory_depth_mm": 100.0,
-                  "sampling_start_s": 1.6, "stiffness_scale": 0.03, "frame_interval_s": 0.02},
+                  "sampling_start_s": 1.8, "stiffness_scale": 0.03, "frame_interval_s": 0.02},
         # the study: 2 kg at 5 kg/s generated at the top of the hopper, Table 13 stiffness
         "paper": {},
     }
@@ -311,7 +337,8 @@ class MeteringScene(Scene):
             b.add_plane((0.0, 0.0, z_g), (0.0, 0.0, 1.0), GROUND, world=w, velocity=(0.0, -v, 0.0))
             ground_z.append(z_g)
             ground_v.append(v)
-            region = factory_box(geom, dev, 1e-3 * p["factory_height_mm"], 1e-3 * p["factory_depth_mm"])
+            region = factory_box(geom, dev, 1e-3 * p["factory_height_mm"], 1e-3 * p["factory_depth_mm"],
+                                 p["factory_span"])
             factories.append(Factory(region, sizes, fertilizer.density, rate=p["generation_rate_kg_per_s"],
                                      total_mass=total_mass, total_count=capacity, seed=int(seeds[w]), world=w))
             slots.append(b.reserve(capacity, r_max, FERTILIZER, world=w))

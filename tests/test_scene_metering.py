@@ -1,7 +1,8 @@
 """Metering scene (issue 4): the fluted-wheel device at the ``tiny`` preset as a batch of two worlds that differ
-only in shaft speed — five cell masses, a finite CVFU, a positive outlet flow, a closing mass balance, more flow
-from the faster shaft, frames with the particle fields and the wheel turned by ω t — plus closed-form checks of
-the helpers (slot activation, landing interpolation, windowed rates, factory box, time step) and bad input."""
+only in shaft speed — five cell masses, every one of them receiving fertilizer (so a DOE at ``tiny`` has a
+defined CVFU), a finite CVFU, a positive outlet flow, a closing mass balance, more flow from the faster shaft,
+frames with the particle fields and the wheel turned by ω t — plus closed-form checks of the helpers (slot
+activation, landing interpolation, windowed rates, factory box, time step) and bad input."""
 
 import math
 
@@ -52,7 +53,9 @@ def test_tiny_reports_five_cells_finite_cvfu_and_positive_flow(tiny_run):
     cells = np.array(_value(r, "cell_masses_g"))
     assert cells.shape == (5,) and np.all(cells >= 0.0)
     assert cells.sum() <= _value(r, "on_ground_g") + 1e-9 <= _value(r, "generated_g") + 1e-9
-    assert cells.sum() > 0.0
+    # the device discharges all through the strip: fertilizer in each of the five cells, at both speeds
+    for other in results:
+        assert np.all(np.array(_value(other, "cell_masses_g")) > 0.0), _value(other, "cell_masses_g")
     # CVFU = sample SD / mean (eqs. 9-11), recomputed from the reported cells
     assert math.isfinite(_value(r, "cvfu_pct"))
     assert _value(r, "cvfu_pct") == pytest.approx(100 * cells.std(ddof=1) / cells.mean(), rel=1e-9)
@@ -198,6 +201,10 @@ def test_factory_box_lies_inside_the_hopper():
         assert box.hi[1] == pytest.approx(0.5 * (d.inlet_width + (d.hopper_top - d.inlet_width) * f))
         assert box.hi[0] - box.lo[0] == pytest.approx(d.housing_width + (d.hopper_top - d.housing_width) * f)
     assert metering.factory_box(geom, dev, 0.0, 0.04).hi[1] == pytest.approx(d.inlet_width / 2)
+    # the tiny preset's box: only over the fluted wheel, x in [0, L]
+    over_wheel = metering.factory_box(geom, dev, 0.0, 0.04, span="wheel")
+    assert (over_wheel.lo[0], over_wheel.hi[0]) == pytest.approx((0.0, d.wheel.working_length))
+    assert metering.SCENE.resolve(preset="tiny")["factory_span"] == "wheel"
 
 
 def test_time_step_matches_the_solver_advice_for_the_smallest_particle():

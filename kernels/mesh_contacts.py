@@ -23,12 +23,17 @@ from warpdem.kernels.contact_law import contact_response
 wp.set_module_options({"enable_backward": False})
 
 SURVIVOR_CAPACITY = 8
+# triangles within one sphere's radius of its centre (candidates of rule 1); more is an overflow (host error)
+CANDIDATE_CAPACITY = 32
 # a query box of one sphere's size meets a few dozen triangles of a sane mesh; a traversal that returns more is
 # stopped and counted as an overflow (an error on the host), so a broken tree cannot hang the device
 MAX_QUERY_TRIANGLES = 4096
 mat_survivor3 = wp.types.matrix(shape=(SURVIVOR_CAPACITY, 3), dtype=float)
 vec_survivor = wp.types.vector(SURVIVOR_CAPACITY, dtype=float)
 vec_survivor_i = wp.types.vector(SURVIVOR_CAPACITY, dtype=wp.int32)
+mat_candidate3 = wp.types.matrix(shape=(CANDIDATE_CAPACITY, 3), dtype=float)
+vec_candidate = wp.types.vector(CANDIDATE_CAPACITY, dtype=float)
+vec_candidate_i = wp.types.vector(CANDIDATE_CAPACITY, dtype=wp.int32)
 
 
 @wp.func
@@ -85,27 +90,6 @@ def triangle_normal(mesh: wp.uint64, face: int):
     b = m.points[m.indices[3 * face + 1]]
     c = m.points[m.indices[3 * face + 2]]
     return wp.normalize(wp.cross(b - a, c - a))
-
-
-@wp.func
-def is_dominated(mesh: wp.uint64, lower: wp.vec3, upper: wp.vec3, x: wp.vec3, face: int, p: wp.vec3, tol: float):
-    """True when the closest point ``p`` of triangle ``face`` to the sphere centre ``x`` lies on another
-    triangle of the query box whose own closest point differs (it is nearer), or coincides and has a lower
-    index (rule 1 of the module docstring). ``tol`` [m] is the float32 round-off allowance."""
-    query = wp.mesh_query_aabb(mesh, lower, upper)
-    g = int(0)
-    seen = int(0)
-    while wp.mesh_query_aabb_next(query, g):
-        seen += 1
-        if seen > MAX_QUERY_TRIANGLES:
-            return True
-        if g == face:
-            continue
-        if wp.length(triangle_closest(mesh, g, p) - p) > tol:
-            continue
-        if g < face or wp.length(triangle_closest(mesh, g, x) - p) > tol:
-            return True
-    return False
 
 
 @wp.kernel
@@ -189,11 +173,12 @@ def particle_mesh_contacts(
             lower = x - wp.vec3(r_i)
             upper = x + wp.vec3(r_i)
             tol = 2.0e-6 * (wp.length(x) + r_i)
-            # rule 1: surfaces touched, one survivor per surface point
-            points = mat_survivor3()
-            normals = mat_survivor3()
-            dists = vec_survivor()
-            survivors = int(0)
+            # the triangles touched (closest point within the radius), in query order; one BVH traversal per
+            # particle and body: a second, nested traversal (the first version) corrupted the first one on CUDA
+            cand_face = vec_candidate_i()
+            cand_point = mat_candidate3()
+            cand_dist = vec_candidate()
+            candidates = int(0)
             query = wp.mesh_query_aabb(mesh, lower, upper)
             face = int(0)
             seen = int(0)
@@ -206,7 +191,30 @@ def particle_mesh_contacts(
                 d = wp.length(x - p)
                 if d >= r_i:
                     continue
-                if is_dominated(mesh, lower, upper, x, face, p, tol):
+                if candidates == CANDIDATE_CAPACITY:
+                    wp.atomic_add(overflow_out, 0, 1)
+                    continue
+                cand_face[candidates] = face
+                cand_point[candidates] = p
+                cand_dist[candidates] = d
+                candidates += 1
+            # rule 1: a candidate whose closest point lies on another touched triangle g is dominated, unless g's
+            # own closest point coincides and g has the higher index (g touches too: it is no farther than P_c)
+            points = mat_survivor3()
+            normals = mat_survivor3()
+            dists = vec_survivor()
+            survivors = int(0)
+            for ci in range(candidates):
+                face = cand_face[ci]
+                p = cand_point[ci]
+                d = cand_dist[ci]
+                dominated = bool(False)
+                for g in range(candidates):
+                    if g != ci:
+                        if wp.length(triangle_closest(mesh, cand_face[g], p) - p) <= tol:
+                            if cand_face[g] < face or wp.length(cand_point[g] - p) > tol:
+                                dominated = True
+                if dominated:
                     continue
                 if survivors == SURVIVOR_CAPACITY:
                     wp.atomic_add(overflow_out, 0, 1)

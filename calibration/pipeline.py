@@ -83,11 +83,18 @@ class Plan:
     metering_center_points: int = 5
     table20_runs: int = 5
     metering_fixed: dict = field(default_factory=dict)
+    """Metering parameters set for every metering stage."""
+    study_speed_fixed: dict = field(default_factory=dict)
+    """Set as well for the designs whose shaft turns at the study's 25–45 rpm (operating BBD, Table 20 runs)."""
 
 
 PLANS = {
+    # the tiny device at 25 rpm fills its grooves and flap only after about 1.3 s (its preset turns at 90 rpm): the
+    # operating and Table 20 runs start their strip at 1.4 s with 45 g, so every cell of every row receives mass
+    # (measured: 0.06-0.27 g per cell at L 20 mm / 25 rpm, 0.9-1.7 g at L 40 mm / 45 rpm)
     "tiny": Plan("tiny", mu_r_values=(0.1, 0.15, 0.2), repose_center_points=1, verification_runs=2,
-                 metering_center_points=1, table20_runs=2),
+                 metering_center_points=1, table20_runs=2,
+                 study_speed_fixed={"fertilizer_mass_g": 45.0, "sampling_start_s": 1.4}),
     "small": Plan("small", repose_center_points=3, metering_center_points=3, table20_runs=3),
     "paper": Plan("paper"),
 }
@@ -243,9 +250,10 @@ class Pipeline:
         seeds, cp = self.plan.metering_seeds_per_row, self.plan.metering_center_points
         out = {}
         optimum: dict = {}
-        for key, spec, fixed_from in (("structural", STRUCTURAL, {}), ("operating", OPERATING, None)):
+        for key, spec, study_speed in (("structural", STRUCTURAL, False), ("operating", OPERATING, True)):
             factors = [Factor(n, lo, hi, integer=integer) for n, lo, hi, integer in spec]
-            fixed = {**base, **(optimum if fixed_from is None else {})}
+            # the operating design keeps the structural optimum (``optimum`` is empty before it)
+            fixed = {**base, **optimum, **(self.plan.study_speed_fixed if study_speed else {})}
             r = self.campaign(f"metering-{key}", "metering", factors, {"kind": "bbd", "center_points": cp}, [response],
                               fixed, seeds)
             try:
@@ -260,7 +268,7 @@ class Pipeline:
             out[key] = {"optimum": point, "predicted_cvfu_pct": opt.value, "r2": fit.r2, "paper": PAPER[key],
                         "cvfu_range_pct": [float(r.response(response).min()), float(r.response(response).max())]}
             optimum.update(point)
-        out["table20"] = self.table20(base)
+        out["table20"] = self.table20({**base, **self.plan.study_speed_fixed})
         return out
 
     def table20(self, base) -> dict:

@@ -1,6 +1,7 @@
-"""The metering scene's 17-row Box–Behnken design on the structural factors (D, Z, θ: Table 14) at the ``tiny``
-preset, as the calibration pipeline runs it (one batch of 17 worlds): every row puts fertilizer into all five
-sampling cells, so every CVFU (eqs. 9–11) is defined and the design can be fitted. Slow: minutes on a CPU."""
+"""The metering scene's 17-row Box–Behnken designs at the ``tiny`` preset, as the calibration pipeline runs them (one
+batch of 17 worlds): on the structural factors (D, Z, θ: Table 14) and on the operating factors (L, n, α: Table 15,
+with the plan's settings for the study's shaft speeds), every row puts fertilizer into all five sampling cells, so
+every CVFU (eqs. 9–11) is defined and the design can be fitted. Slow: minutes on a CPU."""
 
 import math
 
@@ -8,16 +9,18 @@ import numpy as np
 import pytest
 
 from warpdem.calibration import campaign as cp
-from warpdem.calibration.pipeline import STRUCTURAL
+from warpdem.calibration.pipeline import OPERATING, PLANS, STRUCTURAL
 from warpdem.scenes.base import advance, get_scene
 
 
 @pytest.mark.slow
-def test_structural_bbd_at_tiny_fills_every_cell():
+@pytest.mark.parametrize("name, spec, fixed", [("structural", STRUCTURAL, {}),
+                                               ("operating", OPERATING, PLANS["tiny"].study_speed_fixed)])
+def test_bbd_at_tiny_fills_every_cell(name, spec, fixed):
     c = cp.campaign_from_dict({
-        "name": "metering-structural-tiny", "scene": "metering", "preset": "tiny", "device": "cpu",
-        "responses": ["cvfu_pct"], "design": {"kind": "bbd", "center_points": 5},
-        "factors": [{"name": n, "low": lo, "high": hi, "integer": integer} for n, lo, hi, integer in STRUCTURAL],
+        "name": f"metering-{name}-tiny", "scene": "metering", "preset": "tiny", "device": "cpu",
+        "responses": ["cvfu_pct"], "design": {"kind": "bbd", "center_points": 5}, "fixed": dict(fixed),
+        "factors": [{"name": n, "low": lo, "high": hi, "integer": integer} for n, lo, hi, integer in spec],
     })
     tasks = c.tasks()
     assert len(tasks) == 17

@@ -40,6 +40,7 @@ def update_contact_slots(
     sorted_index: wp.array(dtype=wp.int32),
     cell_start: wp.array(dtype=wp.int32),
     skin: float,
+    world_search_flag: wp.array(dtype=wp.int32),
     # State in:
     particle_q_in: wp.array(dtype=wp.vec3),
     particle_active_in: wp.array(dtype=wp.int32),
@@ -58,8 +59,12 @@ def update_contact_slots(
     last: int,
 ):
     """Narrow phase and history bookkeeping: every partner closer than R_i + R_j + skin (same world, not the
-    same clump) gets a slot; slots of partners that left are freed."""
+    same clump) gets a slot; slots of partners that left are freed. Only worlds whose ``world_search_flag`` is
+    set are searched: the others keep their lists, so a world's search times, hence its slot order and float
+    summation order, do not depend on the other worlds of its batch."""
     i = first + wp.tid()
+    if world_search_flag[particle_world[i]] == 0:
+        return
     base = i * particle_stride
     touched = int(0)
     inf = float(1.0e30)
@@ -260,16 +265,19 @@ def particle_particle_forces(
 @wp.kernel
 def flag_neighbor_search(
     half_skin: float,
+    particle_world: wp.array(dtype=wp.int32),
     particle_q_in: wp.array(dtype=wp.vec3),
     particle_active_in: wp.array(dtype=wp.int32),
     neighbor_reference_q_in: wp.array(dtype=wp.vec3),
     search_flag_out: wp.array(dtype=wp.int32),
+    world_search_flag_out: wp.array(dtype=wp.int32),
 ):
-    """Set the flag when an active particle moved more than half the skin since the last search (a newly
-    activated particle has an infinite reference, so it always triggers one)."""
+    """Flag the particle's world (and the batch) when an active particle moved more than half the skin since the
+    last search (a newly activated particle has an infinite reference, so it always triggers one)."""
     i = wp.tid()
     if particle_active_in[i] == 0:
         return
     d = particle_q_in[i] - neighbor_reference_q_in[i]
     if not (wp.dot(d, d) <= half_skin * half_skin):
+        world_search_flag_out[particle_world[i]] = 1
         search_flag_out[0] = 1

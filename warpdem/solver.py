@@ -147,7 +147,8 @@ class Solver:
             self.cell_start = wp.full(self.table_size, -1, dtype=wp.int32)
             self.overflow = wp.zeros(1, dtype=wp.int32)
             self.first_invalid = wp.full(1, n, dtype=wp.int32)
-            self.search_flag = wp.ones(1, dtype=wp.int32)
+            self.search_flag = wp.ones(1, dtype=wp.int32)  # any world to search: the branch taken on the device
+            self.world_search_flag = wp.ones(max(model.world_count, 1), dtype=wp.int32)  # which worlds
         self._graphs = {}
         self._profile = None
         self._commands = {}
@@ -215,15 +216,17 @@ class Solver:
                 m.pair_rolling, m.pair_cohesion, m.rolling_model_id, m.rolling_damping, self.dt]
 
     def _flag_neighbor_search(self):
-        """With a skin: set ``search_flag`` when any particle moved more than skin / 2 since the last search.
-        Without a skin the flag stays 1 (a search every step)."""
+        """With a skin: flag each world in which a particle moved more than skin / 2 since its last search, and
+        set ``search_flag`` when any world is flagged. Without a skin the flags stay 1 (a search every step)."""
         if self.skin <= 0.0:
             return
         s = self.state
         self.search_flag.zero_()
+        self.world_search_flag.zero_()
         self._launch("neighbor_flag", flag_neighbor_search, self.model.particle_count,
-                     inputs=[0.5 * self.skin, s.particle_q, s.particle_active, s.neighbor_reference_q],
-                     outputs=[self.search_flag])
+                     inputs=[0.5 * self.skin, self.model.particle_world, s.particle_q, s.particle_active,
+                             s.neighbor_reference_q],
+                     outputs=[self.search_flag, self.world_search_flag])
 
     def _search(self):
         self._broad_phase()
@@ -239,7 +242,7 @@ class Solver:
             n,
             inputs=[m.particle_radius, m.particle_world, m.particle_body,
                     1.0 / self.search_cell_size, self.table_size - 1, n, self.keys, self.values, self.cell_start,
-                    self.skin, s.particle_q, s.particle_active] + slots,
+                    self.skin, self.world_search_flag, s.particle_q, s.particle_active] + slots,
             outputs=[s.neighbor_reference_q, self.overflow],
             split=True,
         )

@@ -33,13 +33,47 @@ def test_loader_groups_conditions_and_reads_back():
 
 @pytest.mark.parametrize("text, field", [
     ("scene,observable,value,unit\n", "header"),
-    ("scene,observable,replicate,value,unit\ndrop,e,1,abc,-\n", "value"),
-    ("scene,observable,replicate,value,unit,condition\ndrop,e,1,1,-,[1]\n", "condition"),
-    ("scene,observable,replicate,value,unit\ndrop,e,1,1,-\ndrop,e,2,1,mm\n", "unit"),
+    ("scene,observable,replicate,value,unit\ndrop,restitution,1,abc,-\n", "line 2 value"),
+    ("scene,observable,replicate,value,unit,condition\ndrop,restitution,1,1,-,[1]\n", "line 2 condition"),
+    ("scene,observable,replicate,value,unit\n# c\ndrop,restitution,1,1,-\ndrop,restitution,2,1,mm\n", "line 4 unit"),
 ])
 def test_loader_errors_name_the_field(text, field):
     with pytest.raises(ParameterError, match=field):
         parse_real_data(text, "bad.csv")
+
+
+HEAD = "scene,observable,replicate,value,unit,shaft_speed_rpm\n"
+
+
+@pytest.mark.parametrize("row, message", [
+    # an unknown observable: the accepted names with units and the closest one
+    ("metering,cell_mass_g[1],1,20,g,35", r"line 2 observable = 'cell_mass_g\[1\]' .*cell_masses_g\[k\] \[g\], "
+     r"cvfu_pct \[%\].*did you mean 'cell_masses_g\[1\]'"),
+    ("metering,cell_masses_g[6],1,20,g,35", r"cell_masses_g\[k\] with k in \[1, 5\] \(cell_count = 5\)"),
+    ("metering,cell_masses_g,1,20,g,35", r"cell_masses_g\[k\] with k in \[1, 5\]"),
+    ("metering,cvfu_pct[1],1,20,%,35", "cvfu_pct without"),
+    # the unit the scene reports the observable in
+    ("metering,cell_masses_g[1],1,0.02,kg,35", "line 2 unit = 'kg' .*accepted 'g', the unit scene 'metering' reports"),
+    ("drop,restitution,1,0.4,mm,", "unit = 'mm' .*accepted '-'"),
+    # condition parameters: names and values against the scene's
+    ("metering,cvfu_pct,1,8,%,900", r"line 2 condition shaft_speed_rpm = 900 .*\[0, 300\] rpm"),
+    ("metrng,cvfu_pct,1,8,%,35", "line 2 scene = 'metrng' .*did you mean 'metering'"),
+])
+def test_loader_checks_rows_against_the_scene(row, message):
+    with pytest.raises(ParameterError, match=message):
+        parse_real_data(HEAD + row + "\n", "bad.csv")
+
+
+def test_loader_names_an_unknown_condition_parameter_and_the_accepted_ones():
+    text = 'scene,observable,replicate,value,unit,condition\nmetering,cvfu_pct,1,8,%,"{""shaft_speed"": 35}"\n'
+    with pytest.raises(ParameterError, match="line 2 condition parameter = 'shaft_speed'") as err:
+        parse_real_data(text, "bad.csv")
+    assert "shaft_speed_rpm, flap_angle_deg" in str(err.value) and "did you mean 'shaft_speed_rpm'" in str(err.value)
+    # dimensionless: '-' and an empty unit are the same; the doubled-quote JSON of the docstring reads
+    ok = parse_real_data('scene,observable,replicate,value,unit,condition\n'
+                         'metering,cvfu_pct,1,8.48,%,"{""shaft_speed_rpm"": 35, ""grooves"": 7}"\n'
+                         'drop,restitution,1,0.4,,\n', "ok.csv")
+    assert ok.conditions() == [("metering", {"shaft_speed_rpm": 35, "grooves": 7}), ("drop", {})]
 
 
 def test_study_data_ships_tables_2_20_and_the_repose_angle():

@@ -11,7 +11,7 @@ import pytest
 from warpdem.calibration.gap import attribution, cli
 from warpdem.calibration.gap.data import study_data
 from warpdem.calibration.gap.effects import build_with_effects, effects_for_scene, mesh_stage
-from warpdem.calibration.gap.observables import SCENE_OBSERVABLES, derived, flow_harmonics, groove_frequency
+from warpdem.calibration.gap.observables import derived, flow_harmonics, groove_frequency, scene_observables
 from warpdem.scenes.base import Measurement, advance, get_scene
 
 
@@ -47,7 +47,8 @@ def test_table20_is_one_metering_condition_with_the_compared_observables():
     p = get_scene("metering").resolve(cond, preset="tiny")  # every column is a metering parameter
     assert (p["grooves"], p["shaft_speed_rpm"], p["inscribed_diameter_mm"]) == (7, 35, 37)
     names = {o.observable for o in real.observations.values()}
-    assert {n.split("[")[0] for n in names} <= set(SCENE_OBSERVABLES["metering"])
+    assert {n.split("[")[0] for n in names} == {"cell_masses_g", "cvfu_pct", "mean_cell_mass_g"}
+    assert {n.split("[")[0] for n in names} <= set(scene_observables("metering"))
     cells = np.array([next(o for o in real.observations.values() if o.observable == f"cell_masses_g[{k}]").values
                       for k in range(1, 6)])
     mean = next(o for o in real.observations.values() if o.observable == "mean_cell_mass_g")

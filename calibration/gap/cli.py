@@ -1,9 +1,10 @@
 """``warpdem gap``: sim-to-real gap diagnosis.
 
     warpdem gap diagnose --real DATA.csv --heldout 2 --effects cohesion,ground_bounce --preset small --out runs/gap
-    warpdem gap diagnose --study --preset paper --out runs/gap-study        # the study's Tables 2, 20, repose
+    warpdem gap diagnose --study --scene metering --preset paper --out runs/gap-table20  # the study's Table 20
     warpdem gap selftest --preset tiny --json selftest.json
     warpdem gap effects                                                     # the effect library and priors
+    warpdem gap observables metering                                        # names and units for a CSV
 
 ``diagnose`` reads measurements (CSV format: warpdem.calibration.gap.data), simulates the scene of each
 condition over seeds, ranks the candidate effects by held-out shrink, and writes report.md / report.json /
@@ -19,35 +20,67 @@ import sys
 import numpy as np
 
 from warpdem.errors import ParameterError
+from warpdem.params import did_you_mean
 
 STUDY_OPTIMUM = {"working_length_mm": 31.0, "shaft_speed_rpm": 28.0, "flap_angle_deg": -1.0,
                  "inscribed_diameter_mm": 38.0, "grooves": 6, "lead_angle_deg": 65.0}
 """The study's operating optimum (L 31 mm, n 28 rpm, α −1°) on the centre wheel (D 38 mm, Z 6, θ 65°)."""
 
 
+DIAGNOSE_HELP = """Compare measured data with simulations of the scene that reproduces the test, locate
+the gap and rank candidate effects by how far each closes it.
+
+Every measured condition is simulated over --seeds seeds, unmodified and over each candidate
+effect's prior grid; each effect is recalibrated on the training conditions and judged on the
+--heldout ones (in-sample when none is held out)."""
+
+DIAGNOSE_OUTPUTS = """writes into --out:
+  report.md      the report: verdict, definitions, ledger, where the gap is, ranking, prediction
+  report.json    the same content for scripts (warpdem.calibration.gap.report.rerender re-renders report.md)
+  waterfall.png  bar chart of the rms gap without and with each effect (not with --no-plot)
+
+real-data CSV format: python -m pydoc warpdem.calibration.gap.data
+observable names and units of a scene: warpdem gap observables SCENE"""
+
+
 def register(parser) -> None:
+    import argparse
+
     sub = parser.add_subparsers(dest="gap_command", required=True)
-    d = sub.add_parser("diagnose", help="ledger, localisation and ranking of effects against measured data")
-    d.add_argument("--real", action="append", default=[], help="measured data CSV (repeatable)")
-    d.add_argument("--study", action="store_true", help="use the study's shipped measurements")
-    d.add_argument("--scene", default=None, help="diagnose this scene only (default: the data's, if one)")
-    d.add_argument("--preset", default="small", help="tiny | small | paper")
-    d.add_argument("--seeds", type=int, default=5, help="simulation seeds per condition (>= 5)")
-    d.add_argument("--heldout", default="", help="comma-separated condition numbers (from 1, file order) held out")
-    d.add_argument("--effects", default="", help="comma-separated candidates (default: all the scene offers)")
-    d.add_argument("--grid", type=int, default=4, help="prior grid points per one-parameter effect")
-    d.add_argument("--set", action="append", default=[], help="scene parameter for every run, key=value")
-    d.add_argument("--predict", nargs="*", default=None,
-                   help="key=value scene parameters of a condition to predict; 'optimum' = the study's optimum")
-    d.add_argument("--device", default=None)
-    d.add_argument("--out", default="gap-report")
-    d.add_argument("--no-plot", action="store_true")
+    d = sub.add_parser("diagnose", help="ledger, localisation and ranking of effects against measured data",
+                       description=DIAGNOSE_HELP, epilog=DIAGNOSE_OUTPUTS,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    d.add_argument("--real", action="append", default=[], metavar="CSV", help="measured data CSV (repeatable)")
+    d.add_argument("--study", action="store_true",
+                   help="use the study's shipped measurements (three scenes: give --scene)")
+    d.add_argument("--scene", default=None,
+                   help="diagnose this scene only (default: the data's scene, when they hold one)")
+    d.add_argument("--preset", default="small", help="tiny | small | paper (default: %(default)s)")
+    d.add_argument("--seeds", type=int, default=5, help="simulation seeds per condition, >= 5 (default: %(default)s)")
+    d.add_argument("--heldout", default="", metavar="N[,N...]",
+                   help="condition numbers held out to judge the effects (from 1, in file order; default: none, "
+                        "the shrink is then in-sample)")
+    d.add_argument("--effects", default="", metavar="NAME[,NAME...]",
+                   help="candidate effects (default: all the scene offers; list: warpdem gap effects)")
+    d.add_argument("--grid", type=int, default=4,
+                   help="prior grid points per one-parameter effect (two-parameter: at least 7; default: %(default)s)")
+    d.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="scene parameter for every run, over the preset and the conditions (repeatable)")
+    d.add_argument("--predict", nargs="*", default=None, metavar="KEY=VALUE",
+                   help="also predict this condition with the accepted effect; no value or 'optimum': the study's "
+                        "operating optimum")
+    d.add_argument("--device", default=None, help="Warp device, e.g. cpu or cuda:0 (default: Warp's default)")
+    d.add_argument("--out", default="gap-report", metavar="DIR",
+                   help="output folder for report.md, report.json, waterfall.png (default: %(default)s)")
+    d.add_argument("--no-plot", action="store_true", help="do not draw waterfall.png (no matplotlib needed)")
     s = sub.add_parser("selftest", help="withheld-effect check on synthetic data")
-    s.add_argument("--preset", default="tiny", help="tiny | small | paper")
+    s.add_argument("--preset", default="tiny", help="tiny | small | paper (default: %(default)s)")
     s.add_argument("--json", required=True, help="output JSON path")
-    s.add_argument("--device", default=None)
-    s.add_argument("--seed", type=int, default=0)
-    sub.add_parser("effects", help="list the effect library")
+    s.add_argument("--device", default=None, help="Warp device, e.g. cpu or cuda:0 (default: Warp's default)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the hidden magnitudes (default: %(default)s)")
+    sub.add_parser("effects", help="list the effect library: parameters, units and prior ranges")
+    o = sub.add_parser("observables", help="the observables (names, units) a scene reports, for a real-data CSV")
+    o.add_argument("scene", help="drop | incline | repose | metering")
 
 
 def _parse_sets(items) -> dict:
@@ -62,12 +95,9 @@ def predict(scene, preset, condition: dict, seeds, effect_setting, device=None, 
 
     A seed whose value is undefined (e.g. CVFU with an empty cell) is left out of that quantity and counted."""
     from warpdem.calibration.gap.attribution import simulate
-    from warpdem.calibration.gap.observables import SCENE_OBSERVABLES
 
     res = simulate(scene, preset, [condition], seeds, [effect_setting], device, overrides)[0][0]
     names = sorted({n for r in res for n in r}, key=lambda n: (n.split("[")[0], len(n), n))
-    if scene.name not in SCENE_OBSERVABLES:
-        names = [n for n in names if n.startswith(("cell_masses", "cvfu", "mean_cell"))] or names
     out = []
     for n in names:
         v = np.array([r[n][0] for r in res if n in r], float)
@@ -100,6 +130,13 @@ def run(args) -> int:
             for p in e.params:
                 print(f"{'':18s}   {p.name} in [{p.lo:g}, {p.hi:g}] {p.unit}: {p.help}")
         return 0
+    if args.gap_command == "observables":
+        from warpdem.calibration.gap.observables import describe
+
+        lines = describe(args.scene)
+        print(f"Observables of scene {args.scene!r} (a real-data CSV names these, in these units; '-': no unit):")
+        print("\n".join(lines))
+        return 0
     if args.gap_command == "selftest":
         from warpdem.calibration.gap.selftest import PRESETS, run_selftest, write_json
 
@@ -111,6 +148,22 @@ def run(args) -> int:
                                                  "detectable_cases", "wall_time_s")}, indent=1))
         return 0
     return _diagnose(args)
+
+
+def parse_heldout(text: str, count: int) -> list[int]:
+    """``--heldout`` "2,3" as 0-based condition indices (numbers from 1, in file order), at least one left to train."""
+    try:
+        numbers = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ParameterError("--heldout", text, f"comma-separated condition numbers in [1, {count}]") from None
+    for n in numbers:
+        if not 1 <= n <= count:
+            raise ParameterError("--heldout", n, f"condition numbers in [1, {count}] (the data's conditions, in "
+                                 "file order)")
+    if len(set(numbers)) >= count:
+        raise ParameterError("--heldout", text, f"at most {count - 1} of the {count} conditions (one must remain "
+                             "to recalibrate the effects)")
+    return [n - 1 for n in numbers]
 
 
 def _diagnose(args) -> int:
@@ -132,22 +185,33 @@ def _diagnose(args) -> int:
     scene_name = args.scene or (scenes[0] if len(scenes) == 1 else None)
     if scene_name is None:
         raise ParameterError("--scene", "none", "one of the data's scenes: " + ", ".join(scenes))
+    if scene_name not in scenes:
+        raise ParameterError("--scene", scene_name, "one of the data's scenes: " + ", ".join(scenes),
+                             did_you_mean(scene_name, scenes))
     scene = get_scene(scene_name)
+    if args.preset not in scene.presets:
+        raise ParameterError("--preset", args.preset, " | ".join(scene.presets),
+                             did_you_mean(args.preset, scene.presets))
     conditions = [c for s, c in real.conditions() if s == scene_name]
-    heldout = [int(x) - 1 for x in args.heldout.split(",") if x.strip()]
-    for h in heldout:
-        if not 0 <= h < len(conditions):
-            raise ParameterError("--heldout", h + 1, f"condition numbers in [1, {len(conditions)}]")
-    effects = [e for e in args.effects.split(",") if e] or effects_for_scene(scene_name)
+    heldout = parse_heldout(args.heldout, len(conditions))
+    offered = effects_for_scene(scene_name)
+    effects = [e.strip() for e in args.effects.split(",") if e.strip()] or offered
+    for e in effects:
+        if e not in offered:
+            raise ParameterError("--effects", e, f"effects of scene {scene_name!r}: " + ", ".join(offered),
+                                 did_you_mean(e, offered))
     overrides = _parse_sets(args.set) or None
+    target = None
+    if args.predict is not None:
+        target = dict(STUDY_OPTIMUM) if args.predict in ([], ["optimum"]) else _parse_sets(args.predict)
+        scene.resolve({**target, **(overrides or {})}, preset=args.preset)  # a bad key fails before the runs
     diag, raw = run_diagnosis(scene, args.preset, conditions, real, heldout, effects, list(range(args.seeds)),
                               args.grid, args.device, overrides)
     prediction = None
-    if args.predict is not None:
-        cond = dict(STUDY_OPTIMUM) if args.predict in ([], ["optimum"]) else _parse_sets(args.predict)
+    if target is not None:
         best = next((c for c in diag.candidates if c.effect == diag.best), None)
         setting = {best.effect: best.best} if best else None
-        prediction = predict(scene, args.preset, cond, list(range(args.seeds)), setting, args.device, overrides)
+        prediction = predict(scene, args.preset, target, list(range(args.seeds)), setting, args.device, overrides)
     content = summary(diag, conditions, prediction)
     content["settings"] = {**run_settings(scene, args.preset, overrides), "seeds": args.seeds, "grid": args.grid,
                            "effects": effects, "heldout": [h + 1 for h in heldout]}

@@ -6,13 +6,34 @@ CSV format (one measured value per row; ``#`` lines are comments)::
 
 - ``scene``: the scene that reproduces the test (drop, incline, repose, metering).
 - ``observable``: a result name of that scene; one entry of a vector result is ``name[k]`` (k from 1), e.g.
-  ``cell_masses_g[3]`` for the third 200 mm cell.
+  ``cell_masses_g[3]`` for the third sampling cell along the travel (cells are ``cell_length_mm`` long: the
+  study's 200 mm, or the preset's where the file does not say). ``warpdem gap observables SCENE`` lists the
+  names, their units and their meaning.
 - ``replicate``: the repeat (1, 2, …), or ``mean`` for a row that summarises repeats not published one by
   one; such a row may give ``sd`` (sample SD of the repeats, empty if unknown) and ``n`` (their number).
-- ``value`` and ``unit``: the measurement in the unit the scene reports it in.
+  A single replicate, or a ``mean`` row without ``sd``, has no measured spread: the ledger compares it with
+  the simulation's noise only (and says so).
+- ``value`` and ``unit``: the measurement in the unit the scene reports it in (``-`` for a number without
+  unit); another unit is an error, the file is not converted.
 - the test condition: scene parameters, as extra columns (``drop_height_mm``, ``material``, …) and/or a
-  ``condition`` column holding a JSON object (``{"shaft_speed_rpm": 35}``); columns win over the JSON.
-  Rows with the same scene and parameters are one condition.
+  ``condition`` column holding a JSON object; columns win over the JSON. Rows with the same scene and
+  parameters are one condition; conditions are numbered from 1 in the order they first appear (``--heldout``
+  and the report use these numbers). A JSON object in a CSV cell is quoted and its inner quotes doubled::
+
+      scene,observable,replicate,value,unit,condition
+      metering,cvfu_pct,1,8.48,%,"{""shaft_speed_rpm"": 35, ""grooves"": 7}"
+
+- parameters of the test setup that the file does not give are the preset's, not the real test's: for the
+  metering scene ``cell_length_mm``, ``fertilizer_mass_g`` and ``forward_speed_m_per_s`` (:data:`TEST_SETUP`;
+  e.g. ``tiny`` samples 40 mm cells). Give them as columns when the test differs from the preset.
+
+Every row is checked when the file is read, before any simulation: the scene, the observable (and ``[k]``
+within the vector's length), the unit against the scene's, and the condition's parameter names and values
+against the scene's parameters; an error names the file, row and field, with a "did you mean" for a slip.
+
+Examples shipped in ``calibration/gap/data/`` (:data:`STUDY_DATASETS`, ``warpdem gap diagnose --study``):
+``table20_soilbin_cells.csv`` (replicate rows, condition as columns), ``table02_rolling_distance.csv`` and
+``repose_angle_measured.csv`` (``mean`` rows with ``n`` and no ``sd``).
 """
 
 from __future__ import annotations
@@ -27,10 +48,13 @@ from pathlib import Path
 import numpy as np
 
 from warpdem.errors import ParameterError, WarpDEMError
+from warpdem.params import did_you_mean
 
 REQUIRED = ("scene", "observable", "replicate", "value", "unit")
 OPTIONAL = ("sd", "n", "condition")
 DATA_DIR = Path(__file__).with_name("data")
+TEST_SETUP = {"metering": ("cell_length_mm", "fertilizer_mass_g", "forward_speed_m_per_s")}
+"""Per scene, the parameters of the test setup (not the device) that a file should give; else the preset's."""
 STUDY_DATASETS = {
     "table02_rolling": "table02_rolling_distance.csv",
     "repose": "repose_angle_measured.csv",
@@ -116,12 +140,40 @@ def _coerce(text: str):
     return int(v) if v.is_integer() and "." not in text and "e" not in text.lower() else v
 
 
+def _condition_params(scene_name: str, cond: dict, where: str, checked: dict):
+    """The scene parameters of a condition (scene defaults + the condition), every name and value checked.
+
+    ``checked`` caches them per condition key, so each condition is checked once."""
+    from warpdem.scenes.base import SCENES, get_scene
+
+    key = condition_key(scene_name, cond)
+    if key in checked:
+        return checked[key]
+    if scene_name not in SCENES:
+        raise ParameterError(f"{where} scene", scene_name, " | ".join(SCENES), did_you_mean(scene_name, SCENES))
+    params = get_scene(scene_name).params
+    for name in cond:
+        if name not in params and not name.startswith("pair."):
+            raise ParameterError(f"{where} condition parameter", name, f"a parameter of scene {scene_name!r}: "
+                                 + ", ".join(params.specs), did_you_mean(name, params.specs)
+                                 or f"see `warpdem run {scene_name} --list-params`")
+    try:
+        checked[key] = params.resolve(cond)
+    except ParameterError as err:
+        raise ParameterError(f"{where} condition {err.field}", err.value, err.accepted) from None
+    return checked[key]
+
+
 def parse_real_data(text: str, source: str = "<text>") -> RealData:
-    """Parse the CSV ``text`` (format in the module docstring); errors name the file, line and field."""
-    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
-    if not lines:
+    """Parse the CSV ``text`` (format in the module docstring); errors name the file, line and field.
+
+    Every row is checked against its scene (observable, unit, condition parameters) before it is kept."""
+    from warpdem.calibration.gap.observables import check_observable
+
+    kept = [(no, ln) for no, ln in enumerate(text.splitlines(), 1) if ln.strip() and not ln.lstrip().startswith("#")]
+    if not kept:
         raise ParameterError(source, "an empty file", "a CSV with a header row: " + ",".join(REQUIRED))
-    reader = csv.DictReader(io.StringIO("\n".join(lines)))
+    reader = csv.DictReader(io.StringIO("\n".join(ln for _, ln in kept)))
     header = [h.strip() for h in (reader.fieldnames or [])]
     missing = [c for c in REQUIRED if c not in header]
     if missing:
@@ -129,9 +181,10 @@ def parse_real_data(text: str, source: str = "<text>") -> RealData:
                              + ", ".join(missing) + ")")
     param_cols = [h for h in header if h not in REQUIRED + OPTIONAL]
     out = RealData(source=source)
-    for line_no, raw in enumerate(reader, start=2):
+    checked = {}
+    for raw in reader:
         row = {k.strip(): (v or "").strip() for k, v in raw.items() if k is not None}
-        where = f"{source} row {line_no}"
+        where = f"{source} line {kept[reader.line_num - 1][0]}"
         cond = {}
         if row.get("condition"):
             try:
@@ -147,12 +200,12 @@ def parse_real_data(text: str, source: str = "<text>") -> RealData:
             raise ParameterError(f"{where} scene", "", "a scene name (drop, incline, repose, metering)")
         if not row["observable"]:
             raise ParameterError(f"{where} observable", "", "a result name of the scene")
+        params = _condition_params(row["scene"], cond, where, checked)
+        check_observable(row["scene"], row["observable"], row["unit"], params, where)
         value = _number(row["value"], "value", where)
         obs = Observation(row["scene"], cond, row["observable"], row["unit"])
         key = obs.key + " " + obs.observable
         obs = out.observations.setdefault(key, obs)
-        if obs.unit != row["unit"]:
-            raise ParameterError(f"{where} unit", row["unit"], f"the unit of the earlier rows, {obs.unit!r}")
         if row["replicate"].lower() == "mean":
             n = int(_number(row.get("n") or "1", "n", where))
             sd = _number(row["sd"], "sd", where) if row.get("sd") else None

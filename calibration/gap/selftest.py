@@ -27,7 +27,6 @@ from warpdem.calibration.gap.attribution import sim_matrix as _matrix
 from warpdem.calibration.gap.attribution import diagnose_results, measured_rows, simulate
 from warpdem.calibration.gap.data import Observation, RealData, condition_key
 from warpdem.calibration.gap.effects import EFFECTS
-from warpdem.calibration.gap.observables import SCENE_OBSERVABLES
 from warpdem.errors import ParameterError
 
 
@@ -75,7 +74,7 @@ PRESETS = {
                               "delivery_tube"], magnitudes=3, grid_points=5,
         noise_cv={"cvfu_pct": 0.08, "cell_masses_g": 0.05, "mean_cell_mass_g": 0.03,
                   "flow_harmonics_g_per_s": 0.1},
-        observables=SCENE_OBSERVABLES["metering"], bootstrap=100),
+        observables=("cell_masses_g", "cvfu_pct", "mean_cell_mass_g", "flow_harmonics_g_per_s"), bootstrap=100),
 }
 
 

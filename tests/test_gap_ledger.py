@@ -134,7 +134,7 @@ def test_diagnose_finds_the_effect_that_closes_a_linear_gap_and_reports_aliases(
 
     cands = [SimpleNamespace(effect="a", signature=sig), SimpleNamespace(effect="b", signature=2 * sig),
              SimpleNamespace(effect="c", signature=-sig)]
-    assert alias_groups(cands) == [["a", "b"], ["c"]]
+    assert alias_groups(cands) == [["a", "b"]]  # "c" is like no other: in no group
 
 
 def test_diagnose_says_no_gap_within_noise():

@@ -8,7 +8,7 @@
    (dense search of the coded box on the surrogate).
 4. Held-out shrink: R = 1 − rms z_with / rms z_without over the **held-out** rows, z_with from the surrogate at
    θ*, z_without from the unmodified model. A 90 % interval comes from a bootstrap over seeds and replicates
-   (the whole fit redone each time).
+   (the whole fit redone each time). Acceptance and the verdicts: :data:`MIN_SHRINK`, :data:`VERDICTS`.
 5. Aliases: two candidates whose predicted signatures (change from the unmodified model over every row, in
    standard errors) correlate above 0.95, or differ by less than one standard error in rms, are one alias
    group: the observables cannot tell them apart, and the report says so instead of choosing.
@@ -28,6 +28,21 @@ from warpdem.calibration.gap.ledger import Z_THRESHOLD, flatten_results
 from warpdem.errors import ParameterError
 
 ALIAS_CORRELATION = 0.95
+"""Signatures correlating above this make two candidates aliases."""
+MIN_SHRINK = 0.3
+"""A candidate explains the gap when its shrink R is at least this and its 90 % interval lies above 0."""
+BOOTSTRAP = 100
+"""Bootstrap resamples of the interval of R."""
+VERDICTS = {
+    "no significant gap": "No compared quantity differs from its measurement beyond noise; nothing to explain.",
+    "explained by <effect>": "One candidate passes the acceptance rule and no other accepted candidate is an "
+                             "alias of it.",
+    "explained by one of <effects>": "The best candidate passes the rule, but the observables cannot tell it "
+                                     "from the others named (an alias group).",
+    "unexplained": "There is a gap beyond noise and no candidate passes the rule: its cause is not in the "
+                   "candidates tried (or lies in the run settings).",
+}
+"""The verdicts of :func:`diagnose`, each with its meaning."""
 
 
 def simulate(scene, preset: str, conditions: list[dict], seeds: list[int], variants: list, device=None,
@@ -163,12 +178,16 @@ class Diagnosis:
     candidates: list
     """Candidates sorted by held-out shrink, best first."""
     alias_groups: list
+    """Groups of two or more candidates the observables cannot tell apart (:func:`alias_groups`)."""
     verdict: str
-    """'no significant gap', 'explained by <effect>', 'explained by one of <group>', or 'unexplained'."""
+    """One of :data:`VERDICTS`."""
     best: str | None
     """Name of the top candidate (None when there is no gap or none explains it)."""
     in_sample: bool = False
     """True when no condition is held out: R is then judged on the training rows themselves (in-sample)."""
+    z_threshold: float = Z_THRESHOLD
+    min_shrink: float = MIN_SHRINK
+    bootstrap: int = BOOTSTRAP
 
 
 def _stats(sim: np.ndarray):
@@ -205,8 +224,8 @@ def _fit_candidate(effect, grid_x, grid_means, grid_sd_pooled, n_seeds, rows: Ro
     return pts[k], pred, coef, shrink, float(np.sqrt(np.mean(z_with[tr] ** 2))), rms_with, se
 
 
-def diagnose(rows: Rows, baseline_sim: np.ndarray, sweeps: dict, bootstrap: int = 100, rng_seed: int = 0,
-             z_threshold: float = Z_THRESHOLD, min_shrink: float = 0.3) -> Diagnosis:
+def diagnose(rows: Rows, baseline_sim: np.ndarray, sweeps: dict, bootstrap: int = BOOTSTRAP, rng_seed: int = 0,
+             z_threshold: float = Z_THRESHOLD, min_shrink: float = MIN_SHRINK) -> Diagnosis:
     """Rank the candidates of ``sweeps`` ({effect: (grid values list, [grid point] of [row, seed] arrays)}).
 
     ``baseline_sim`` [row, seed]: the unmodified model. A candidate explains the gap when its held-out shrink
@@ -257,7 +276,7 @@ def diagnose(rows: Rows, baseline_sim: np.ndarray, sweeps: dict, bootstrap: int 
     candidates.sort(key=lambda c: -np.nan_to_num(c.shrink, nan=-np.inf))
     # only candidates that also explain the held-out gap can be aliases of each other
     explaining = [c for c in candidates if c.shrink >= min_shrink and c.interval[1] >= candidates[0].interval[0]]
-    groups = alias_groups(explaining) + [[c.effect] for c in candidates if c not in explaining]
+    groups = alias_groups(explaining)
 
     if not significant.any():
         verdict, best = "no significant gap", None
@@ -266,15 +285,17 @@ def diagnose(rows: Rows, baseline_sim: np.ndarray, sweeps: dict, bootstrap: int 
         if top is None or not (top.shrink >= min_shrink and top.interval[0] > 0.0):
             verdict, best = "unexplained", None
         else:
-            group = next(g for g in groups if top.effect in g)
+            group = next((g for g in groups if top.effect in g), [top.effect])
             best = top.effect
             verdict = f"explained by {best}" if len(group) == 1 else "explained by one of " + ", ".join(group)
     return Diagnosis(rows, base_mean, base_sd, se0, z, significant, candidates, groups, verdict, best,
-                     in_sample=not bool((~rows.train).any()))
+                     in_sample=not bool((~rows.train).any()), z_threshold=z_threshold, min_shrink=min_shrink,
+                     bootstrap=bootstrap)
 
 
 def alias_groups(candidates: list[Candidate], threshold: float = ALIAS_CORRELATION) -> list[list[str]]:
-    """Groups of candidates whose signatures correlate above ``threshold`` or differ by < 1 SE (rms)."""
+    """Alias groups: the groups of two or more candidates whose signatures correlate above ``threshold`` or
+    differ by < 1 SE (rms), linked transitively. A candidate like no other is in no group."""
     names = [c.effect for c in candidates]
     sig = {c.effect: c.signature for c in candidates}
     parent = {n: n for n in names}
@@ -297,12 +318,12 @@ def alias_groups(candidates: list[Candidate], threshold: float = ALIAS_CORRELATI
     groups: dict[str, list[str]] = {}
     for n in names:
         groups.setdefault(find(n), []).append(n)
-    return list(groups.values())
+    return [g for g in groups.values() if len(g) > 1]
 
 
 def run_diagnosis(scene, preset: str, conditions: list[dict], real: RealData, heldout: list[int],
                   effects: list[str], seeds: list[int], grid_points: int = 4, device=None,
-                  overrides: dict | None = None, bootstrap: int = 100, observables=None):
+                  overrides: dict | None = None, bootstrap: int = BOOTSTRAP, observables=None):
     """Simulate the unmodified model and every candidate's prior grid, then :func:`diagnose`.
 
     Returns (Diagnosis, raw) with raw = {'variants', 'results'} for reports and re-use."""
@@ -318,7 +339,7 @@ def run_diagnosis(scene, preset: str, conditions: list[dict], real: RealData, he
                                                                 "grids": grids}
 
 
-def diagnose_results(rows: Rows, results, grids: dict, bootstrap: int = 100) -> Diagnosis:
+def diagnose_results(rows: Rows, results, grids: dict, bootstrap: int = BOOTSTRAP) -> Diagnosis:
     """:func:`diagnose` from :func:`simulate` output and the grid index {effect: (first variant, grid)}."""
     baseline = sim_matrix(results[0], rows)
     sweeps = {name: (grid, [sim_matrix(results[first + k], rows) for k in range(len(grid))])

@@ -15,6 +15,7 @@ interval over seeds) at that condition with the best effect, e.g. the study's op
 from __future__ import annotations
 
 import json
+import shlex
 import sys
 
 import numpy as np
@@ -107,9 +108,9 @@ def predict(scene, preset, condition: dict, seeds, effect_setting, device=None, 
                     "lo": float(np.percentile(ok, 5)) if ok.size else float("nan"),
                     "hi": float(np.percentile(ok, 95)) if ok.size else float("nan"),
                     "seeds": int(ok.size)})
-    return {"condition": ", ".join(f"{k}={v}" for k, v in condition.items()),
-            "model": "unmodified" if not effect_setting else "with " + ", ".join(
-                f"{e} ({', '.join(f'{k}={x:.3g}' for k, x in vals.items())})" for e, vals in effect_setting.items()),
+    model = "no candidate effect applied (none was accepted)" if not effect_setting else "with " + ", ".join(
+        f"{e} ({', '.join(f'{k}={x:.3g}' for k, x in vals.items())})" for e, vals in effect_setting.items())
+    return {"condition": ", ".join(f"{k}={v}" for k, v in condition.items()), "model": model,
             "seeds": len(seeds), "quantities": out}
 
 
@@ -127,6 +128,7 @@ def run(args) -> int:
 
         for e in EFFECTS.values():
             print(f"{e.name:18s} {e.title}; scenes: {', '.join(e.scenes)}")
+            print(f"{'':18s}   {e.description}")
             for p in e.params:
                 print(f"{'':18s}   {p.name} in [{p.lo:g}, {p.hi:g}] {p.unit}: {p.help}")
         return 0
@@ -148,6 +150,21 @@ def run(args) -> int:
                                                  "detectable_cases", "wall_time_s")}, indent=1))
         return 0
     return _diagnose(args)
+
+
+def command_line(args) -> str:
+    """The ``warpdem gap diagnose`` command line of ``args`` (the report shows it, to rerun the diagnosis)."""
+    words = ["warpdem", "gap", "diagnose"] + (["--study"] if args.study else [])
+    words += [w for path in args.real for w in ("--real", path)]
+    for flag, value in (("--scene", args.scene), ("--preset", args.preset), ("--seeds", args.seeds),
+                        ("--heldout", args.heldout), ("--effects", args.effects), ("--grid", args.grid),
+                        ("--device", args.device)):
+        if value not in (None, ""):
+            words += [flag, str(value)]
+    words += [w for item in args.set for w in ("--set", item)]
+    words += ["--predict", *args.predict] if args.predict is not None else []
+    words += ["--out", args.out] + (["--no-plot"] if args.no_plot else [])
+    return shlex.join(words)
 
 
 def parse_heldout(text: str, count: int) -> list[int]:
@@ -212,7 +229,7 @@ def _diagnose(args) -> int:
         best = next((c for c in diag.candidates if c.effect == diag.best), None)
         setting = {best.effect: best.best} if best else None
         prediction = predict(scene, args.preset, target, list(range(args.seeds)), setting, args.device, overrides)
-    content = summary(diag, conditions, prediction)
+    content = {**summary(diag, conditions, prediction), "command": command_line(args)}
     content["settings"] = {**run_settings(scene, args.preset, overrides), "seeds": args.seeds, "grid": args.grid,
                            "effects": effects, "heldout": [h + 1 for h in heldout]}
     path = write_report(content, args.out, scene_name, args.preset, real.source, plot=not args.no_plot)

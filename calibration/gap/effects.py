@@ -49,6 +49,11 @@ class Effect:
     observables: tuple[str, ...] = ()
     """Observables its physics says it moves (documentation, and the per-effect tests)."""
 
+    @property
+    def description(self) -> str:
+        """One line: what the effect is (the first line of its class docstring)."""
+        return (type(self).__doc__ or self.title).strip().splitlines()[0]
+
     def check(self, values: dict) -> dict:
         """Every parameter present and inside its prior; returns the values as floats."""
         out = {}

@@ -1,7 +1,8 @@
 """The gap report: ledger, localisation, ranking, alias groups, prediction — markdown, JSON and a waterfall plot.
 
-The markdown is written for an engineer who has not seen the code: every table says what its numbers are,
-and the verdict is stated in one sentence at the top.
+The markdown is written for an engineer who has not seen the code: the verdict and what it means come first,
+then (when the simulation is on another scale than the data) that fact with its cause, then "How to read
+this" defines every term and threshold; every table says what its numbers are.
 """
 
 from __future__ import annotations
@@ -12,8 +13,12 @@ from pathlib import Path
 
 import numpy as np
 
+from warpdem.calibration.gap.attribution import ALIAS_CORRELATION, BOOTSTRAP, MIN_SHRINK, VERDICTS
+from warpdem.calibration.gap.data import TEST_SETUP
 from warpdem.calibration.gap.effects import EFFECTS
-from warpdem.calibration.gap.locate import localise
+from warpdem.calibration.gap.ledger import Z_THRESHOLD
+from warpdem.calibration.gap.locate import STAGES, localise
+from warpdem.calibration.gap.observables import OBSERVABLES, unit_text
 
 
 def _fmt(x, digits=4) -> str:
@@ -30,7 +35,7 @@ def condition_labels(conditions: list[dict]) -> list[str]:
 
 
 def summary(diagnosis, conditions: list[dict], prediction: dict | None = None) -> dict:
-    """JSON-ready content of the report."""
+    """JSON-ready content of the report (``conditions`` in file order: condition k is ``conditions[k - 1]``)."""
     d = diagnosis
     labels = condition_labels(conditions)
     rows = []
@@ -47,17 +52,43 @@ def summary(diagnosis, conditions: list[dict], prediction: dict | None = None) -
         "verdict": d.verdict, "best": d.best,
         "ledger": rows, "localisation": where,
         "ranking": [{"effect": c.effect, "title": EFFECTS[c.effect].title, "recalibrated": c.best,
+                     "recalibrated_units": {p.name: p.unit for p in EFFECTS[c.effect].params},
+                     "prior": {p.name: [p.lo, p.hi] for p in EFFECTS[c.effect].params},
                      "heldout_shrink": c.shrink, "interval_90": list(c.interval), "train_rms_z": c.train_rms_z,
                      "heldout_rms_z": c.heldout_rms_z} for c in d.candidates],
         "alias_groups": d.alias_groups,
-        "in_sample": bool(getattr(d, "in_sample", False)),
+        "in_sample": bool(d.in_sample),
+        "scale_ratio": _scale_ratio(rows),
+        "thresholds": {"z": d.z_threshold, "min_shrink": d.min_shrink, "alias_correlation": ALIAS_CORRELATION,
+                       "scale_ratio_range": list(SCALE_RANGE)},
+        "bootstrap_resamples": d.bootstrap,
         "conditions": len(conditions),
+        "condition_parameters": [dict(c) for c in conditions],
         "prediction": prediction,
     }
 
 
+def _thresholds(content: dict) -> dict:
+    """The report's thresholds (those of the code for a report.json written before they were stored)."""
+    return {"z": Z_THRESHOLD, "min_shrink": MIN_SHRINK, "alias_correlation": ALIAS_CORRELATION,
+            "scale_ratio_range": list(SCALE_RANGE), **(content.get("thresholds") or {})}
+
+
+def judged_rows(content: dict) -> str:
+    """Which rows R and its rms z are over: the held-out rows, or the training rows when none is held out."""
+    return "training rows" if in_sample(content) else "held-out rows"
+
+
+def condition_numbers(content: dict) -> dict[str, int]:
+    """Condition label → its number (from 1, in file order: the numbers ``--heldout`` takes)."""
+    conds = content.get("condition_parameters")
+    # a report.json without them: the ledger lists its rows condition by condition, in file order
+    labels = condition_labels(conds) if conds else list(dict.fromkeys(r["condition"] for r in content["ledger"]))
+    return {label: i for i, label in enumerate(labels, 1)}
+
+
 def waterfall(content: dict, path) -> None:
-    """Bar chart of the held-out rms gap: unmodified model, then with each candidate (matplotlib, lazily)."""
+    """Bar chart of the rms z of the judged rows: unmodified model, then with each candidate (matplotlib)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -68,19 +99,33 @@ def waterfall(content: dict, path) -> None:
     names = ["unmodified"] + [c["effect"] for c in content["ranking"]]
     values = [base] + [c["heldout_rms_z"] if c["heldout_rms_z"] == c["heldout_rms_z"] else 0.0
                        for c in content["ranking"]]
+    z = _thresholds(content)["z"]
     fig, ax = plt.subplots(figsize=(7, 3.5))
     colors = ["0.5"] + ["tab:green" if v < base else "tab:red" for v in values[1:]]
     ax.bar(range(len(values)), values, color=colors)
     for i, c in enumerate(content["ranking"], start=1):
         ax.text(i, values[i], f"R={_fmt(c['heldout_shrink'], 2)}", ha="center", va="bottom", fontsize=8)
-    ax.axhline(3.0, color="k", lw=0.8, ls="--")
-    ax.text(len(values) - 0.5, 3.05, "3 σ", ha="right", va="bottom", fontsize=8)
+    ax.axhline(z, color="k", lw=0.8, ls="--")
+    ax.text(len(values) - 0.5, z * 1.02, f"|z| = {z:g}", ha="right", va="bottom", fontsize=8)
     ax.set_xticks(range(len(values)), names, rotation=20, ha="right")
-    ax.set_ylabel("held-out rms gap [standard errors]")
-    ax.set_title("Gap waterfall: how far each recalibrated effect closes the held-out gap")
+    ax.set_ylabel(f"rms z, {judged_rows(content)}")
+    ax.set_title("Gap waterfall: how far each recalibrated effect closes the gap")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+def figure_lines(content: dict) -> list[str]:
+    """The waterfall figure and its caption."""
+    return ["", "![gap waterfall](waterfall.png)", "",
+            f"*Figure (waterfall.png): rms z over the {judged_rows(content)} — grey, the unmodified model; then "
+            "one bar per candidate effect at its recalibrated value, green where it lowers the rms z, red where "
+            f"it raises it; above each bar its R. Dashed: |z| = {_thresholds(content)['z']:g}, the noise "
+            "limit.*", ""]
+
+
+SCALE_RANGE = (0.5, 2.0)
+"""A median sim / real outside this range means the simulation is on another scale than the measurement."""
 
 
 def _scale_ratio(ledger: list[dict]) -> float:
@@ -90,126 +135,240 @@ def _scale_ratio(ledger: list[dict]) -> float:
     return float(np.median(r)) if r else math.nan
 
 
+def off_scale(content: dict) -> float | None:
+    """The median sim / real when it is outside SCALE_RANGE, else None."""
+    ratio = content.get("scale_ratio", _scale_ratio(content["ledger"]))
+    lo, hi = _thresholds(content)["scale_ratio_range"]
+    return ratio if ratio is not None and math.isfinite(ratio) and not lo < ratio < hi else None
+
+
 def in_sample(content: dict) -> bool:
     """True when no ledger row was held out (R then judged on the fitted rows)."""
     return bool(content.get("in_sample", all(r["role"] == "train" for r in content["ledger"])))
 
 
+def _from_preset(settings: dict, conditions: list[dict]) -> dict:
+    """Preset overrides that reach every run: not replaced by ``--set`` or by every condition."""
+    over = settings.get("preset_overrides") or {}
+    return {k: v for k, v in over.items()
+            if k not in (settings.get("set") or {}) and not (conditions and all(k in c for c in conditions))}
+
+
+def scale_warning(content: dict, scene: str, preset: str) -> list[str]:
+    """The paragraph that comes before the ranking when the simulation is on another scale than the data."""
+    ratio = off_scale(content)
+    if ratio is None:
+        return []
+    setup = TEST_SETUP.get(scene, ())
+    kept = _from_preset(content.get("settings") or {}, content.get("condition_parameters") or [])
+    causes = [f"`{k}` = {kept[k]['value']} (scene default {kept[k]['default']})" for k in setup if k in kept]
+    cause = (f"the preset `{preset}` runs " + " and ".join(causes) + ", which the data do not give, so the "
+             "simulated test is not the measured one" if causes else
+             f"the preset `{preset}`'s reduced model (section 0) is not the measured test")
+    remedies = ([f"rerun with `--preset paper`"] if preset != "paper" else []) + (
+        ["give the measured test setup (" + ", ".join(f"`{k}`" for k in setup) + ") as columns of the data"]
+        if setup else [])
+    return [f"**First, the scale: the simulation gives {_fmt(ratio, 2)} × the measured values** (median of "
+            f"sim / real over the ledger). Cause: {cause}. A gap of this size comes from the run setup, not "
+            "from an unmodelled effect, so read the ranking below only as a check of the procedure. Remedy: "
+            + (" or ".join(remedies) or "check the run settings against the test") + ".", ""]
+
+
 def headline(content: dict) -> list[str]:
     """The plain-language paragraph under the verdict: best effect, shrink and interval, and its caveats."""
     ranking = content["ranking"]
-    where = "on the training condition itself (in-sample: the data hold a single condition, so no condition " \
-        "could be held out and R is not a test of prediction)" if in_sample(content) else \
-        "on the held-out conditions"
+    t = _thresholds(content)
+    if in_sample(content):
+        why = ("the data hold a single condition" if content.get("conditions") == 1 else
+               "no condition was given to --heldout")
+        where = f"on the training rows themselves (in-sample: {why}, so R is not a test of prediction)"
+    else:
+        where = "on the held-out conditions"
     significant = [r for r in content["ledger"] if r["significant"]]
     out = [f"{len(significant)} of {len(content['ledger'])} compared quantities differ beyond noise "
            f"(rms z {_fmt(float(np.sqrt(np.mean([r['z'] ** 2 for r in content['ledger']]))), 3)})."]
     if ranking:
         top = ranking[0]
         lo, hi = top["interval_90"]
-        vals = ", ".join(f"{k} = {_fmt(v, 3)}" for k, v in top["recalibrated"].items())
         out.append(f"Of the {len(ranking)} candidate effects tried, **{top['title']}** shrinks the gap most "
-                   f"({vals}): R = {_fmt(top['heldout_shrink'], 2)}, 90 % interval [{_fmt(lo, 2)}, {_fmt(hi, 2)}], "
-                   f"judged {where}.")
+                   f"({_values(top)}): R = {_fmt(top['heldout_shrink'], 2)}, 90 % interval [{_fmt(lo, 2)}, "
+                   f"{_fmt(hi, 2)}], judged {where}.")
         if not content["best"]:
-            out.append("That is not enough to name it as the cause (the rule: R ≥ 0.3 with the interval above 0), "
-                       "so the gap stays *unexplained* by this library at these settings.")
-    ratio = _scale_ratio(content["ledger"])
-    if math.isfinite(ratio) and not 0.5 < ratio < 2.0:
-        out.append(f"The simulation is on another scale than the measurement (median sim / real = {_fmt(ratio, 2)}): "
-                   "a gap of this size comes from what the run settings leave out (section 0), not from a small "
-                   "unmodelled effect; read the ranking as a check of the procedure.")
+            out.append(f"That is not enough to name it as the cause (the rule: R ≥ {t['min_shrink']:g} with the "
+                       "interval above 0), so the gap stays *unexplained* by this library at these settings.")
     return out
 
 
-def settings_lines(settings: dict | None) -> list[str]:
+def _values(ranked: dict) -> str:
+    """``name = value unit`` of a ranked effect's recalibrated parameters."""
+    units = {p.name: p.unit for p in EFFECTS[ranked["effect"]].params}
+    return ", ".join(f"{k} = {_fmt(v, 3)}" + (f" {units[k]}" if units.get(k, "-") != "-" else "")
+                     for k, v in ranked["recalibrated"].items())
+
+
+def verdict_meaning(verdict: str) -> str:
+    """The line of VERDICTS that explains ``verdict``."""
+    key = (verdict if verdict in VERDICTS else "explained by one of <effects>"
+           if verdict.startswith("explained by one of") else "explained by <effect>")
+    return VERDICTS[key]
+
+
+def definitions(content: dict) -> list[str]:
+    """The "How to read this" section: every term and threshold of the report."""
+    t = _thresholds(content)
+    judged = judged_rows(content)
+    stages = " → ".join(name for name, _ in STAGES)
+    lines = ["## How to read this", "",
+             "- **sim**: mean ± SD over the seeds (the same model run with other random particle seeds); "
+             "**real**: mean ± SD over the test's replicates (n of them); **gap** = sim − real.",
+             "- **z** = (sim − real) / SE with SE = sqrt(sd_sim² / n_sim + sd_real² / n_real) (n_sim seeds, "
+             "n_real replicates; a measurement without SD — one replicate, or a mean without sd — counts with "
+             "the simulation's noise only). z < 0: the simulation is too low; z > 0: too high.",
+             f"- **counts** (✔): |z| > {t['z']:g} and the gap exceeds twice each standard error on its own "
+             "(sd_sim/√n_sim and sd_real/√n_real): beyond what repeating the test or the simulation would change.",
+             f"- **rms z** = sqrt(mean of z²) over a set of rows; above {t['z']:g} the set as a whole is beyond "
+             "noise.",
+             f"- **stage**: where along the granules' path an observable is measured: {stages} (read from its "
+             "name).",
+             "- **effect**: physics the simulation leaves out, added with its parameters swept over a prior "
+             "range; its **recalibrated value** best matches the training rows (least Σ z²).",
+             f"- **R** (shrink) = 1 − rms z_with / rms z_without over the {judged}, z_with with the effect at "
+             "its recalibrated value, z_without of the unmodified model: 1 closes the gap, 0 no help, < 0 worse."
+             + (" No condition was held out, so R is in-sample: it overstates what the effect would do on a "
+                "new condition." if in_sample(content) else ""),
+             f"- **90 % interval** of R: 5th–95th percentile of R over "
+             f"{content.get('bootstrap_resamples', BOOTSTRAP)} bootstrap resamples, each drawing the seeds and "
+             "the measured replicates with replacement (a row given as mean ± SD: a normal draw of its standard "
+             "error) and redoing the recalibration and R.",
+             f"- **accepted**: R ≥ {t['min_shrink']:g} and the interval's lower end above 0. **Alias group**: "
+             f"candidates whose predicted changes correlate above {t['alias_correlation']:g} or differ by less "
+             "than one standard error (rms): the observables cannot tell them apart.",
+             "- **verdicts**:"]
+    lines += [f"  - *{v}*: {meaning}" for v, meaning in VERDICTS.items()]
+    names = list(dict.fromkeys([r["observable"].split("[")[0] for r in content["ledger"]]
+                               + [q["name"].split("[")[0] for q in (content.get("prediction") or {})
+                                  .get("quantities", [])]))
+    known = OBSERVABLES.get(content.get("scene", ""), ())
+    explained = [o for o in known if o.name in names]
+    if explained:
+        lines.append("- **observables**:")
+        lines += [f"  - `{o.label()}` [{unit_text(o.unit)}]: {o.description}" for o in explained]
+    lines += ["- `warpdem gap selftest` checks this procedure on synthetic data with a known hidden effect.", ""]
+    return lines
+
+
+def settings_lines(settings: dict | None, conditions: list[dict] | None = None, preset: str = "") -> list[str]:
+    """Section 0: what the runs changed from the scene defaults, each parameter once with its effective value."""
     if not settings:
         return []
+    conditions = conditions or []
     lines = ["## 0. How the simulation was run", ""]
-    over = settings.get("preset_overrides") or {}
+    sets = settings.get("set") or {}
+    over = {k: v for k, v in (settings.get("preset_overrides") or {}).items() if k not in sets}
+
+    def replaced(k):
+        numbers = [i for i, c in enumerate(conditions, 1) if k in c]
+        if not numbers:
+            return ""
+        if len(numbers) == len(conditions):
+            return " — replaced by each condition's own value"
+        return " — replaced in condition " + ", ".join(map(str, numbers))
+
     if over:
-        lines.append("The preset changes these scene defaults (a measured condition's own parameters, e.g. the "
-                     "wheel and the shaft speed, replace the preset's):")
+        lines += [f"The preset {f'`{preset}` ' if preset else ''}changes these scene defaults (a condition's "
+                  "own parameters replace the preset's, marked):", ""]
+        lines += [f"- `{k}` = {v['value']} (default {v['default']}){replaced(k)}" for k, v in over.items()]
         lines.append("")
-        lines += [f"- `{k}` = {v['value']} (default {v['default']})" for k, v in over.items()]
+    if sets:
+        preset_values = settings.get("preset_overrides") or {}
+
+        def was(k):
+            notes = ([f"instead of the preset's {preset_values[k]['value']}, default {preset_values[k]['default']}"]
+                     if k in preset_values else []) + (["also over the conditions' own value"]
+                                                       if any(k in c for c in conditions) else [])
+            return f" ({'; '.join(notes)})" if notes else ""
+        lines.append("Set for every run with `--set` (over the preset and the conditions): "
+                     + ", ".join(f"`{k}` = {v}{was(k)}" for k, v in sets.items()) + ".")
         lines.append("")
-    if settings.get("set"):
-        lines.append("Set for every run: " + ", ".join(f"`{k}` = {v}" for k, v in settings["set"].items()) + ".")
-        lines.append("")
+    held = settings.get("heldout") or []
     lines.append(f"Seeds per condition: {settings.get('seeds')}; prior grid points per one-parameter effect: "
-                 f"{settings.get('grid')}; candidates: {', '.join(settings.get('effects', []))}; held-out "
-                 f"conditions: {', '.join(map(str, settings.get('heldout') or [])) or 'none'}.")
+                 f"{settings.get('grid')}; candidates: {', '.join(settings.get('effects', []))}; "
+                 + (f"held-out conditions: {', '.join(map(str, held))}." if held else
+                    "every condition used to recalibrate (in-sample)."))
     lines.append("")
     return lines
 
 
 def markdown(content: dict, scene: str, preset: str, source: str) -> str:
-    lines = [f"# Sim-to-real gap report — scene `{scene}`, preset `{preset}`", "",
-             f"Measured data: `{source}` ({content.get('conditions', '?')} condition(s) of scene `{scene}`).", "",
-             f"**Verdict: {content['verdict']}.**", ""]
+    content = {"scene": scene, **content}
+    numbers = condition_numbers(content)
+    judged = judged_rows(content)
+    lines = [f"# Sim-to-real gap report — scene `{scene}`, preset `{preset}`", ""]
+    if content.get("command"):
+        lines += [f"Made with: `{content['command']}`", ""]
+    lines += [f"Measured data: `{source}` ({content.get('conditions', '?')} condition(s) of scene `{scene}`).", "",
+              f"**Verdict: {content['verdict']}.** {verdict_meaning(content['verdict'])}", ""]
+    lines += scale_warning(content, scene, preset)
     lines += headline(content) + [""]
-    lines += settings_lines(content.get("settings"))
+    lines += definitions(content)
+    lines += settings_lines(content.get("settings"), content.get("condition_parameters"), preset)
     lines += ["## 1. Ledger: simulation against measurement", "",
-              "Simulation: mean ± SD over seeds (the same model run with different random particle seeds). "
-              "Measurement: mean ± SD over the test's replicates. Gap = sim − real; z = gap / its standard error "
-              "(both noises). A gap *counts* (✔) when |z| > 3 and the gap exceeds twice each noise on its own. "
-              "Rows marked *heldout* were not used to fit any effect; they judge the effects.", "",
-              "| condition | observable | role | sim | real | gap | z | counts |", "|---|---|---|---|---|---|---|---|"]
-    labels = sorted({r["condition"] for r in content["ledger"]})
-    short = {c: str(i) for i, c in enumerate(labels, 1)}
-    lines[-2:-2] = [f"Condition {short[c]}: {c}." for c in labels] + [""]
+              "One row per measured quantity and condition; sim, real, gap, z and ✔ as defined above."
+              + ("" if in_sample(content) else " Rows marked *heldout* were not used to recalibrate any effect; "
+                 "they judge the effects."), ""]
+    lines += [f"Condition {n}: {label}." for label, n in numbers.items()] + [""]
+    lines += ["| condition | observable | role | sim | real | gap | z | counts |", "|---|---|---|---|---|---|---|---|"]
     for r in content["ledger"]:
-        r = {**r, "condition": short[r["condition"]]}
         real_sd = "SD n/a" if r["real_sd"] is None else f"± {_fmt(r['real_sd'], 3)}"
-        lines.append(f"| {r['condition']} | {r['observable']} [{r['unit']}] | {r['role']} | "
+        lines.append(f"| {numbers[r['condition']]} | {r['observable']} [{r['unit']}] | {r['role']} | "
                      f"{_fmt(r['sim_mean'])} ± {_fmt(r['sim_sd'], 3)} | {_fmt(r['real_mean'])} {real_sd} (n={r['real_n']}) | "
                      f"{_fmt(r['gap'], 3)} | {_fmt(r['z'], 3)} | {'✔' if r['significant'] else ''} |")
     lines += ["", "## 2. Where the gap is", "",
-              "Share of the total squared gap (Σ z²) by group; rms z above 3 means the group alone is beyond noise.", ""]
+              "Share of the total squared gap (Σ z²) by group, with the group's rms z.", ""]
     for grouping, groups in content["localisation"].items():
         if not groups:
             continue
+        name = (lambda g: f"condition {numbers[g]}" if g in numbers else g) if grouping == "condition" else str
         lines.append(f"- **by {grouping}**: " + "; ".join(
-            f"{g['group']} {100 * g['share']:.0f} % (rms z {_fmt(g['rms_z'], 2)})" for g in groups[:6]))
+            f"{name(g['group'])} {100 * g['share']:.0f} % (rms z {_fmt(g['rms_z'], 2)})" for g in groups[:6]))
     lines += ["", "## 3. Which effect, and how far the gap shrinks", "",
-              ("**In-sample only**: the data hold one condition, so there is nothing to hold out; R below is "
-               "measured on the rows the effect was fitted to and overstates what it would do on a new "
-               "condition. " if in_sample(content) else "") +
-              "Each candidate effect was simulated over its physical prior range, recalibrated on the training rows "
-              "(the value that best matches them), then judged on the held-out rows: held-out shrink "
-              "R = 1 − |gap with the effect| / |gap without| (1 = closed, 0 = no help, < 0 = worse), with a 90 % "
-              "interval from resampling seeds and replicates.", "",
-              "| rank | effect | recalibrated value | R | 90 % interval | held-out rms z |", "|---|---|---|---|---|---|"]
+              ("**In-sample only**: no condition was held out, so R below is measured on the rows the effect was "
+               "fitted to and overstates what it would do on a new condition. " if in_sample(content) else "") +
+              "Each candidate was simulated over its prior range, "
+              + ("recalibrated and judged on the training rows" if in_sample(content) else
+                 "recalibrated on the training rows and judged on the held-out rows")
+              + " (R, interval and acceptance as defined above).", "",
+              f"| rank | effect | recalibrated value | R | 90 % interval | rms z ({judged}) |",
+              "|---|---|---|---|---|---|"]
     for i, c in enumerate(content["ranking"], 1):
-        vals = ", ".join(f"{k} = {_fmt(v, 3)}" for k, v in c["recalibrated"].items())
         lo, hi = c["interval_90"]
-        lines.append(f"| {i} | {c['title']} | {vals} | {_fmt(c['heldout_shrink'], 2)} | "
+        lines.append(f"| {i} | {c['title']} | {_values(c)} | {_fmt(c['heldout_shrink'], 2)} | "
                      f"[{_fmt(lo, 2)}, {_fmt(hi, 2)}] | {_fmt(c['heldout_rms_z'], 3)} |")
-    multi = [g for g in content["alias_groups"] if len(g) > 1]
-    lines += ["", "**Alias groups** (effects the measured observables cannot tell apart — their predicted changes "
-              "correlate above 0.95 or differ by less than the noise; telling them apart needs another observable "
-              "or condition): " + ("; ".join(" = ".join(g) for g in multi) if multi else "none."), ""]
+    lines += ["", "The candidates (`warpdem gap effects` lists the library):", ""]
+    for c in content["ranking"]:
+        e = EFFECTS[c["effect"]]
+        params = "; ".join(f"`{p.name}` [{p.unit}], prior [{p.lo:g}, {p.hi:g}]: {p.help}" for p in e.params)
+        lines.append(f"- **{e.title}** (`{e.name}`): {e.description} Parameters: {params}.")
+    groups = [g for g in content["alias_groups"] if len(g) > 1]  # an older report.json lists single candidates
+    lines += ["", "**Alias groups** (candidates the measured observables cannot tell apart; telling them apart "
+              "needs another observable or condition): " + ("; ".join(" = ".join(g) for g in groups) if groups
+                                                             else "none."), ""]
     p = content.get("prediction")
     if p:
         lines += ["## 4. Prediction", "", f"Condition: {p['condition']}. Model: {p['model']}. "
-                  f"Mean and 90 % interval (5th–95th percentile) over {p['seeds']} seeds: the spread of one test "
-                  "run, not of the model's error. A quantity undefined for some seeds (CVFU of a strip with an "
-                  "empty cell) is over the seeds that define it.", "",
+                  f"Mean over {p['seeds']} seeds and 90 % interval = 5th to 95th percentile of the seeds' values: "
+                  "the spread of one test run, not of the model's error. A quantity undefined for some seeds "
+                  "(CVFU of a strip with an empty cell) is over the seeds that define it (column seeds).", "",
                   "| quantity | mean | 90 % interval | unit | seeds |", "|---|---|---|---|---|"]
-        ratio = _scale_ratio(content["ledger"])
-        if math.isfinite(ratio) and not 0.5 < ratio < 2.0:
+        ratio = off_scale(content)
+        if ratio is not None:
             lines[-2:-2] = ["**This predicts the reduced model of the run settings, not the device**: the same "
                             f"model gives {_fmt(ratio, 2)} × the measured values at the measured condition "
-                            "(section 1). Run the study at the `paper` preset for a prediction of the device.", ""]
+                            "(see the scale note at the top).", ""]
         for q in p["quantities"]:
             lines.append(f"| {q['name']} | {_fmt(q['mean'])} | [{_fmt(q['lo'])}, {_fmt(q['hi'])}] | {q['unit']} | "
                          f"{q.get('seeds', p['seeds'])} |")
         lines.append("")
-    lines += ["## How to read this", "",
-              "- A gap that does not count is within what repeating the test or the simulation would change.",
-              "- An effect is named only when its held-out shrink is at least 0.3 and its interval lies above 0; "
-              "otherwise the report says *unexplained* (a gap no candidate closes).",
-              "- `warpdem gap selftest` checks this procedure on synthetic data with a known hidden effect.", ""]
     return "\n".join(lines)
 
 
@@ -222,19 +381,24 @@ def write_report(content: dict, out, scene: str, preset: str, source: str, plot:
     text = markdown(content, scene, preset, source)
     if plot:
         waterfall(content, out / "waterfall.png")
-        text += "\n![gap waterfall](waterfall.png)\n"
+        text += "\n".join(figure_lines(content))
     (out / "report.md").write_text(text)
     return out / "report.md"
 
 
-def rerender(out, scene: str | None = None, preset: str | None = None, source: str | None = None) -> Path:
-    """Write ``report.md`` again from the ``report.json`` in ``out`` (e.g. after a change of this module)."""
+def rerender(out, scene: str | None = None, preset: str | None = None, source: str | None = None,
+             command: str | None = None) -> Path:
+    """Write ``report.md`` again from the ``report.json`` in ``out`` (e.g. after a change of this module).
+
+    ``command``: the command that made the report, shown when report.json does not hold it."""
     out = Path(out)
     content = json.loads((out / "report.json").read_text())
     scene, preset, source = (scene or content.get("scene", "?"), preset or content.get("preset", "?"),
                              source or content.get("source", "?"))
+    if command and not content.get("command"):
+        content["command"] = command
     text = markdown(content, scene, preset, source)
     if (out / "waterfall.png").is_file():
-        text += "\n![gap waterfall](waterfall.png)\n"
+        text += "\n".join(figure_lines(content))
     (out / "report.md").write_text(text)
     return out / "report.md"

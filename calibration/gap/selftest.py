@@ -148,7 +148,7 @@ def run_selftest(config: SelftestConfig | str = "tiny", device=None, seed: int =
         own = _matrix(hidden[k], rows) - _matrix(hidden[null_index], rows)
         effect_z = float(np.max(np.abs(own.mean(axis=1)) / d.se))
         pred = "null" if d.verdict == "no significant gap" else (d.best or "unexplained")
-        group = next((g for g in d.alias_groups if d.best in g), []) if d.best else []
+        group = next((g for g in d.alias_groups if d.best in g), [d.best]) if d.best else []
         confusion[truth][pred] += 1
         top = d.candidates[0] if d.candidates else None
         true_c = next((c for c in d.candidates if c.effect == truth), None)

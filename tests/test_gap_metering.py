@@ -123,7 +123,8 @@ def test_diagnose_cli_on_table20_reports_in_sample_shrink_and_the_optimum(tmp_pa
     assert names == [f"cell_masses_g[{k}]" for k in range(1, 6)] + ["cvfu_pct", "mean_cell_mass_g"]
     assert "working_length_mm=31.0" in content["prediction"]["condition"]
     text = (tmp_path / "rep" / "report.md").read_text()
-    assert "In-sample only" in text and "Verdict: explained by delivery_tube" in text
+    assert "In-sample only" in text and "Verdict: explained by delivery_tube" in text and "held-out" not in text
+    assert "Model: with delivery_tube (tube_diameter_m=" in text
     assert "`cell_length_mm` = 40.0 (default 200.0)" in text
 
 

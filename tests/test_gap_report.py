@@ -72,10 +72,10 @@ def _fake_drop(scene, preset, conditions, seeds, variants, device=None, override
     return out
 
 
-def _drop_report(tmp_path, monkeypatch, heights, extra):
+def _drop_report(tmp_path, monkeypatch, heights, extra, measured=0.42):
     monkeypatch.setattr(attribution, "simulate", _fake_drop)
     rows = ["scene,observable,replicate,value,unit,drop_height_mm,material"]
-    rows += [f"drop,restitution,{k},{0.42 + 0.004 * k},-,{h},PA" for h in heights for k in (1, 2, 3)]
+    rows += [f"drop,restitution,{k},{measured + 0.004 * (k - 2)},-,{h},PA" for h in heights for k in (1, 2, 3)]
     path = tmp_path / "real.csv"
     path.write_text("\n".join(rows) + "\n")
     out = tmp_path / "rep"
@@ -145,3 +145,11 @@ def test_rerender_of_an_older_report_json_puts_the_scale_first_with_cause_and_re
     assert "cannot tell apart; telling them apart needs another observable or condition): none." in text
     assert "cohesion_energy_density = 5.94e+03 J/m^3" in text and "prior [0, 12000]" in text
     assert "held-out" not in text and "- **by condition**: condition 1 100 %" in text
+
+
+def test_a_prediction_without_an_accepted_effect_says_so_and_what_its_interval_is(tmp_path, monkeypatch):
+    content, text = _drop_report(tmp_path, monkeypatch, (50, 20), ["--predict", "drop_height_mm=30"], measured=0.5)
+    assert content["verdict"] == "no significant gap" and content["alias_groups"] == []
+    assert "Model: no candidate effect applied (none was accepted)." in text
+    assert "Mean over 5 seeds and 90 % interval = 5th to 95th percentile of the seeds' values" in text
+    assert "No compared quantity differs from its measurement beyond noise" in text

@@ -81,6 +81,28 @@ def test_factory_avoids_existing_particles_and_defers_when_full():
     assert f.due(1e-4, 1e-4) == f.deferred_count  # the deferred particles stay due
 
 
+def test_a_factory_waiting_for_room_retries_only_patience_idle_rounds():
+    dist = SizeDistribution([SizeClass.fixed("d", 1.0, 4 * mm)])
+    box = BoxRegion((0, 0, 0), (0.02, 0.02, 0.02))
+    g = np.arange(2 * mm, 20 * mm, 4 * mm)  # the box is full: a lattice of touching spheres
+    ex = np.array([(x, y, z) for x in g for y in g for z in g])
+    ex_r = np.full(len(ex), 2 * mm)
+    f = Factory(box, dist, 1000.0, total_count=10, seed=4, max_attempts=40, patience=3)
+    rounds = []
+    sample = box.sample
+    box.sample = lambda rng, radii: rounds.append(len(radii)) or sample(rng, radii)
+    with pytest.warns(InsertionWarning):
+        assert len(f.place(f.due(0.0, 1e-4), ex, ex_r)[0]) == 0
+    assert len(rounds) == 40  # a fresh batch: every round of max_attempts
+    rounds.clear()
+    assert len(f.place(f.due(1e-4, 1e-4), ex, ex_r)[0]) == 0
+    assert len(rounds) == 3  # already waiting for room: stops after `patience` rounds that place nothing
+    assert f.deferred_count == 10 and f.deferral_events == 2
+    rounds.clear()
+    p, r = f.place(f.due(2e-4, 1e-4))  # room again (the lattice has gone): all placed
+    assert len(p) == 10 and f.deferred_count == 0 and min_surface_gap(p, r) >= 0.0
+
+
 def test_total_count_without_rate_is_due_at_start_time():
     f = Factory(BoxRegion((0, 0, 0), (0.1, 0.1, 0.1)), paper_size_distribution(), 1500.0, total_count=500,
                 start_time=0.5, seed=1)
@@ -144,6 +166,8 @@ def test_bad_factory_parameters_are_refused():
         Factory(box, dist, 0.0, rate=1.0)
     with pytest.raises(ParameterError, match="total_mass"):
         Factory(box, dist, 1500.0)
+    with pytest.raises(ParameterError, match="factory.patience"):
+        Factory(box, dist, 1500.0, rate=1.0, patience=0)
     f = Factory(box, dist, 1500.0, rate=1.0)
     with pytest.raises(ParameterError, match="existing_radii"):
         f.place(1, np.zeros((2, 3)), np.zeros(1))

@@ -406,25 +406,25 @@ class CellGrid:
         hit = np.zeros(len(q), dtype=bool)
         if len(q) == 0 or self._keys_unique.size == 0:
             return hit
-        cells = self._cells(q)
-        for off in _OFFSETS:
-            key = self._keys(cells + off)
-            slot = np.clip(np.searchsorted(self._keys_unique, key), 0, self._keys_unique.size - 1)
-            found = self._keys_unique[slot] == key
-            start = np.where(found, self._start[slot], 0)
-            count = np.where(found, self._count[slot], 0)
-            for k in range(self._count_max):
-                valid = (count > k) & ~hit
-                if not valid.any():
-                    break
-                rows = np.nonzero(valid)[0]
-                j = self._order[start[rows] + k]
-                d = q[rows] - self.positions[j]
-                reach = qr[rows] + self.radii[j] + gap
-                close = np.einsum("ij,ij->i", d, d) < reach * reach
-                if self_index is not None:
-                    close &= j < np.asarray(self_index)[rows]
-                hit[rows[close]] = True
+        # every (query, neighbouring cell) pair at once: rows of [m · 27]
+        keys = self._keys((self._cells(q)[:, None, :] + _OFFSETS[None, :, :]).reshape(-1, 3))
+        query = np.repeat(np.arange(len(q)), len(_OFFSETS))
+        slot = np.minimum(np.searchsorted(self._keys_unique, keys), self._keys_unique.size - 1)
+        found = self._keys_unique[slot] == keys
+        query, start, count = query[found], self._start[slot[found]], self._count[slot[found]]
+        limit = None if self_index is None else np.asarray(self_index)[query]
+        for k in range(self._count_max):  # the k-th stored sphere of each cell
+            valid = np.nonzero((count > k) & ~hit[query])[0]
+            if valid.size == 0:
+                break
+            rows = query[valid]
+            j = self._order[start[valid] + k]
+            d = q[rows] - self.positions[j]
+            reach = qr[rows] + self.radii[j] + gap
+            close = np.einsum("ij,ij->i", d, d) < reach * reach
+            if limit is not None:
+                close &= j < limit[valid]
+            hit[rows[close]] = True
         return hit
 
 
@@ -446,6 +446,10 @@ class Factory:
     seed: seed of the factory's own ``numpy.random.Generator`` (sizes and positions).
     world: world id the inserted particles belong to (the caller passes only that world's particles).
     max_attempts: placement rounds per :meth:`place` call before the rest is deferred to the next call.
+    patience: when the previous call already deferred particles (the region is full, waiting for room), a call
+        stops after this many rounds in a row that place nothing and defers the rest again; otherwise it has
+        ``max_attempts`` rounds. (A scene hook calls ``place`` every millisecond: with ``max_attempts`` rounds
+        each time a full region made insertion dominate the metering scene's run time.)
     gap: minimum surface gap between inserted and other particles [m].
 
     Counters: ``delivered_mass`` [kg], ``delivered_count``, ``deferred_count`` (due but not yet placed),
@@ -457,6 +461,7 @@ class Factory:
         self, region, size_distribution: SizeDistribution, density: float, rate: float | None = None,
         total_mass: float | None = None, total_count: int | None = None, start_time: float = 0.0,
         velocity=(0.0, 0.0, 0.0), seed: int = 0, world: int = 0, max_attempts: int = 100, gap: float = 0.0,
+        patience: int = 5,
     ):
         if not hasattr(region, "sample") or not hasattr(region, "volume"):
             raise ParameterError("factory.region", type(region).__name__, "BoxRegion, CylinderRegion or MeshRegion")
@@ -474,6 +479,7 @@ class Factory:
         self.velocity = _vec3("factory.velocity", velocity)
         self.world = int(check_range("factory.world", world, 0))
         self.max_attempts = int(check_range("factory.max_attempts", max_attempts, 1))
+        self.patience = int(check_range("factory.patience", patience, 1))
         self.gap = check_range("factory.gap", gap, 0.0)
         r_max = 0.5 * size_distribution.diameter_max
         if not region.fits(r_max):
@@ -557,9 +563,11 @@ class Factory:
 
         placed = np.zeros(n, dtype=bool)
         pos = np.zeros((n, 3))
+        idle = 0  # rounds in a row that placed nothing
+        patience = self.patience if self.deferred_count else self.max_attempts
         for _ in range(self.max_attempts if n else 0):
             todo = np.nonzero(~placed)[0]
-            if todo.size == 0:
+            if todo.size == 0 or idle >= patience:
                 break
             cand, ok = self.region.sample(self.rng, radius[todo])
             ok &= ~existing.overlaps(cand, radius[todo], gap=self.gap)
@@ -572,6 +580,7 @@ class Factory:
                 ok[idx[mutual.overlaps(cand[idx], radius[todo][idx], self_index=np.arange(idx.size), gap=self.gap)]] = False
             pos[todo[ok]] = cand[ok]
             placed[todo[ok]] = True
+            idle = 0 if ok.any() else idle + 1
 
         keep = np.nonzero(placed)[0]
         out_p, out_r = pos[keep], radius[keep]

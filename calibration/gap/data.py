@@ -239,7 +239,8 @@ def study_data(names=None) -> RealData:
     for n in names:
         if n not in STUDY_DATASETS:
             raise ParameterError("dataset", n, " | ".join(STUDY_DATASETS))
-        d = load_real_data(DATA_DIR / STUDY_DATASETS[n])
+        name = STUDY_DATASETS[n]  # named as shipped, not by the install's absolute path (reports quote it)
+        d = parse_real_data((DATA_DIR / name).read_text(encoding="utf-8"), f"calibration/gap/data/{name}")
         out = d if out is None else out.merge(d)
     return out
 

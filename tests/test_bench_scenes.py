@@ -89,6 +89,7 @@ def test_metering_counts_active_particles(tmp_path):
     _check_shared(r, "metering")
     assert r["preset"] == "tiny" and r["worlds"] == 1
     assert 1 <= r["n"] <= r["particle_capacity"]  # active particles, not the reserved slots
+    assert r["settle_wall_s"] > 0 and r["build_wall_s"] > 0
     assert r["steps"] == round(0.004 / r["dt"])
 
 
@@ -102,7 +103,7 @@ def test_batch_is_the_17_row_operating_design(tmp_path):
     # tiny turns the shaft at 90 r/min: Table 15's 25/35/45 scaled by 90/35
     assert sorted(set(np.round(rows[:, 1], 6))) == pytest.approx([90 * 25 / 35, 90.0, 90 * 45 / 35])
     assert sorted(set(rows[:, 0])) == [20.0, 30.0, 40.0] and sorted(set(rows[:, 2])) == [-5.0, 0.0, 5.0]
-    assert r["batch_wall_s"] == r["wall_s"] and r["single_wall_s"] > 0
+    assert r["batch_wall_s"] == r["wall_s"] and r["single_wall_s"] > 0 and r["single_settle_wall_s"] > 0
     assert r["batch_over_single"] == pytest.approx(r["wall_s"] / r["single_wall_s"])
     assert r["n"] > r["single_n"]  # 17 worlds hold more active particles than one
 

@@ -246,8 +246,11 @@ def _timed_scene(benchmark: str, worlds, seeds, device, settle_time: float, sim_
     t0 = time.perf_counter()
     sim = SCENE.build(worlds, seeds, device)
     build_wall = time.perf_counter() - t0
-    if settle_time > 0:
+    t0 = time.perf_counter()
+    if settle_time > 0:  # the factories fill the device here (host-side insertion, once per world and hook)
         advance(sim, settle_time)
+    wp.synchronize_device(sim.model.device)
+    settle_wall = time.perf_counter() - t0
     counter = ActiveCounter()
     sim.hooks.append(counter)
     wp.synchronize_device(sim.model.device)
@@ -259,7 +262,8 @@ def _timed_scene(benchmark: str, worlds, seeds, device, settle_time: float, sim_
     sphere_steps = counter.sphere_steps()
     out = _result(benchmark, sim.model, sim.state, sim.solver, round(sphere_steps / max(1, steps)), steps, wall,
                   sphere_steps)
-    out.update(worlds=len(worlds), build_wall_s=build_wall, settle_time_s=settle_time, sim_time_s=sim_time,
+    out.update(worlds=len(worlds), build_wall_s=build_wall, settle_wall_s=settle_wall, settle_time_s=settle_time,
+               sim_time_s=sim_time,
                active_particles_end=counter.samples[-1][1])
     return out
 
@@ -315,6 +319,7 @@ def bench_batch(preset: str | None = None, device=None, settle_time: float = 0.3
         single_n=alone["n"],
         single_sphere_steps_per_s=alone["sphere_steps_per_s"],
         single_build_wall_s=alone["build_wall_s"],
+        single_settle_wall_s=alone["settle_wall_s"],
         factors=[f.name for f in campaign.factors],
         rows=[[t.params[f.name] for f in campaign.factors] for t in tasks],
     )

@@ -224,12 +224,13 @@ def parse_real_data(text: str, source: str = "<text>") -> RealData:
     return out
 
 
-def load_real_data(path) -> RealData:
-    """Load a real-data CSV file (see the module docstring for the format)."""
+def load_real_data(path, source: str | None = None) -> RealData:
+    """Load a real-data CSV file (see the module docstring for the format); ``source`` names it in errors and
+    reports (default: the path)."""
     p = Path(path)
     if not p.is_file():
         raise WarpDEMError(f"real data file {str(p)!r} not found")
-    return parse_real_data(p.read_text(encoding="utf-8"), str(p))
+    return parse_real_data(p.read_text(encoding="utf-8"), str(p) if source is None else source)
 
 
 def study_data(names=None) -> RealData:
@@ -240,7 +241,7 @@ def study_data(names=None) -> RealData:
         if n not in STUDY_DATASETS:
             raise ParameterError("dataset", n, " | ".join(STUDY_DATASETS))
         name = STUDY_DATASETS[n]  # named as shipped, not by the install's absolute path (reports quote it)
-        d = parse_real_data((DATA_DIR / name).read_text(encoding="utf-8"), f"calibration/gap/data/{name}")
+        d = load_real_data(DATA_DIR / name, f"calibration/gap/data/{name}")
         out = d if out is None else out.merge(d)
     return out
 

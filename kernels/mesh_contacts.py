@@ -18,7 +18,23 @@ one surface. Springs are stored in the body frame, so they turn with a rotating 
 
 import warp as wp
 
-from warpdem.kernels.contact_law import contact_response
+from warpdem.kernels.contact_law import (
+    ContactTables,
+    ParticleModel,
+    ParticleState,
+    add_particle_result,
+    contact_response,
+    pair_parameters,
+    read_sphere,
+    wall_geometry,
+)
+from warpdem.kernels.contact_slots import (
+    ContactSlots,
+    acquire_slot,
+    read_history,
+    release_untouched_slots,
+    slot_address,
+)
 
 wp.set_module_options({"enable_backward": False})
 
@@ -92,212 +108,209 @@ def triangle_normal(mesh: wp.uint64, face: int):
     return wp.normalize(wp.cross(b - a, c - a))
 
 
+@wp.struct
+class MeshBodyModel:
+    """The static arrays of the mesh bodies; world w owns bodies world_body_start[w] .. world_body_start[w+1]-1."""
+
+    world_body_start: wp.array(dtype=wp.int32)
+    """Shape [world_count + 1]."""
+    mesh: wp.array(dtype=wp.uint64)
+    """Warp mesh id of each body (BVH in the body frame), shape [body_count]."""
+    material: wp.array(dtype=wp.int32)
+    """Material index, shape [body_count]."""
+    bound_center: wp.array(dtype=wp.vec3)
+    """Centre of a sphere bounding the mesh, body frame [m], shape [body_count]."""
+    bound_radius: wp.array(dtype=float)
+    """Radius of that sphere [m], shape [body_count]."""
+    reference_point: wp.array(dtype=wp.vec3)
+    """Point (body frame) about which the reaction torque is summed [m], shape [body_count]."""
+    merge_cos: float
+    """Cosine of the merge angle of rule 2 and of slot matching."""
+
+
+@wp.struct
+class MeshBodyState:
+    """Pose and twist of each body this step (from ``update_body_poses``), shape [body_count] each."""
+
+    transform: wp.array(dtype=wp.transform)
+    """Body frame → world."""
+    center: wp.array(dtype=wp.vec3)
+    """The rotation centre in the world [m]."""
+    linear_velocity: wp.array(dtype=wp.vec3)
+    """Velocity of the centre [m/s]."""
+    angular_velocity: wp.array(dtype=wp.vec3)
+    """Angular velocity [rad/s]."""
+
+
+@wp.func
+def touched_surfaces(mesh: wp.uint64, x: wp.vec3, radius: float, overflow: wp.array(dtype=wp.int32)):
+    """The surfaces a sphere of ``radius`` at x (body frame) touches, after rule 1: (closest points, normals from
+    the sphere to the surface, distances, count)."""
+    lower = x - wp.vec3(radius)
+    upper = x + wp.vec3(radius)
+    tol = 2.0e-6 * (wp.length(x) + radius)
+    # the triangles touched (closest point within the radius), in query order; one BVH traversal per
+    # particle and body: a second, nested traversal (the first version) corrupted the first one on CUDA
+    cand_face = vec_candidate_i()
+    cand_point = mat_candidate3()
+    cand_dist = vec_candidate()
+    candidates = int(0)
+    query = wp.mesh_query_aabb(mesh, lower, upper)
+    face = int(0)
+    seen = int(0)
+    while wp.mesh_query_aabb_next(query, face):
+        seen += 1
+        if seen > MAX_QUERY_TRIANGLES:
+            wp.atomic_add(overflow, 0, 1)
+            break
+        p = triangle_closest(mesh, face, x)
+        d = wp.length(x - p)
+        if d >= radius:
+            continue
+        if candidates == CANDIDATE_CAPACITY:
+            wp.atomic_add(overflow, 0, 1)
+            continue
+        cand_face[candidates] = face
+        cand_point[candidates] = p
+        cand_dist[candidates] = d
+        candidates += 1
+    # rule 1: a candidate whose closest point lies on another touched triangle g is dominated, unless g's
+    # own closest point coincides and g has the higher index (g touches too: it is no farther than P_c)
+    points = mat_survivor3()
+    normals = mat_survivor3()
+    dists = vec_survivor()
+    survivors = int(0)
+    for ci in range(candidates):
+        face = cand_face[ci]
+        p = cand_point[ci]
+        d = cand_dist[ci]
+        dominated = bool(False)
+        for g in range(candidates):
+            if g != ci:
+                if wp.length(triangle_closest(mesh, cand_face[g], p) - p) <= tol:
+                    if cand_face[g] < face or wp.length(cand_point[g] - p) > tol:
+                        dominated = True
+        if dominated:
+            continue
+        if survivors == SURVIVOR_CAPACITY:
+            wp.atomic_add(overflow, 0, 1)
+            continue
+        n_body = wp.vec3(0.0)
+        if d > tol:
+            n_body = (p - x) / d
+        else:  # centre on the surface: push out along the face normal
+            n_body = -triangle_normal(mesh, face)
+        points[survivors] = p
+        normals[survivors] = n_body
+        dists[survivors] = d
+        survivors += 1
+    return points, normals, dists, survivors
+
+
+@wp.func
+def merged_away(normals: mat_survivor3, dists: vec_survivor, survivors: int, s: int, merge_cos: float):
+    """Rule 2: survivor s is dropped when another survivor within the merge angle is deeper (ties: lower index)."""
+    for u in range(survivors):
+        if u != s and wp.dot(normals[s], normals[u]) > merge_cos:
+            if dists[u] < dists[s] or (dists[u] == dists[s] and u < s):
+                return True
+    return False
+
+
+@wp.func
+def find_surface_slot(slots: ContactSlots, slot_normal: wp.array(dtype=wp.vec3), particle: int, body: int,
+                      normal: wp.vec3, merge_cos: float, touched: int):
+    """(the untouched slot of ``body`` whose stored normal is nearest ``normal`` within the merge angle, or −1;
+    the first free slot or −1): a contact keeps its slot while it slides across triangles of one surface."""
+    slot = int(-1)
+    best = merge_cos
+    free = int(-1)
+    for k in range(slots.count):
+        if (touched >> k) & 1 != 0:
+            continue
+        address = slot_address(slots, particle, k)
+        key = slots.key[address]
+        if key == body:
+            c = wp.dot(slot_normal[address], normal)
+            if c > best:
+                best = c
+                slot = k
+        elif key < 0 and free < 0:
+            free = k
+    return slot, free
+
+
 @wp.kernel
 def particle_mesh_contacts(
     # Model:
-    particle_radius: wp.array(dtype=float),
-    particle_inv_mass: wp.array(dtype=float),
-    particle_inv_inertia: wp.array(dtype=float),
-    particle_material: wp.array(dtype=wp.int32),
-    particle_world: wp.array(dtype=wp.int32),
-    material_count: int,
-    pair_youngs: wp.array(dtype=float),
-    pair_shear: wp.array(dtype=float),
-    pair_damping: wp.array(dtype=float),
-    pair_sliding: wp.array(dtype=float),
-    pair_rolling: wp.array(dtype=float),
-    pair_cohesion: wp.array(dtype=float),
-    rolling_model: int,
-    rolling_damping: float,
-    dt: float,
-    # Bodies (world w owns bodies world_body_start[w] .. world_body_start[w+1]-1):
-    world_body_start: wp.array(dtype=wp.int32),
-    body_mesh: wp.array(dtype=wp.uint64),
-    body_material: wp.array(dtype=wp.int32),
-    body_bound_center: wp.array(dtype=wp.vec3),
-    body_bound_radius: wp.array(dtype=float),
-    body_reference_point: wp.array(dtype=wp.vec3),
-    merge_cos: float,
-    # Body state in (from update_body_poses):
-    body_transform: wp.array(dtype=wp.transform),
-    body_center: wp.array(dtype=wp.vec3),
-    body_linear_velocity: wp.array(dtype=wp.vec3),
-    body_angular_velocity: wp.array(dtype=wp.vec3),
+    particles: ParticleModel,
+    contact: ContactTables,
+    bodies: MeshBodyModel,
     # State in:
-    particle_q_in: wp.array(dtype=wp.vec3),
-    particle_qd_in: wp.array(dtype=wp.vec3),
-    particle_omega_in: wp.array(dtype=wp.vec3),
-    particle_active_in: wp.array(dtype=wp.int32),
-    # Contacts in/out (slots [particle_count * slot_count]; normal and springs in the body frame):
-    slot_count: int,
-    slot_body: wp.array(dtype=wp.int32),
+    particle_state_in: ParticleState,
+    body_state_in: MeshBodyState,
+    # Contacts in/out (keyed by body; normal and springs in the body frame):
+    slots: ContactSlots,
     slot_normal: wp.array(dtype=wp.vec3),
-    slot_tangential_spring: wp.array(dtype=wp.vec3),
-    slot_rolling_spring: wp.array(dtype=wp.vec3),
-    # State in/out (adds to the particle–particle and plane result):
-    particle_force: wp.array(dtype=wp.vec3),
-    particle_torque: wp.array(dtype=wp.vec3),
-    particle_contact_count: wp.array(dtype=wp.int32),
-    # Out (reaction on the bodies; per step, and integrated over time):
+    # State out (added to the particles' result; the bodies' reaction, per step and integrated over time):
+    particle_force_out: wp.array(dtype=wp.vec3),
+    particle_torque_out: wp.array(dtype=wp.vec3),
+    particle_contact_count_out: wp.array(dtype=wp.int32),
     body_force_out: wp.array(dtype=wp.vec3),
     body_torque_out: wp.array(dtype=wp.vec3),
     body_impulse_out: wp.array(dtype=wp.vec3d),
     body_angular_impulse_out: wp.array(dtype=wp.vec3d),
     overflow_out: wp.array(dtype=wp.int32),
 ):
-    """Adds the Hertz–Mindlin force and torque of every mesh contact of particle i (one thread per particle,
-    no atomics on particles) and the reaction on each body (atomics per particle and body). The normal passed to
+    """Adds the force and torque of every mesh contact of particle i (one thread per particle, no atomics on
+    particles) and the reaction on each body (atomics per particle and body). The normal passed to
     ``contact_response`` points from the particle to the wall; the wall's velocity at the contact point
     v + ω × (p − c) enters the relative velocity; EPSD rolling sees ω_i − ω_body."""
     i = wp.tid()
-    base = i * slot_count
     touched = int(0)
-    if particle_active_in[i] != 0:
-        world = particle_world[i]
-        x_i = particle_q_in[i]
-        v_i = particle_qd_in[i]
-        w_i = particle_omega_in[i]
-        r_i = particle_radius[i]
-        im_i = particle_inv_mass[i]
-        ii_i = particle_inv_inertia[i]
-        pair_row = (world * material_count + particle_material[i]) * material_count
+    if particle_state_in.active[i] != 0:
+        sphere = read_sphere(particles, particle_state_in, i)
+        x_i = sphere.position
+        r_i = sphere.radius
         force = wp.vec3(0.0)
         torque = wp.vec3(0.0)
         count = int(0)
-        for b in range(world_body_start[world], world_body_start[world + 1]):
-            pose = body_transform[b]
+        dt = contact.laws.dt
+        for b in range(bodies.world_body_start[sphere.world], bodies.world_body_start[sphere.world + 1]):
+            pose = body_state_in.transform[b]
             x = wp.transform_point(wp.transform_inverse(pose), x_i)
-            if wp.length(x - body_bound_center[b]) > body_bound_radius[b] + r_i:
+            if wp.length(x - bodies.bound_center[b]) > bodies.bound_radius[b] + r_i:
                 continue
-            mesh = body_mesh[b]
-            lower = x - wp.vec3(r_i)
-            upper = x + wp.vec3(r_i)
-            tol = 2.0e-6 * (wp.length(x) + r_i)
-            # the triangles touched (closest point within the radius), in query order; one BVH traversal per
-            # particle and body: a second, nested traversal (the first version) corrupted the first one on CUDA
-            cand_face = vec_candidate_i()
-            cand_point = mat_candidate3()
-            cand_dist = vec_candidate()
-            candidates = int(0)
-            query = wp.mesh_query_aabb(mesh, lower, upper)
-            face = int(0)
-            seen = int(0)
-            while wp.mesh_query_aabb_next(query, face):
-                seen += 1
-                if seen > MAX_QUERY_TRIANGLES:
-                    wp.atomic_add(overflow_out, 0, 1)
-                    break
-                p = triangle_closest(mesh, face, x)
-                d = wp.length(x - p)
-                if d >= r_i:
-                    continue
-                if candidates == CANDIDATE_CAPACITY:
-                    wp.atomic_add(overflow_out, 0, 1)
-                    continue
-                cand_face[candidates] = face
-                cand_point[candidates] = p
-                cand_dist[candidates] = d
-                candidates += 1
-            # rule 1: a candidate whose closest point lies on another touched triangle g is dominated, unless g's
-            # own closest point coincides and g has the higher index (g touches too: it is no farther than P_c)
-            points = mat_survivor3()
-            normals = mat_survivor3()
-            dists = vec_survivor()
-            survivors = int(0)
-            for ci in range(candidates):
-                face = cand_face[ci]
-                p = cand_point[ci]
-                d = cand_dist[ci]
-                dominated = bool(False)
-                for g in range(candidates):
-                    if g != ci:
-                        if wp.length(triangle_closest(mesh, cand_face[g], p) - p) <= tol:
-                            if cand_face[g] < face or wp.length(cand_point[g] - p) > tol:
-                                dominated = True
-                if dominated:
-                    continue
-                if survivors == SURVIVOR_CAPACITY:
-                    wp.atomic_add(overflow_out, 0, 1)
-                    continue
-                n_body = wp.vec3(0.0)
-                if d > tol:
-                    n_body = (p - x) / d
-                else:  # centre on the surface: push out along the face normal
-                    n_body = -triangle_normal(mesh, face)
-                points[survivors] = p
-                normals[survivors] = n_body
-                dists[survivors] = d
-                survivors += 1
-            # rule 2 and the contact law
+            points, normals, dists, survivors = touched_surfaces(bodies.mesh[b], x, r_i, overflow_out)
             body_f = wp.vec3(0.0)
             body_t = wp.vec3(0.0)
-            ref = wp.transform_point(pose, body_reference_point[b])
-            pair = pair_row + body_material[b]
+            ref = wp.transform_point(pose, bodies.reference_point[b])
+            params = pair_parameters(contact, sphere.world, sphere.material, bodies.material[b])
+            rotation = wp.transform_get_rotation(pose)
             for s in range(survivors):
                 n_s = normals[s]
-                keep = bool(True)
-                for u in range(survivors):
-                    if u != s and wp.dot(n_s, normals[u]) > merge_cos:
-                        if dists[u] < dists[s] or (dists[u] == dists[s] and u < s):
-                            keep = False
-                if not keep:
+                if merged_away(normals, dists, survivors, s, bodies.merge_cos):
                     continue
-                slot = int(-1)
-                best = merge_cos
-                free = int(-1)
-                for k in range(slot_count):
-                    if (touched >> k) & 1 != 0:
-                        continue
-                    key = slot_body[base + k]
-                    if key == b:
-                        c = wp.dot(slot_normal[base + k], n_s)
-                        if c > best:
-                            best = c
-                            slot = k
-                    elif key < 0 and free < 0:
-                        free = k
+                slot, free = find_surface_slot(slots, slot_normal, i, b, n_s, bodies.merge_cos, touched)
+                slot = acquire_slot(slots, i, slot, free, b, overflow_out)
                 if slot < 0:
-                    if free < 0:
-                        wp.atomic_add(overflow_out, 0, 1)
-                        continue
-                    slot = free
-                    slot_body[base + slot] = b
-                    slot_tangential_spring[base + slot] = wp.vec3(0.0)
-                    slot_rolling_spring[base + slot] = wp.vec3(0.0)
+                    continue
                 touched = touched | (1 << slot)
-                slot_normal[base + slot] = n_s
+                address = slot_address(slots, i, slot)
+                slot_normal[address] = n_s
                 count += 1
                 n = wp.transform_vector(pose, n_s)
                 p_world = wp.transform_point(pose, points[s])
-                w_body = body_angular_velocity[b]
-                v_wall = body_linear_velocity[b] + wp.cross(w_body, p_world - body_center[b])
-                v_rel = v_i + wp.cross(w_i, n * r_i) - v_wall
-                f, t, ts, rs = contact_response(
-                    n,
-                    r_i - dists[s],
-                    v_rel,
-                    w_i - w_body,
-                    w_i,
-                    r_i,
-                    0.0,
-                    r_i,
-                    1.0 / im_i,
-                    ii_i,
-                    1.0 / ii_i + r_i * r_i / im_i,
-                    pair_youngs[pair],
-                    pair_shear[pair],
-                    pair_damping[pair],
-                    pair_sliding[pair],
-                    pair_rolling[pair],
-                    pair_cohesion[pair],
-                    wp.transform_vector(pose, slot_tangential_spring[base + slot]),
-                    wp.transform_vector(pose, slot_rolling_spring[base + slot]),
-                    rolling_model,
-                    rolling_damping,
-                    dt,
-                )
-                slot_tangential_spring[base + slot] = wp.quat_rotate_inv(wp.transform_get_rotation(pose), ts)
-                slot_rolling_spring[base + slot] = wp.quat_rotate_inv(wp.transform_get_rotation(pose), rs)
+                w_body = body_state_in.angular_velocity[b]
+                v_wall = body_state_in.linear_velocity[b] + wp.cross(w_body, p_world - body_state_in.center[b])
+                v_rel = sphere.velocity + wp.cross(sphere.angular_velocity, n * r_i) - v_wall
+                geometry = wall_geometry(n, r_i - dists[s], v_rel, sphere, w_body)
+                history = read_history(slots, address)  # springs stored in the body frame
+                history.tangential_spring = wp.transform_vector(pose, history.tangential_spring)
+                history.rolling_spring = wp.transform_vector(pose, history.rolling_spring)
+                f, t, history = contact_response(geometry, params, history)
+                slots.tangential_spring[address] = wp.quat_rotate_inv(rotation, history.tangential_spring)
+                slots.rolling_spring[address] = wp.quat_rotate_inv(rotation, history.rolling_spring)
                 force = force + f
                 torque = torque + t
                 # reaction: −f at the particle's contact point and −(rolling couple); about ref that is
@@ -309,12 +322,6 @@ def particle_mesh_contacts(
                 wp.atomic_add(body_torque_out, b, body_t)
                 wp.atomic_add(body_impulse_out, b, wp.vec3d(body_f) * wp.float64(dt))
                 wp.atomic_add(body_angular_impulse_out, b, wp.vec3d(body_t) * wp.float64(dt))
-        particle_force[i] = particle_force[i] + force
-        particle_torque[i] = particle_torque[i] + torque
-        particle_contact_count[i] = particle_contact_count[i] + count
-    for s in range(slot_count):
-        if (touched >> s) & 1 == 0:
-            if slot_body[base + s] >= 0:
-                slot_body[base + s] = -1
-                slot_tangential_spring[base + s] = wp.vec3(0.0)
-                slot_rolling_spring[base + s] = wp.vec3(0.0)
+        add_particle_result(particle_force_out, particle_torque_out, particle_contact_count_out, i, force, torque,
+                            count)
+    release_untouched_slots(slots, i, touched)

@@ -22,11 +22,11 @@ def hertz_normal(
 
     Args: overlap δ [m] (> 0), approach_speed v_n [m/s] (positive when the bodies approach), effective Young's
     modulus E* [Pa], effective radius R* [m], effective mass m* [kg], damping |β| from
-    :func:`warpdem.materials.damping_ratio` (which makes the restitution exactly e).
+    :meth:`warpdem.contact_model.ContactModel.damping` (which makes the restitution exactly e).
     Returns (F_n ≥ 0 [N], repulsive; S_n [N/m], the normal tangent stiffness).
 
     References: Hertz (1882); Tsuji, Tanaka & Ishida (1992) for the δ^¼ damping; the sqrt(5/6) factor as in the
-    EDEM theory guide. The force is not allowed to pull (max with 0); ``damping_ratio`` accounts for that.
+    EDEM theory guide. The force is not allowed to pull (max with 0); ``hertz_damping_ratio`` accounts for that.
     """
     a = wp.sqrt(radius_eff * overlap)
     stiffness = 2.0 * youngs_eff * a

@@ -1,10 +1,9 @@
 """Particle–particle contacts in two kernels: find the touching pairs and keep their history slots, then
 compute the forces slot by slot. Each particle gathers its own result (no atomics).
 
-Every particle owns ``slot_count`` contact slots (partner id, tangential spring, rolling spring). A slot keeps its
-place while its contact lasts; a new contact takes a free slot; a slot whose partner no longer touches is freed and
-its history zeroed. Each side of a pair computes the same contact with mirrored vectors, so the two forces are
-equal and opposite to rounding. More contacts than slots increments ``overflow_out``: the host turns that into an
+Every particle owns ``slots.count`` contact slots keyed by partner id (:mod:`warpdem.kernels.contact_slots`).
+Each side of a pair computes the same contact with mirrored vectors, so the two forces are equal and opposite to
+rounding. More contacts than slots increments ``overflow_out``: the host turns that into an
 error; a contact is never dropped silently.
 
 Why two kernels: the grid search (27 cells) and the contact law in one kernel needed 255 registers and spilled on
@@ -20,8 +19,26 @@ the skin but not touching carries no history (zeroed each step it does not touch
 import warp as wp
 
 from warpdem.kernels.broadphase import cell_coord, cell_hash
-from warpdem.kernels.contact_law import ROLLING_EPSD, ROLLING_STANDARD, contact_response
-from warpdem.kernels.rolling_standard import rolling_standard
+from warpdem.kernels.contact_law import (
+    ContactTables,
+    ParticleModel,
+    ParticleState,
+    contact_response,
+    pair_parameters,
+    reaction_torque,
+    read_sphere,
+    sphere_geometry,
+)
+from warpdem.kernels.contact_slots import (
+    ContactSlots,
+    acquire_slot,
+    clear_history,
+    find_slot,
+    read_history,
+    release_untouched_slots,
+    slot_address,
+    write_history,
+)
 
 wp.set_module_options({"enable_backward": False})
 
@@ -32,29 +49,23 @@ def update_contact_slots(
     particle_radius: wp.array(dtype=float),
     particle_world: wp.array(dtype=wp.int32),
     particle_body: wp.array(dtype=wp.int32),
-    # Broad phase:
     inv_cell_size: float,
     table_mask: int,
     particle_count: int,
+    skin: float,
+    # State in (the broad phase, and the worlds to search):
     sorted_keys: wp.array(dtype=wp.int32),
     sorted_index: wp.array(dtype=wp.int32),
     cell_start: wp.array(dtype=wp.int32),
-    skin: float,
     world_search_flag: wp.array(dtype=wp.int32),
-    # State in:
     particle_q_in: wp.array(dtype=wp.vec3),
     particle_active_in: wp.array(dtype=wp.int32),
-    # Contacts in/out (slots [particle_count * slot_count]; slot s of particle i at i·particle_stride + s·slot_stride):
-    slot_count: int,
-    particle_stride: int,
-    slot_stride: int,
-    contact_partner: wp.array(dtype=wp.int32),
-    contact_tangential_spring: wp.array(dtype=wp.vec3),
-    contact_rolling_spring: wp.array(dtype=wp.vec3),
-    # Out:
+    # Contacts in/out:
+    slots: ContactSlots,
+    # State out:
     neighbor_reference_q_out: wp.array(dtype=wp.vec3),
     overflow_out: wp.array(dtype=wp.int32),
-    # Particle range of this launch (a CPU thread's share; all particles on CUDA):
+    # Model (the particle range of this launch: a CPU thread's share; all particles on CUDA):
     first: int,
     last: int,
 ):
@@ -65,7 +76,6 @@ def update_contact_slots(
     i = first + wp.tid()
     if world_search_flag[particle_world[i]] == 0:
         return
-    base = i * particle_stride
     touched = int(0)
     inf = float(1.0e30)
     neighbor_reference_q_out[i] = wp.vec3(inf, inf, inf)
@@ -99,158 +109,77 @@ def update_contact_slots(
                 d = x_j - x_i
                 if wp.dot(d, d) >= reach * reach:
                     continue
-                slot = int(-1)
-                free = int(-1)
-                for s in range(slot_count):
-                    p = contact_partner[base + s * slot_stride]
-                    if p == j:
-                        slot = s
-                        break  # the first free slot matters only when j has none
-                    elif p < 0 and free < 0:
-                        free = s
-                if slot < 0:
-                    if free < 0:
-                        wp.atomic_add(overflow_out, 0, 1)
-                        continue
-                    slot = free
-                    contact_partner[base + slot * slot_stride] = j
-                    contact_tangential_spring[base + slot * slot_stride] = wp.vec3(0.0)
-                    contact_rolling_spring[base + slot * slot_stride] = wp.vec3(0.0)
-                touched = touched | (1 << slot)
-    # free the slots of contacts that ended (history zeroed explicitly on separation)
-    for s in range(slot_count):
-        if (touched >> s) & 1 == 0:
-            if contact_partner[base + s * slot_stride] >= 0:
-                contact_partner[base + s * slot_stride] = -1
-                contact_tangential_spring[base + s * slot_stride] = wp.vec3(0.0)
-                contact_rolling_spring[base + s * slot_stride] = wp.vec3(0.0)
+                slot, free = find_slot(slots, i, j)
+                slot = acquire_slot(slots, i, slot, free, j, overflow_out)
+                if slot >= 0:
+                    touched = touched | (1 << slot)
+    release_untouched_slots(slots, i, touched)
 
 
 @wp.kernel
 def particle_particle_forces(
     # Model:
-    particle_radius: wp.array(dtype=float),
-    particle_inv_mass: wp.array(dtype=float),
-    particle_inv_inertia: wp.array(dtype=float),
-    particle_material: wp.array(dtype=wp.int32),
-    particle_world: wp.array(dtype=wp.int32),
-    material_count: int,
-    pair_youngs: wp.array(dtype=float),
-    pair_shear: wp.array(dtype=float),
-    pair_damping: wp.array(dtype=float),
-    pair_sliding: wp.array(dtype=float),
-    pair_rolling: wp.array(dtype=float),
-    pair_cohesion: wp.array(dtype=float),
-    rolling_model: int,
-    rolling_damping: float,
-    dt: float,
+    particles: ParticleModel,
+    contact: ContactTables,
     newton3: int,
     # State in:
-    particle_q_in: wp.array(dtype=wp.vec3),
-    particle_qd_in: wp.array(dtype=wp.vec3),
-    particle_omega_in: wp.array(dtype=wp.vec3),
-    particle_active_in: wp.array(dtype=wp.int32),
+    particle_state_in: ParticleState,
     # Contacts in/out:
-    slot_count: int,
-    particle_stride: int,
-    slot_stride: int,
-    contact_partner: wp.array(dtype=wp.int32),
-    contact_tangential_spring: wp.array(dtype=wp.vec3),
-    contact_rolling_spring: wp.array(dtype=wp.vec3),
+    slots: ContactSlots,
     # State out:
     particle_force_out: wp.array(dtype=wp.vec3),
     particle_torque_out: wp.array(dtype=wp.vec3),
     particle_contact_count_out: wp.array(dtype=wp.int32),
-    # Particle range of this launch (a CPU thread's share; all particles on CUDA):
+    # Model (the particle range of this launch: a CPU thread's share; all particles on CUDA):
     first: int,
     last: int,
 ):
-    """Hertz–Mindlin force and torque on each particle from the partners in its slots.
+    """Force and torque on each particle from the partners in its slots (:func:`contact_response`).
 
     ``newton3`` = 0 (GPU): every particle gathers its own result, each pair is computed by both partners, no
     atomics. ``newton3`` = 1 (CPU, one thread): each pair is computed once, by its lower-index partner, which also
-    adds the reaction to the other (force −F, torque (R_j n) × F_t plus the partner's own rolling torque) — half
-    the contact-law work; the output arrays must be zeroed before the launch. The pair's history then lives in the
-    lower-index partner's slot only. Threads that split the particles into ranges [first, last) use newton3 only
-    for pairs inside their range; a pair across two ranges is computed by each side for itself (no write
-    outside the range, so the threads never race).
+    adds the reaction to the other (force −F, torque from :func:`reaction_torque`) — half the contact-law work;
+    the output arrays must be zeroed before the launch. The pair's history then lives in the lower-index
+    partner's slot only. Threads that split the particles into ranges [first, last) use newton3 only for pairs
+    inside their range; a pair across two ranges is computed by each side for itself (no write outside the
+    range, so the threads never race).
     """
     i = first + wp.tid()
     force = wp.vec3(0.0)
     torque = wp.vec3(0.0)
     count = int(0)
-    if particle_active_in[i] != 0:
-        base = i * particle_stride
-        x_i = particle_q_in[i]
-        v_i = particle_qd_in[i]
-        w_i = particle_omega_in[i]
-        r_i = particle_radius[i]
-        im_i = particle_inv_mass[i]
-        ii_i = particle_inv_inertia[i]
-        pair_row = (particle_world[i] * material_count + particle_material[i]) * material_count
-        for s in range(slot_count):
-            j = contact_partner[base + s * slot_stride]
+    st = particle_state_in
+    if st.active[i] != 0:
+        sphere = read_sphere(particles, st, i)
+        for s in range(slots.count):
+            address = slot_address(slots, i, s)
+            j = slots.key[address]
             if j < 0:
                 continue
             reaction = newton3 != 0 and j >= first and j < last
             if reaction and j < i:
                 continue  # computed by j
-            d = particle_q_in[j] - x_i
-            r_j = particle_radius[j]
+            d = st.q[j] - sphere.position
             dist = wp.length(d)
-            overlap = r_i + r_j - dist
+            overlap = sphere.radius + particles.radius[j] - dist
             if overlap <= 0.0 or dist <= 0.0:
                 # in the skin, not touching: a contact that ends loses its history
-                contact_tangential_spring[base + s * slot_stride] = wp.vec3(0.0)
-                contact_rolling_spring[base + s * slot_stride] = wp.vec3(0.0)
+                clear_history(slots, address)
                 continue
             count += 1
             n = d / dist
-            w_j = particle_omega_in[j]
-            v_rel = (v_i + wp.cross(w_i, n * r_i)) - (particle_qd_in[j] - wp.cross(w_j, n * r_j))
-            im_j = particle_inv_mass[j]
-            ii_j = particle_inv_inertia[j]
-            rolling_inertia = 1.0 / (1.0 / (1.0 / ii_i + r_i * r_i / im_i) + 1.0 / (1.0 / ii_j + r_j * r_j / im_j))
-            pair = pair_row + particle_material[j]
-            f, t, ts, rs = contact_response(
-                n,
-                overlap,
-                v_rel,
-                w_i - w_j,
-                w_i,
-                r_i,
-                r_j,
-                r_i * r_j / (r_i + r_j),
-                1.0 / (im_i + im_j),
-                ii_i,
-                rolling_inertia,
-                pair_youngs[pair],
-                pair_shear[pair],
-                pair_damping[pair],
-                pair_sliding[pair],
-                pair_rolling[pair],
-                pair_cohesion[pair],
-                contact_tangential_spring[base + s * slot_stride],
-                contact_rolling_spring[base + s * slot_stride],
-                rolling_model,
-                rolling_damping,
-                dt,
-            )
-            contact_tangential_spring[base + s * slot_stride] = ts
-            contact_rolling_spring[base + s * slot_stride] = rs
+            partner = read_sphere(particles, st, j)
+            v_rel = (sphere.velocity + wp.cross(sphere.angular_velocity, n * sphere.radius)) - (
+                partner.velocity - wp.cross(partner.angular_velocity, n * partner.radius))
+            geometry = sphere_geometry(n, overlap, v_rel, sphere, partner)
+            params = pair_parameters(contact, sphere.world, sphere.material, partner.material)
+            f, t, history = contact_response(geometry, params, read_history(slots, address))
+            write_history(slots, address, history)
             force = force + f
             torque = torque + t
             if reaction:
-                # reaction on j: −F; the tangential part acts at j's contact point, rolling as j's own law gives
-                f_t = f - wp.dot(f, n) * n
-                roll_i = t - wp.cross(n * r_i, f_t)
-                roll_j = -roll_i
-                if rolling_model == ROLLING_STANDARD:
-                    roll_j = rolling_standard(w_j, -wp.dot(f, n), r_j, pair_rolling[pair], ii_j, dt)
-                elif rolling_model != ROLLING_EPSD:
-                    roll_j = wp.vec3(0.0)
                 wp.atomic_add(particle_force_out, j, -f)
-                wp.atomic_add(particle_torque_out, j, wp.cross(n * r_j, f_t) + roll_j)
+                wp.atomic_add(particle_torque_out, j, reaction_torque(geometry, params, f, t, partner))
                 wp.atomic_add(particle_contact_count_out, j, 1)
     if newton3 != 0:
         wp.atomic_add(particle_force_out, i, force)
@@ -264,11 +193,14 @@ def particle_particle_forces(
 
 @wp.kernel
 def flag_neighbor_search(
+    # Model:
     half_skin: float,
     particle_world: wp.array(dtype=wp.int32),
+    # State in:
     particle_q_in: wp.array(dtype=wp.vec3),
     particle_active_in: wp.array(dtype=wp.int32),
     neighbor_reference_q_in: wp.array(dtype=wp.vec3),
+    # State out:
     search_flag_out: wp.array(dtype=wp.int32),
     world_search_flag_out: wp.array(dtype=wp.int32),
 ):

@@ -1,4 +1,5 @@
-"""Tangential contact law: Mindlin no-slip with Coulomb limit and spring history."""
+"""Tangential contact law: Mindlin no-slip with Coulomb limit and spring history (and the spring–dashpot with
+Coulomb limit that every tangential law shares)."""
 
 import warp as wp
 
@@ -17,6 +18,37 @@ def rotate_into_plane(spring: wp.vec3, normal: wp.vec3):
     if plen > 1.0e-30:
         return projected * (length / plen)
     return wp.vec3(0.0)
+
+
+@wp.func
+def coulomb_spring_dashpot(
+    spring: wp.vec3,
+    tangential_velocity: wp.vec3,
+    normal: wp.vec3,
+    stiffness: float,
+    viscous: float,
+    limit: float,
+    dt: float,
+):
+    """Tangential spring–dashpot with history and a Coulomb limit, shared by the tangential laws.
+
+    ξ ← rot(ξ) + v_t dt;  F_t = −k_t ξ − c_t v_t;  |F_t| ≤ limit (= μ_s F_n)
+
+    ``spring`` ξ [m] is turned into the current tangent plane first. At the limit the force is scaled to it and
+    the spring reset to match (ξ = −F_t / k_t), so sliding stores no extra elastic energy. ``stiffness`` k_t
+    [N/m], ``viscous`` c_t [N s/m]. Returns (F_t [N] on the body, updated ξ [m]).
+    """
+    xi = rotate_into_plane(spring, normal) + tangential_velocity * dt
+    force = -stiffness * xi - viscous * tangential_velocity
+    magnitude = wp.length(force)
+    if magnitude > limit:
+        if magnitude > 0.0:
+            force = force * (limit / magnitude)
+        else:
+            force = wp.vec3(0.0)
+        if stiffness > 0.0:
+            xi = -force / stiffness
+    return force, xi
 
 
 @wp.func
@@ -45,16 +77,7 @@ def mindlin_tangential(
 
     Reference: Mindlin (1949); Mindlin & Deresiewicz (1953); EDEM theory guide.
     """
-    xi = rotate_into_plane(spring, normal) + tangential_velocity * dt
     stiffness = 8.0 * shear_eff * wp.sqrt(radius_eff * overlap)
-    force = -stiffness * xi - 2.0 * SQRT_5_6 * damping * wp.sqrt(stiffness * mass_eff) * tangential_velocity
+    viscous = 2.0 * SQRT_5_6 * damping * wp.sqrt(stiffness * mass_eff)
     limit = friction * wp.max(normal_force, 0.0)
-    magnitude = wp.length(force)
-    if magnitude > limit:
-        if magnitude > 0.0:
-            force = force * (limit / magnitude)
-        else:
-            force = wp.vec3(0.0)
-        if stiffness > 0.0:
-            xi = -force / stiffness
-    return force, xi
+    return coulomb_spring_dashpot(spring, tangential_velocity, normal, stiffness, viscous, limit, dt)

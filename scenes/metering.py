@@ -60,6 +60,7 @@ import numpy as np
 
 from warpdem.bodies import Kinematics, add_mesh_body
 from warpdem.builder import ModelBuilder
+from warpdem.contact_model import ContactModel
 from warpdem.errors import ParameterError
 from warpdem.geometry import mesh_parts, metering_device_geometry
 from warpdem.insertion import FactoryFeeder, slot_capacity
@@ -82,8 +83,6 @@ from warpdem.timestep import (
     DEFAULT_RAYLEIGH_FRACTION,
     MAX_HERTZ_FRACTION,
     TimeStepAdvice,
-    hertz_contact_time,
-    rayleigh_time,
 )
 
 G = 9.81
@@ -188,18 +187,17 @@ def factory_box(geometry: dict, device: dict, height: float, depth: float, span:
     return BoxRegion((x0, -half_y, z0 + height), (x1, half_y, z0 + top))
 
 
-def time_step_advice(fertilizer, walls, radius: float, impact_speed: float = IMPACT_SPEED) -> TimeStepAdvice:
-    """Rayleigh time of the smallest fertilizer particle (``radius`` [m]) and the shortest Hertz time of its
-    contacts with another such particle and with each of ``walls`` (Materials) at ``impact_speed`` [m/s].
-    (The solver's own advice sees the reserved slots, which carry the largest radius.)"""
-    from warpdem.materials import effective_youngs_modulus
-
+def time_step_advice(fertilizer, walls, radius: float, impact_speed: float = IMPACT_SPEED,
+                     contact: ContactModel | None = None) -> TimeStepAdvice:
+    """Rayleigh time of the smallest fertilizer particle (``radius`` [m]) and the shortest contact time of its
+    contacts with another such particle and with each of ``walls`` (Materials) at ``impact_speed`` [m/s], for
+    the ``contact`` model (default Hertz–Mindlin). (The solver's own advice sees the reserved slots, which carry
+    the largest radius.)"""
+    contact = ContactModel() if contact is None else contact
+    e_star = contact.effective_youngs_modulus
     mass = fertilizer.density * 4.0 / 3.0 * math.pi * radius**3
-    t_r = rayleigh_time(radius, fertilizer.density, fertilizer.G, fertilizer.poisson_ratio)
-    t_h = hertz_contact_time(radius / 2, mass / 2, effective_youngs_modulus(fertilizer, fertilizer), impact_speed)
-    for wall in walls:
-        t_h = min(t_h, hertz_contact_time(radius, mass, effective_youngs_modulus(fertilizer, wall), impact_speed))
-    return TimeStepAdvice(rayleigh_time=t_r, hertz_time=t_h, impact_speed=impact_speed)
+    sample = (radius, mass, fertilizer, [e_star(fertilizer, fertilizer)], [e_star(fertilizer, w) for w in walls])
+    return contact.sample_advice([sample], impact_speed)
 
 
 def run_duration(p) -> float:
@@ -350,7 +348,7 @@ class MeteringScene(Scene):
         model, state = b.finalize(device, rolling_model="epsd")
 
         walls = [MATERIALS[m] for m in MACHINE_MATERIALS] + [b.materials.materials[b.materials.index(GROUND)]]
-        advice = time_step_advice(fertilizer, walls, 0.5 * sizes.diameter_min)
+        advice = time_step_advice(fertilizer, walls, 0.5 * sizes.diameter_min, contact=model.contact)
         dt = advice.default_dt if p0["dt"] is None else advice.check(p0["dt"], self.force_dt)
         solver = Solver(model, state, dt=dt, force_dt=True)  # checked above against the smallest particle
         stage = b.stages[0].stage

@@ -54,7 +54,6 @@ from warpdem.scenes.base import Measurement, Scene, Simulation
 from warpdem.scenes.materials import FERTILIZER, MATERIAL_NAMES, MATERIALS, add_paper_materials
 from warpdem.scenes.measure import repose_angle
 from warpdem.solver import Solver
-from warpdem.timestep import TimeStepAdvice
 
 G = 9.81
 PACKING_FRACTION = 0.58
@@ -191,12 +190,9 @@ class ReposeScene(Scene):
         b.set_domain((-reach, -reach, -0.01), (reach, reach, top))
         model, state = b.finalize(device, rolling_model=p0["rolling_model"])
 
-        # the solver's advice sees the reserved slots (all of the largest radius); the Rayleigh and Hertz times
-        # are proportional to the radius, so scale them to the smallest particle
+        # the reserved slots all carry the largest radius: advise for the smallest particle
         impact = math.sqrt(2.0 * G * max(1e-3 * p["cylinder_height_mm"] for p in worlds)) + p0["pour_speed_m_per_s"]
-        probe = Solver(model, state, impact_speed=impact).advice
-        k = r_min / r_max
-        advice = TimeStepAdvice(probe.rayleigh_time * k, probe.hertz_time * k, impact)
+        advice = model.contact.advise(model, impact, radius=r_min)
         dt = advice.default_dt if p0["dt"] is None else advice.check(p0["dt"], self.force_dt)
         solver = Solver(model, state, dt=dt, force_dt=True)  # checked above against the smallest particle
         stage = b.stages[0].stage

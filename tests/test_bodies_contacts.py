@@ -14,14 +14,15 @@ import pytest
 from warpdem.bodies import MeshBodies, add_mesh_body
 from warpdem.builder import ModelBuilder
 from warpdem.geometry import chute, plate, tube
-from warpdem.materials import Material, effective_youngs_modulus
+from warpdem.contact_model import ContactModel
+from warpdem.materials import Material
 from warpdem.solver import Solver
 from warpdem.verify import _impact
 
 SOFT = Material("soft", poisson_ratio=0.3, density=2500.0, youngs_modulus=1.0e7)
 R = 0.01
 MASS = SOFT.density * 4.0 / 3.0 * math.pi * R**3
-E_EFF = effective_youngs_modulus(SOFT, SOFT)
+E_EFF = ContactModel.effective_youngs_modulus(SOFT, SOFT)
 FINE_PLATE = dict(size_x=0.2, size_y=0.2, divisions=(20, 50))  # 2 000 triangles, cells 10 mm x 4 mm
 
 

@@ -11,7 +11,8 @@ from warpdem.bodies import Kinematics, MeshBodies, add_mesh_body
 from warpdem.builder import ModelBuilder
 from warpdem.errors import CapacityError, ParameterError
 from warpdem.geometry import chute, plate, tube
-from warpdem.materials import Material, effective_youngs_modulus
+from warpdem.contact_model import ContactModel
+from warpdem.materials import Material
 from warpdem.solver import Solver
 
 SOFT = Material("soft", poisson_ratio=0.3, density=2500.0, youngs_modulus=1.0e7)
@@ -30,7 +31,7 @@ def _builder(world_count=1, gravity=(0, 0, -G), mu=0.5, mu_r=0.3, e=0.5):
 
 
 def _resting_z(weight=MASS * G):
-    e_eff = effective_youngs_modulus(SOFT, SOFT)
+    e_eff = ContactModel.effective_youngs_modulus(SOFT, SOFT)
     return R - (weight / (4.0 / 3.0 * e_eff * math.sqrt(R))) ** (2.0 / 3.0)
 
 
@@ -251,9 +252,8 @@ def test_hertz_time_of_particle_mesh_pairs_limits_the_step():
     add_mesh_body(b, plate(0.1, 0.1), "hard")
     b.add_particle((0, 0, 0.01), R, "soft")
     model, state = b.finalize("cpu")
-    from warpdem.timestep import hertz_contact_time
-
-    expected = hertz_contact_time(R, MASS, effective_youngs_modulus(SOFT, model.materials.materials[1]), 5.0)
+    e_star = ContactModel.effective_youngs_modulus(SOFT, model.materials.materials[1])
+    expected = model.contact.contact_time(R, MASS, e_star, 5.0)
     solver = Solver(model, state)
     assert solver.advice.hertz_time == pytest.approx(expected, rel=1e-5)
     assert solver.dt <= 0.1 * expected * (1 + 1e-6)

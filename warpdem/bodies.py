@@ -30,9 +30,9 @@ from warpdem.errors import CapacityError, ParameterError, check_range
 from warpdem.geometry.mesh_io import warp_mesh_arrays
 from warpdem.geometry.primitives import unit_vector, vector3
 from warpdem.kernels.kinematics import advance_step_counter, update_body_poses
-from warpdem.kernels.mesh_contacts import particle_mesh_contacts
-from warpdem.solver import Stage
-from warpdem.timestep import hertz_contact_time
+from warpdem.kernels.contact_slots import ContactSlots
+from warpdem.kernels.mesh_contacts import MeshBodyModel, MeshBodyState, particle_mesh_contacts
+from warpdem.solver import Stage, warp_struct
 
 ZERO3 = (0.0, 0.0, 0.0)
 
@@ -385,6 +385,7 @@ class MeshBodiesStage(Stage):
         self.slot_tangential_spring = wp.zeros(n * slot_count, dtype=wp.vec3, device=device)
         self.slot_rolling_spring = wp.zeros(n * slot_count, dtype=wp.vec3, device=device)
         self.overflow = wp.zeros(1, dtype=wp.int32, device=device)
+        self._contact_args = None  # (solver, launch inputs), built at the first step of a solver
         self.step_counter = wp.array([int(state.step_count)], dtype=wp.int32, device=device)
         self.step_count = int(state.step_count)
         """Host mirror of the device step counter."""
@@ -412,17 +413,25 @@ class MeshBodiesStage(Stage):
         if self.body_count == 0:
             return
         m, s = self.model, solver.state
+        if self._contact_args is None or self._contact_args[0] is not solver:
+            bodies = warp_struct(MeshBodyModel, world_body_start=self.world_body_start, mesh=self.body_mesh,
+                                 material=self.body_material, bound_center=self.body_bound_center,
+                                 bound_radius=self.body_bound_radius, reference_point=self.body_reference_point,
+                                 merge_cos=self.merge_cos)
+            body_state = warp_struct(MeshBodyState, transform=self.body_transform, center=self.body_center,
+                                     linear_velocity=self.body_linear_velocity,
+                                     angular_velocity=self.body_angular_velocity)
+            slots = warp_struct(ContactSlots, count=self.slot_count, particle_stride=self.slot_count, slot_stride=1,
+                                key=self.slot_body, tangential_spring=self.slot_tangential_spring,
+                                rolling_spring=self.slot_rolling_spring)
+            self._contact_args = (solver, [solver.particle_model, solver.contact_tables, bodies,
+                                           solver.particle_state, body_state, slots, self.slot_normal])
         wp.launch(
             particle_mesh_contacts,
             m.particle_count,
-            inputs=solver._pair_arrays()
-            + [self.world_body_start, self.body_mesh, self.body_material, self.body_bound_center,
-               self.body_bound_radius, self.body_reference_point, self.merge_cos,
-               self.body_transform, self.body_center, self.body_linear_velocity, self.body_angular_velocity,
-               s.particle_q, s.particle_qd, s.particle_omega, s.particle_active,
-               self.slot_count, self.slot_body, self.slot_normal, self.slot_tangential_spring,
-               self.slot_rolling_spring, s.particle_force, s.particle_torque, s.particle_contact_count],
-            outputs=[self.body_force, self.body_torque, self.body_impulse, self.body_angular_impulse, self.overflow],
+            inputs=self._contact_args[1],
+            outputs=[s.particle_force, s.particle_torque, s.particle_contact_count, self.body_force, self.body_torque,
+                     self.body_impulse, self.body_angular_impulse, self.overflow],
             device=self.device,
         )
 
@@ -441,23 +450,9 @@ class MeshBodiesStage(Stage):
                 f"of one body; raise MeshBodies(slot_count=...), or check for particles pushed through a wall"
             )
 
-    def hertz_time(self, model, impact_speed: float) -> float:
-        """Shortest Hertz contact time of a particle (the smallest of each material) with a body's material."""
-        radius = model.particle_radius.numpy()
-        mass = model.particle_mass.numpy()
-        pm = model.particle_material.numpy()
-        pw = model.particle_world.numpy()
-        youngs = model.pair_youngs.numpy().reshape(model.world_count, model.material_count, model.material_count)
-        body_mat = self.body_material.numpy()
-        t_h = math.inf
-        for b in range(self.body_count):
-            w = int(self.body_world[b])
-            for m in np.unique(pm[pw == w]):
-                sel = np.flatnonzero((pm == m) & (pw == w))
-                i = sel[np.argmin(radius[sel])]
-                e = float(youngs[w, m, body_mat[b]])
-                t_h = min(t_h, hertz_contact_time(float(radius[i]), float(mass[i]), e, impact_speed))
-        return t_h
+    def wall_materials(self, model) -> set[tuple[int, int]]:
+        """(world, material) of every body, for the time-step advice (``ContactModel.advise``)."""
+        return {(int(w), int(mat)) for w, mat in zip(self.body_world, self.body_material.numpy())}
 
     # -- user outputs ---------------------------------------------------------------------------------------------
     def index(self, name: str, world: int = 0) -> int:

@@ -10,15 +10,9 @@ import numpy as np
 import warp as wp
 
 from warpdem.errors import CapacityError, ParameterError, check_range
-from warpdem.materials import (
-    Material,
-    MaterialTable,
-    PairProperties,
-    damping_ratio,
-    effective_shear_modulus,
-    effective_youngs_modulus,
-)
-from warpdem.types import ROLLING_MODELS, Model, State
+from warpdem.contact_model import ContactModel
+from warpdem.materials import Material, MaterialTable, PairProperties
+from warpdem.types import Model, State
 
 
 _FINALIZE_HOOKS: contextvars.ContextVar = contextvars.ContextVar("warpdem_finalize_hooks", default=())
@@ -216,22 +210,28 @@ class ModelBuilder:
     def finalize(
         self,
         device=None,
-        rolling_model: str = "epsd",
-        rolling_damping: float = 0.3,
+        rolling_model: str | None = None,
+        rolling_damping: float | None = None,
         contact_slots: int = 16,
         wall_slots: int = 8,
         cell_size: float | None = None,
         contact_layout: str | None = None,
+        contact_model: ContactModel | None = None,
     ) -> tuple[Model, State]:
-        """Build the device arrays. ``rolling_model`` is 'none', 'standard' or 'epsd'. ``contact_layout``:
-        'particle-major' or 'slot-major' contact slots (default: slot-major on CUDA, particle-major on the CPU;
-        see :attr:`Model.contact_slot_major`; results are the same either way)."""
+        """Build the device arrays. ``contact_model``: the contact laws (default Hertz–Mindlin with EPSD
+        rolling); ``rolling_model`` ('none', 'standard' or 'epsd') and ``rolling_damping`` are the short form for
+        Hertz–Mindlin with that rolling law. ``contact_layout``: 'particle-major' or 'slot-major' contact slots
+        (default: slot-major on CUDA, particle-major on the CPU; see :attr:`Model.contact_slot_major`; results
+        are the same either way)."""
         for hook in _FINALIZE_HOOKS.get():
             hook(self)
         device = resolve_device(device)
-        if rolling_model not in ROLLING_MODELS:
-            raise ParameterError("rolling_model", rolling_model, f"one of {sorted(ROLLING_MODELS)}")
-        check_range("rolling_damping", rolling_damping, 0.0, None)
+        if contact_model is None:
+            contact_model = ContactModel(rolling=rolling_model or "epsd",
+                                         rolling_damping=0.3 if rolling_damping is None else rolling_damping)
+        elif rolling_model is not None or rolling_damping is not None:
+            raise ParameterError("rolling_model", rolling_model, "None when contact_model is given",
+                                 "set the rolling law in the ContactModel")
         if contact_layout not in (None, "particle-major", "slot-major"):
             raise ParameterError("contact_layout", contact_layout, "'particle-major', 'slot-major' or None")
         for name, value, hi in (("contact_slots", contact_slots, 32), ("wall_slots", wall_slots, 32)):
@@ -260,8 +260,8 @@ class ModelBuilder:
             for a in range(M):
                 for b in range(M):
                     ma, mb = self.materials.materials[a], self.materials.materials[b]
-                    tables["youngs"][w, a, b] = effective_youngs_modulus(ma, mb)
-                    tables["shear"][w, a, b] = effective_shear_modulus(ma, mb)
+                    tables["youngs"][w, a, b] = contact_model.effective_youngs_modulus(ma, mb)
+                    tables["shear"][w, a, b] = contact_model.effective_shear_modulus(ma, mb)
                     needed = (w, a) in used and ((w, b) in used or (w, b) in plane_mats)
                     try:
                         p = self.materials.pair(a, b, w)
@@ -269,7 +269,7 @@ class ModelBuilder:
                         if needed:
                             raise
                         continue
-                    tables["damping"][w, a, b] = damping_ratio(p.restitution)
+                    tables["damping"][w, a, b] = contact_model.damping(p.restitution)
                     tables["sliding"][w, a, b] = p.sliding_friction
                     tables["rolling"][w, a, b] = p.rolling_friction
                     tables["cohesion"][w, a, b] = p.cohesion_energy_density
@@ -304,6 +304,7 @@ class ModelBuilder:
             world_count=W,
             material_count=M,
             materials=self.materials,
+            contact=contact_model,
             particle_radius=f32(radius),
             particle_mass=f32(mass),
             particle_inv_mass=f32(1.0 / mass),
@@ -326,8 +327,6 @@ class ModelBuilder:
             gravity=tuple(float(g) for g in self.gravity),
             domain_lower=lo,
             domain_upper=hi,
-            rolling_model=rolling_model,
-            rolling_damping=float(rolling_damping),
             cell_size=float(cell_size),
             contact_slot_count=contact_slots,
             wall_slot_count=wall_slots,

@@ -3,13 +3,12 @@
 Per-material properties (Young's modulus, Poisson ratio, density) and per-pair properties (restitution, sliding
 and rolling friction, cohesion energy density) are kept apart, as DEM-Engine does: a pair property belongs to the
 contact, not to either body. Pair properties may differ between worlds so that every DOE row of a batch carries
-its own contact parameters.
+its own contact parameters. What a contact law derives from them (effective moduli, damping) is the contact
+model's (:mod:`warpdem.contact_model`).
 """
 
 from __future__ import annotations
 
-import functools
-import math
 from dataclasses import dataclass, field
 
 from warpdem.errors import ParameterError, check_range
@@ -77,63 +76,6 @@ class PairProperties:
         check_range(f"{where}.rolling_friction", self.rolling_friction, 0.0, None)
         check_range(f"{where}.cohesion_energy_density", self.cohesion_energy_density, 0.0, None)
         return self
-
-
-def effective_youngs_modulus(a: Material, b: Material) -> float:
-    """E* = 1 / ((1 − ν₁²)/E₁ + (1 − ν₂²)/E₂) [Pa] (Hertz)."""
-    return 1.0 / ((1.0 - a.poisson_ratio**2) / a.E + (1.0 - b.poisson_ratio**2) / b.E)
-
-
-def effective_shear_modulus(a: Material, b: Material) -> float:
-    """G* = 1 / (2(2 − ν₁)(1 + ν₁)/E₁ + 2(2 − ν₂)(1 + ν₂)/E₂) [Pa] (Mindlin, as EDEM)."""
-    return 1.0 / (
-        2.0 * (2.0 - a.poisson_ratio) * (1.0 + a.poisson_ratio) / a.E
-        + 2.0 * (2.0 - b.poisson_ratio) * (1.0 + b.poisson_ratio) / b.E
-    )
-
-
-@functools.lru_cache(maxsize=256)
-def damping_ratio(restitution: float) -> float:
-    """Damping factor |β| of the Hertz–Mindlin law that gives exactly ``restitution`` e (e = 1 gives 0).
-
-    EDEM's Hertz–Mindlin uses β = ln e / sqrt(ln² e + π²) with F_n^d = 2 sqrt(5/6) |β| sqrt(S_n m*) v_n. That
-    relation is exact only if the damped normal force may turn attractive at the end of the impact. warpdem does
-    not let a contact pull (F_n ≥ 0), because the attractive tail would add a spurious friction impulse μ ∫ F_n
-    (3 % extra rebound spin at e = 0.5 in Chung & Ooi's oblique tests) and glue resting particles. With the
-    clamp, the restitution is still independent of impact speed and depends on β alone, so β is found once per
-    e by integrating the dimensionless impact m δ'' = −δ^1.5 − c sqrt(1.5 δ^0.5) δ' (m = 1, k = 1) and solving
-    e_out(β) = e. For e ≥ 0.9 the two β differ by < 1 %; at e = 0.1 the clamped law needs β ≈ 1.25 vs 0.59.
-    """
-    e = float(restitution)
-    if e >= 1.0:
-        return 0.0
-    from scipy.integrate import solve_ivp
-    from scipy.optimize import brentq
-
-    def rebound(beta: float) -> float:
-        c = 2.0 * math.sqrt(5.0 / 6.0) * beta
-
-        def rhs(_t, y):
-            d = max(y[0], 0.0)
-            force = d**1.5 + c * math.sqrt(1.5 * math.sqrt(d)) * y[1]
-            return [y[1], -max(force, 0.0)]
-
-        def separated(_t, y):
-            return y[0]
-
-        separated.terminal = True
-        separated.direction = -1
-        sol = solve_ivp(rhs, [0.0, 1e3], [0.0, 1.0], events=separated, rtol=1e-10, atol=1e-12, max_step=0.02)
-        if not sol.t_events[0].size:  # captured: no rebound
-            return 0.0
-        return -float(sol.y_events[0][0][1])
-
-    ln_e = math.log(e)
-    guess = abs(ln_e / math.sqrt(ln_e * ln_e + math.pi * math.pi))
-    hi = max(4.0 * guess, 1.0)
-    while rebound(hi) > e:
-        hi *= 2.0
-    return float(brentq(lambda b: rebound(b) - e, 0.0, hi, xtol=1e-10))
 
 
 @dataclass

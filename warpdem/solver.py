@@ -12,38 +12,25 @@ from warpdem.errors import CapacityError, ParameterError, SimulationError, check
 from warpdem.kernels.broadphase import compute_cell_keys, find_cell_starts
 from warpdem.kernels.integrate import find_invalid_particles, integrate_spheres
 from warpdem.kernels.particle_contacts import flag_neighbor_search, particle_particle_forces, update_contact_slots
-from warpdem.kernels.plane_contacts import particle_plane_contacts
-from warpdem.timestep import DEFAULT_IMPACT_SPEED, TimeStepAdvice, hertz_contact_time, rayleigh_time
+from warpdem.kernels.contact_law import ParticleModel, ParticleState
+from warpdem.kernels.contact_slots import ContactSlots
+from warpdem.kernels.plane_contacts import Planes, particle_plane_contacts
+from warpdem.timestep import DEFAULT_IMPACT_SPEED, TimeStepAdvice
 from warpdem.types import Model, State
 
 
 def advise_time_step(model: Model, state: State, impact_speed: float = DEFAULT_IMPACT_SPEED) -> TimeStepAdvice:
-    """Rayleigh time of the smallest particle of each material and the shortest Hertz time of any contact kind
-    (particle–particle of the smallest particles, particle–wall) at ``impact_speed``."""
-    mats = model.materials.materials
-    radius = model.particle_radius.numpy()
-    material = model.particle_material.numpy()
-    world = model.particle_world.numpy()
-    mass = model.particle_mass.numpy()
-    youngs = model.pair_youngs.numpy().reshape(model.world_count, model.material_count, model.material_count)
-    plane_mats = set(model.plane_material.numpy().tolist())
-    t_r = math.inf
-    t_h = math.inf
-    for m in np.unique(material):
-        sel = material == m
-        i = np.flatnonzero(sel)[np.argmin(radius[sel])]
-        mat = mats[int(m)]
-        t_r = min(t_r, rayleigh_time(float(radius[i]), mat.density, mat.G, mat.poisson_ratio))
-        for w in np.unique(world[sel]):
-            for other in np.unique(material[world == w]):
-                e = float(youngs[w, m, other])
-                t_h = min(t_h, hertz_contact_time(radius[i] / 2.0, mass[i] / 2.0, e, impact_speed))
-            for pm in plane_mats:
-                e = float(youngs[w, m, pm])
-                t_h = min(t_h, hertz_contact_time(float(radius[i]), float(mass[i]), e, impact_speed))
-    for ext in model.extensions:
-        t_h = min(t_h, ext.hertz_time(model, impact_speed))
-    return TimeStepAdvice(rayleigh_time=t_r, hertz_time=t_h, impact_speed=impact_speed)
+    """The model's time-step advice (:meth:`warpdem.contact_model.ContactModel.advise`): Rayleigh time of the
+    smallest particle of each material and the shortest contact time of any contact kind at ``impact_speed``."""
+    return model.contact.advise(model, impact_speed)
+
+
+def warp_struct(struct_type, **fields):
+    """An instance of the Warp struct ``struct_type`` with ``fields`` set."""
+    value = struct_type()
+    for name, field_value in fields.items():
+        setattr(value, name, field_value)
+    return value
 
 
 class Stage:
@@ -51,7 +38,8 @@ class Stage:
     ``before_contacts`` (e.g. move kinematic bodies), after the particle and plane contacts ``contacts`` (add
     forces to ``state.particle_force`` / ``particle_torque``), after integration ``after_integrate`` (e.g. move
     clump members); and on the host ``advance_clock(solver, steps)`` after every launch of ``steps`` steps.
-    ``hertz_time(model, impact_speed)`` may return the shortest contact time the stage adds. Every method is
+    ``wall_materials(model)`` may return the (world, material) of the walls the stage adds, for the time-step
+    advice. Every method is
     optional; all launches must be CUDA-graph capturable (no host reads inside the step)."""
 
     def before_contacts(self, solver: "Solver") -> None:
@@ -69,20 +57,23 @@ class Stage:
     def check(self, solver: "Solver") -> None:
         """Host-side checks (overflow, invalid state) run with the solver's own checks."""
 
-    def hertz_time(self, model: Model, impact_speed: float) -> float:
-        return math.inf
+    def wall_materials(self, model: Model) -> set[tuple[int, int]]:
+        return set()
 
 
 class Solver:
     """Advances a :class:`State` of a :class:`Model`.
 
-    ``dt`` defaults to 0.2 T_R (Rayleigh time of the smallest particle) or a tenth of the Hertz time if shorter;
-    a larger dt than 0.4 T_R or t_Hertz/10 is refused unless ``force_dt``. On CUDA, ``steps_per_graph`` steps
+    ``dt`` defaults to 0.2 T_R (Rayleigh time of the smallest particle) or a tenth of the contact time if shorter;
+    a larger dt than 0.4 T_R or t_contact/10 is refused unless ``force_dt``. On CUDA, ``steps_per_graph`` steps
     are captured once in a CUDA graph and replayed. Overflow of contact slots and invalid (NaN/Inf) states are
     checked every ``check_every`` steps and raise a clear error.
 
     Launches are recorded (and on CUDA captured) with the arrays they were first given: update State and Model
     arrays in place (``array.assign(...)``, ``wp.copy``), never replace them, or build a new Solver.
+    What the contact kernels read is public, for stages that add contacts (:mod:`warpdem.bodies`):
+    :attr:`contact_tables` (the laws and per-world pair tables), :attr:`particle_model` and
+    :attr:`particle_state` (Warp structs of the particle arrays).
 
     ``skin`` [m] keeps contact candidates closer than R_i + R_j + skin in the slots and searches the grid again
     only once a particle has moved more than skin / 2 (a Verlet list). Default: 0.1 × the smallest radius. The
@@ -149,6 +140,24 @@ class Solver:
             self.first_invalid = wp.full(1, n, dtype=wp.int32)
             self.search_flag = wp.ones(1, dtype=wp.int32)  # any world to search: the branch taken on the device
             self.world_search_flag = wp.ones(max(model.world_count, 1), dtype=wp.int32)  # which worlds
+        self.contact_tables = model.contact.tables(model, self.dt)
+        """The contact laws, the time step and the model's pair tables (:class:`ContactTables`)."""
+        self.particle_model = warp_struct(ParticleModel, radius=model.particle_radius, inv_mass=model.particle_inv_mass,
+                                      inv_inertia=model.particle_inv_inertia, material=model.particle_material,
+                                      world=model.particle_world)
+        """The static particle arrays of the contact kernels (:class:`ParticleModel`)."""
+        self.particle_state = warp_struct(ParticleState, q=state.particle_q, qd=state.particle_qd,
+                                      omega=state.particle_omega, active=state.particle_active)
+        """The dynamic particle arrays the contact kernels read (:class:`ParticleState`)."""
+        self._contact_slots = warp_struct(ContactSlots, count=model.contact_slot_count,
+                                      particle_stride=model.contact_strides[0], slot_stride=model.contact_strides[1],
+                                      key=state.contact_partner, tangential_spring=state.contact_tangential_spring,
+                                      rolling_spring=state.contact_rolling_spring)
+        self._wall_slots = warp_struct(ContactSlots, count=model.wall_slot_count, particle_stride=model.wall_slot_count,
+                                   slot_stride=1, key=state.wall_key, tangential_spring=state.wall_tangential_spring,
+                                   rolling_spring=state.wall_rolling_spring)
+        self._planes = warp_struct(Planes, world_plane_start=model.world_plane_start, point=model.plane_point,
+                               normal=model.plane_normal, velocity=model.plane_velocity, material=model.plane_material)
         self._graphs = {}
         self._profile = None
         self._commands = {}
@@ -209,12 +218,6 @@ class Solver:
         self._launch("cell_starts", find_cell_starts, n, inputs=[n, self.table_size, self.keys],
                      outputs=[self.cell_start])
 
-    def _pair_arrays(self):
-        m = self.model
-        return [m.particle_radius, m.particle_inv_mass, m.particle_inv_inertia, m.particle_material,
-                m.particle_world, m.material_count, m.pair_youngs, m.pair_shear, m.pair_damping, m.pair_sliding,
-                m.pair_rolling, m.pair_cohesion, m.rolling_model_id, m.rolling_damping, self.dt]
-
     def _flag_neighbor_search(self):
         """With a skin: flag each world in which a particle moved more than skin / 2 since its last search, and
         set ``search_flag`` when any world is flagged. Without a skin the flags stay 1 (a search every step)."""
@@ -235,32 +238,29 @@ class Solver:
     def _contact_search(self):
         m, s = self.model, self.state
         n = m.particle_count
-        slots = [m.contact_slot_count, *m.contact_strides, s.contact_partner, s.contact_tangential_spring, s.contact_rolling_spring]
         self._launch(
             "contact_slots",
             update_contact_slots,
             n,
-            inputs=[m.particle_radius, m.particle_world, m.particle_body,
-                    1.0 / self.search_cell_size, self.table_size - 1, n, self.keys, self.values, self.cell_start,
-                    self.skin, self.world_search_flag, s.particle_q, s.particle_active] + slots,
+            inputs=[m.particle_radius, m.particle_world, m.particle_body, 1.0 / self.search_cell_size,
+                    self.table_size - 1, n, self.skin, self.keys, self.values, self.cell_start,
+                    self.world_search_flag, s.particle_q, s.particle_active, self._contact_slots],
             outputs=[s.neighbor_reference_q, self.overflow],
             split=True,
         )
 
     def _particle_forces(self):
-        m, s = self.model, self.state
-        n = m.particle_count
+        s = self.state
         if self.newton3:  # partners add into each other's results
             s.particle_force.zero_()
             s.particle_torque.zero_()
             s.particle_contact_count.zero_()
-        slots = [m.contact_slot_count, *m.contact_strides, s.contact_partner, s.contact_tangential_spring, s.contact_rolling_spring]
         self._launch(
             "particle_forces",
             particle_particle_forces,
-            n,
-            inputs=self._pair_arrays() + [int(self.newton3), s.particle_q, s.particle_qd, s.particle_omega,
-                                          s.particle_active] + slots,
+            self.model.particle_count,
+            inputs=[self.particle_model, self.contact_tables, int(self.newton3), self.particle_state,
+                    self._contact_slots],
             outputs=[s.particle_force, s.particle_torque, s.particle_contact_count],
             split=True,
         )
@@ -273,11 +273,8 @@ class Solver:
             "plane_contacts",
             particle_plane_contacts,
             m.particle_count,
-            inputs=self._pair_arrays()
-            + [m.world_plane_start, m.plane_point, m.plane_normal, m.plane_velocity, m.plane_material,
-               s.particle_q, s.particle_qd, s.particle_omega, s.particle_active,
-               m.wall_slot_count, s.wall_key, s.wall_tangential_spring, s.wall_rolling_spring,
-               s.particle_force, s.particle_torque, s.particle_contact_count, self.overflow],
+            inputs=[self.particle_model, self.contact_tables, self._planes, self.particle_state, self._wall_slots],
+            outputs=[s.particle_force, s.particle_torque, s.particle_contact_count, self.overflow],
             split=True,
         )
 

@@ -1,4 +1,5 @@
-"""Time-step advice from the materials: Rayleigh time and Hertz contact time."""
+"""Time-step advice: the Rayleigh time of the materials and the contact time of the contact model
+(:meth:`warpdem.contact_model.ContactModel.advise` computes both for a model)."""
 
 from __future__ import annotations
 
@@ -18,38 +19,39 @@ def rayleigh_time(radius: float, density: float, shear_modulus: float, poisson_r
     return math.pi * radius * math.sqrt(density / shear_modulus) / (0.1631 * poisson_ratio + 0.8766)
 
 
-def hertz_contact_time(radius_eff: float, mass_eff: float, youngs_eff: float, impact_speed: float) -> float:
-    """Duration of an elastic Hertz impact, t_c = 2.868 (m*² / (R* E*² v))^(1/5) [s] (Johnson 1985, §11.4)."""
-    return 2.868 * (mass_eff**2 / (radius_eff * youngs_eff**2 * impact_speed)) ** 0.2
-
-
 @dataclass
 class TimeStepAdvice:
     rayleigh_time: float
     """Smallest Rayleigh time over the particles [s]."""
-    hertz_time: float
-    """Shortest Hertz contact time among particle–particle and particle–wall contacts at ``impact_speed`` [s]."""
+    contact_time: float
+    """Shortest contact time of the contact model's normal law among particle–particle and particle–wall contacts
+    at ``impact_speed`` [s] (the Hertz time for Hertz–Mindlin)."""
     impact_speed: float
-    """Relative speed used for the Hertz time [m/s]."""
+    """Relative speed used for the contact time [m/s]."""
+
+    @property
+    def hertz_time(self) -> float:
+        """The name :attr:`contact_time` had while Hertz was the only normal law [s]."""
+        return self.contact_time
 
     @property
     def default_dt(self) -> float:
-        """0.2 T_R, or 1/10 of the Hertz time if that is shorter [s]."""
-        return min(DEFAULT_RAYLEIGH_FRACTION * self.rayleigh_time, MAX_HERTZ_FRACTION * self.hertz_time)
+        """0.2 T_R, or 1/10 of the contact time if that is shorter [s]."""
+        return min(DEFAULT_RAYLEIGH_FRACTION * self.rayleigh_time, MAX_HERTZ_FRACTION * self.contact_time)
 
     def check(self, dt: float, force: bool = False) -> float:
-        """Return ``dt`` if it is safe; refuse (ParameterError) a dt above 0.4 T_R or above 1/10 of the Hertz time
-        unless ``force`` is set."""
+        """Return ``dt`` if it is safe; refuse (ParameterError) a dt above 0.4 T_R or above 1/10 of the contact
+        time unless ``force`` is set."""
         check_range("dt", dt, 0.0, None, lo_open=True)
         if force:
             return float(dt)
-        limit = min(MAX_RAYLEIGH_FRACTION * self.rayleigh_time, MAX_HERTZ_FRACTION * self.hertz_time)
+        limit = min(MAX_RAYLEIGH_FRACTION * self.rayleigh_time, MAX_HERTZ_FRACTION * self.contact_time)
         if dt > limit:
             raise ParameterError(
                 "dt",
                 dt,
                 f"at most {limit:.3g} s = min(0.4 T_R = {MAX_RAYLEIGH_FRACTION * self.rayleigh_time:.3g} s, "
-                f"t_Hertz/10 = {MAX_HERTZ_FRACTION * self.hertz_time:.3g} s at {self.impact_speed:g} m/s)",
+                f"t_contact/10 = {MAX_HERTZ_FRACTION * self.contact_time:.3g} s at {self.impact_speed:g} m/s)",
                 "a larger step makes the contacts unstable; pass force=True (--force-dt) to run anyway",
             )
         return float(dt)

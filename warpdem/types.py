@@ -6,14 +6,13 @@ inactive slots. All arrays live on ``Model.device``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import warp as wp
 
+from warpdem.contact_model import ContactModel
 from warpdem.materials import MaterialTable
-
-ROLLING_MODELS = {"none": 0, "standard": 1, "epsd": 2}
 
 
 @dataclass
@@ -25,6 +24,8 @@ class Model:
     material_count: int
     materials: MaterialTable
     """Host-side materials and pair properties (the source of the pair arrays)."""
+    contact: ContactModel
+    """The contact laws (normal, tangential, rolling) and what follows from them: damping, contact time, dt."""
 
     particle_radius: wp.array
     """Particle radius [m], shape [particle_count], float32."""
@@ -43,11 +44,13 @@ class Model:
     Spheres of one clump never contact each other; the clump stage integrates them, not ``integrate_spheres``."""
 
     pair_youngs: wp.array
-    """Effective Young's modulus E* [Pa], shape [world_count * material_count²], index (w·M + a)·M + b."""
+    """Effective Young's modulus E* [Pa], shape [world_count * material_count²], index (w·M + a)·M + b
+    (:meth:`pair_index`; on the device ``pair_index`` of :mod:`warpdem.kernels.contact_law`)."""
     pair_shear: wp.array
     """Effective shear modulus G* [Pa], same shape and index."""
     pair_damping: wp.array
-    """|β| from the pair restitution [-], same shape and index."""
+    """Damping of the normal law from the pair restitution, ``contact.damping(e)``: |β| for Hertz, ζ for the
+    linear law [-], same shape and index."""
     pair_sliding: wp.array
     """Sliding (static) friction μ_s [-], same shape and index."""
     pair_rolling: wp.array
@@ -74,10 +77,6 @@ class Model:
     """Lower corner of the domain box [m]; particles leaving it are deactivated and counted."""
     domain_upper: tuple
     """Upper corner of the domain box [m]."""
-    rolling_model: str = "epsd"
-    """'none', 'standard' (EDEM constant directional torque) or 'epsd' (type C)."""
-    rolling_damping: float = 0.3
-    """Viscous damping ratio η_r of the EPSD rolling law [-]."""
     cell_size: float = 0.0
     """Broad-phase cell edge [m] (≥ the largest contact distance)."""
     contact_slot_count: int = 16
@@ -97,8 +96,19 @@ class Model:
         return self.plane_point.shape[0]
 
     @property
-    def rolling_model_id(self) -> int:
-        return ROLLING_MODELS[self.rolling_model]
+    def rolling_model(self) -> str:
+        """'none', 'standard' (EDEM constant directional torque) or 'epsd' (type C): ``contact.rolling``.
+        Set it before a Solver is built (the solver reads the contact model once)."""
+        return self.contact.rolling.name.lower()
+
+    @rolling_model.setter
+    def rolling_model(self, value: str) -> None:
+        self.contact = replace(self.contact, rolling=value)
+
+    @property
+    def rolling_damping(self) -> float:
+        """Viscous damping ratio η_r of the EPSD rolling law [-]: ``contact.rolling_damping``."""
+        return self.contact.rolling_damping
 
     @property
     def contact_strides(self) -> tuple[int, int]:

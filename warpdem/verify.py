@@ -19,6 +19,8 @@ Cases (Chung & Ooi 2011, Granular Matter 13, 643, "Benchmark tests for verifying
   with tan α > μ_r it rolls away.
 - ``momentum_energy``: a two-particle oblique impact conserves linear momentum; mechanical energy (kinetic +
   Hertz elastic) never grows.
+- ``linear_spring_dashpot``: normal impacts (sphere–plane, sphere–sphere) under the linear spring–dashpot law:
+  contact duration π / sqrt(k/m* − (c/2m*)²) and restitution exp(−ζπ / sqrt(1 − ζ²)) (a damped oscillator).
 """
 
 from __future__ import annotations
@@ -32,8 +34,11 @@ import numpy as np
 import warp as wp
 
 from warpdem.builder import ModelBuilder
+from warpdem.contact_model import ContactModel
 from warpdem.materials import Material
 from warpdem.solver import Solver
+
+E_STAR = ContactModel.effective_youngs_modulus
 
 HERTZ_TIME_FACTOR = 2.0 * math.gamma(1.4) * math.sqrt(math.pi) / math.gamma(0.9)  # t_c = factor · δ_max / v
 
@@ -106,9 +111,7 @@ def hertz_sphere_sphere(device=None) -> list[CaseResult]:
     b.add_particle((r + 1e-5, 0, 0), r, "glass", velocity=(-v, 0, 0))
     model, state = b.finalize(device, rolling_model="none")
     m = GLASS.density * 4 / 3 * math.pi * r**3
-    from warpdem.materials import effective_youngs_modulus
-
-    e_eff = effective_youngs_modulus(GLASS, GLASS)
+    e_eff = E_STAR(GLASS, GLASS)
     d_ref, f_ref, t_ref = _hertz(m / 2, r / 2, e_eff, 2 * v)
     solver = Solver(model, state, dt=t_ref / 400)
 
@@ -122,23 +125,24 @@ def hertz_sphere_sphere(device=None) -> list[CaseResult]:
             _result(name, "contact_duration_s", t, t_ref, 0.01)]
 
 
-def _sphere_on_plane(sphere, wall, r, velocity, omega, e, mu, mu_r=0.0, rolling="none", device=None, gravity=(0, 0, 0)):
+def _sphere_on_plane(sphere, wall, r, velocity, omega, e, mu, mu_r=0.0, rolling="none", device=None, gravity=(0, 0, 0),
+                     contact_model=None):
     b = _builder([sphere] if sphere.name == wall.name else [sphere, wall], gravity)
     b.set_pair(sphere.name, wall.name, restitution=e, sliding_friction=mu, rolling_friction=mu_r)
     if sphere.name != wall.name:
         b.set_pair(sphere.name, sphere.name, restitution=e, sliding_friction=mu, rolling_friction=mu_r)
     b.add_plane((0, 0, 0), (0, 0, 1), wall.name)
     b.add_particle((0, 0, r + 1e-6), r, sphere.name, velocity=velocity, angular_velocity=omega)
+    if contact_model is not None:
+        return b.finalize(device, contact_model=contact_model)
     return b.finalize(device, rolling_model=rolling)
 
 
 def hertz_sphere_plane(device=None) -> list[CaseResult]:
-    from warpdem.materials import effective_youngs_modulus
-
     r, v = 0.1, 0.2
     model, state = _sphere_on_plane(ALUMINA, AL_ALLOY, r, (0, 0, -v), (0, 0, 0), 1.0, 0.0, device=device)
     m = ALUMINA.density * 4 / 3 * math.pi * r**3
-    d_ref, f_ref, t_ref = _hertz(m, r, effective_youngs_modulus(ALUMINA, AL_ALLOY), v)
+    d_ref, f_ref, t_ref = _hertz(m, r, E_STAR(ALUMINA, AL_ALLOY), v)
     solver = Solver(model, state, dt=t_ref / 400)
     d, f, t = _impact(solver, lambda: r - float(state.particle_q.numpy()[0, 2]), 4000)
     name = "hertz_sphere_plane"
@@ -148,13 +152,11 @@ def hertz_sphere_plane(device=None) -> list[CaseResult]:
 
 def _bounce(model, state, steps_per_contact=200):
     """Run one sphere–plane impact; return the particle's velocity and spin after it (contact ended)."""
-    from warpdem.materials import effective_youngs_modulus
-
     mat = model.materials.materials
     r = float(model.particle_radius.numpy()[0])
     m = float(model.particle_mass.numpy()[0])
     v_n = abs(float(state.particle_qd.numpy()[0, 2]))
-    e_eff = effective_youngs_modulus(mat[int(model.particle_material.numpy()[0])], mat[int(model.plane_material.numpy()[0])])
+    e_eff = E_STAR(mat[int(model.particle_material.numpy()[0])], mat[int(model.plane_material.numpy()[0])])
     _, _, t_ref = _hertz(m, r, e_eff, v_n)
     solver = Solver(model, state, dt=t_ref / steps_per_contact)
     _impact(solver, lambda: r - float(state.particle_q.numpy()[0, 2]), 40 * steps_per_contact)
@@ -202,10 +204,8 @@ def oblique_sphere_sphere(device=None) -> list[CaseResult]:
     b.add_particle((0, 0, -r - 1e-6), r, "al_alloy", velocity=(v_t, 0, v_n))
     b.add_particle((0, 0, r + 1e-6), r, "al_alloy", velocity=(-v_t, 0, -v_n))
     model, state = b.finalize(device, rolling_model="none")
-    from warpdem.materials import effective_youngs_modulus
-
     m = AL_ALLOY.density * 4 / 3 * math.pi * r**3
-    _, _, t_ref = _hertz(m / 2, r / 2, effective_youngs_modulus(AL_ALLOY, AL_ALLOY), 2 * v_n)
+    _, _, t_ref = _hertz(m / 2, r / 2, E_STAR(AL_ALLOY, AL_ALLOY), 2 * v_n)
     solver = Solver(model, state, dt=t_ref / 200)
 
     def overlap():
@@ -223,11 +223,87 @@ def oblique_sphere_sphere(device=None) -> list[CaseResult]:
             _result("oblique_sphere_sphere", "spin_symmetry", w[0, 1] - w[1, 1], 0.0, 1e-4 * spin_ref, True)]
 
 
-def _resting_overlap(material_a, material_b, r, g):
-    from warpdem.materials import effective_youngs_modulus
+def linear_spring_dashpot(device=None) -> list[CaseResult]:
+    """Normal impacts under the linear spring–dashpot law, a damped oscillator m* δ'' = −k δ − c δ' with
+    c = 2 ζ sqrt(k m*): the contact lasts t_c = π / sqrt(k/m* − (c/2m*)²) and the rebound speed over the impact
+    speed is exp(−ζπ / sqrt(1 − ζ²)), for the ζ the model stored. Sphere on a plane (m* = m) at e = 0.3, and two
+    spheres of unequal size (m* = m₁m₂/(m₁+m₂)) at e = 0.8."""
+    k = 2.0e5  # N/m
+    out = []
+    cases = (("plane", (0.01,), 0.3), ("sphere_sphere", (0.01, 0.006), 0.8))
+    for kind, radii, e in cases:
+        contact = ContactModel(normal="linear", normal_stiffness=k, rolling="none")
+        if kind == "plane":
+            model, state = _sphere_on_plane(GLASS, GLASS, radii[0], (0, 0, -1.0), (0, 0, 0), e, 0.0, device=device,
+                                            contact_model=contact)
+        else:
+            b = _builder([GLASS])
+            b.set_pair("glass", "glass", restitution=e, sliding_friction=0.0, rolling_friction=0.0)
+            b.add_particle((-radii[0] - 1e-6, 0, 0), radii[0], "glass", velocity=(0.5, 0, 0))
+            b.add_particle((radii[1] + 1e-6, 0, 0), radii[1], "glass", velocity=(-0.5, 0, 0))
+            model, state = b.finalize(device, contact_model=contact)
+        mass = model.particle_mass.numpy().astype(float)
+        m_eff = mass[0] if kind == "plane" else mass[0] * mass[1] / (mass[0] + mass[1])
+        zeta = float(model.pair_damping.numpy()[0])
+        c = 2.0 * zeta * math.sqrt(k * m_eff)
+        t_ref = math.pi / math.sqrt(k / m_eff - (c / (2.0 * m_eff)) ** 2)
+        solver = Solver(model, state, dt=t_ref / 400)
+        if kind == "plane":
+            def overlap():
+                return radii[0] - float(state.particle_q.numpy()[0, 2])
 
+            def approach_speed():
+                return -float(state.particle_qd.numpy()[0, 2])
+        else:
+            def overlap():
+                q = state.particle_q.numpy()
+                return radii[0] + radii[1] - float(np.linalg.norm(q[1] - q[0]))
+
+            def approach_speed():
+                v = state.particle_qd.numpy()
+                return float(v[0, 0] - v[1, 0])
+        v0 = approach_speed()
+        _, _, t = _impact(solver, overlap, 4000)
+        name = "linear_spring_dashpot"
+        out.append(_result(name, f"{kind}_contact_duration_s", t, t_ref, 0.01))
+        out.append(_result(name, f"{kind}_restitution_e{e:g}", -approach_speed() / v0,
+                           math.exp(-zeta * math.pi / math.sqrt(1.0 - zeta * zeta)), 0.01))
+    out.append(_linear_tangential_period(k, device))
+    return out
+
+
+def _linear_tangential_period(k: float, device) -> CaseResult:
+    """The tangential spring of the linear law: a sphere resting on a plane (k δ = m g, no damping, μ_s large)
+    whose contact point is set moving sticks and oscillates, ξ(t) ∝ sin(ω t), with ω = sqrt(k_t / m_t),
+    k_t = (4 G*/E*) k = 2(1 − ν)/(2 − ν) k for like materials and m_t = 2m/7 the mass of a free solid sphere's contact point (1/m_t = 1/m + R²/I)."""
+    r, g = 0.01, 9.81
+    m = GLASS.density * 4 / 3 * math.pi * r**3
+    contact = ContactModel(normal="linear", normal_stiffness=k, rolling="none")
+    b = _builder([GLASS], gravity=(0, 0, -g))
+    b.set_pair("glass", "glass", restitution=1.0, sliding_friction=10.0, rolling_friction=0.0)
+    b.add_plane((0, 0, 0), (0, 0, 1), "glass")
+    b.add_particle((0, 0, r - m * g / k), r, "glass", velocity=(0.01, 0, 0))
+    model, state = b.finalize(device, contact_model=contact)
+    nu = GLASS.poisson_ratio
+    k_t = 2.0 * (1.0 - nu) / (2.0 - nu) * k  # 4 G*/E* of like materials
+    period = 2.0 * math.pi * math.sqrt(2.0 * m / 7.0 / k_t)
+    solver = Solver(model, state, dt=period / 400)
+    crossings = []
+    prev = 0.0
+    for step in range(1, 1200):
+        solver.step()
+        xi = float(state.wall_tangential_spring.numpy()[0, 0])
+        if step > 1 and (xi > 0.0) != (prev > 0.0):
+            crossings.append((step - 1 + prev / (prev - xi)) * solver.dt)
+        prev = xi
+    if len(crossings) < 3:
+        raise RuntimeError("verification oscillation did not complete two half periods; increase the steps")
+    return _result("linear_spring_dashpot", "tangential_period_s", crossings[2] - crossings[0], period, 0.01)
+
+
+def _resting_overlap(material_a, material_b, r, g):
     m = material_a.density * 4 / 3 * math.pi * r**3
-    return (m * g / (4 / 3 * effective_youngs_modulus(material_a, material_b) * math.sqrt(r))) ** (2 / 3)
+    return (m * g / (4 / 3 * E_STAR(material_a, material_b) * math.sqrt(r))) ** (2 / 3)
 
 
 def rolling_standard(device=None) -> list[CaseResult]:
@@ -284,9 +360,7 @@ def momentum_energy(device=None) -> list[CaseResult]:
     m = model.particle_mass.numpy()
     r = model.particle_radius.numpy()
     inertia = 0.4 * m * r**2
-    from warpdem.materials import effective_youngs_modulus
-
-    e_eff = effective_youngs_modulus(GLASS, AL_ALLOY)
+    e_eff = E_STAR(GLASS, AL_ALLOY)
     r_eff = r[0] * r[1] / (r[0] + r[1])
 
     def momentum():
@@ -328,6 +402,7 @@ CASES = {
     "rolling_standard": rolling_standard,
     "rolling_epsd_slope": rolling_epsd_slope,
     "momentum_energy": momentum_energy,
+    "linear_spring_dashpot": linear_spring_dashpot,
 }
 
 

@@ -39,7 +39,7 @@ from warpdem.kernels.integrate import find_invalid_particles
 from warpdem.kernels.watchdog import (deactivate_failed_clumps, deactivate_failed_worlds, watchdog_scan,
                                       watchdog_track)
 from warpdem.solver import Stage
-from warpdem.timestep import MAX_HERTZ_FRACTION, MAX_RAYLEIGH_FRACTION, hertz_contact_time
+from warpdem.timestep import MAX_HERTZ_FRACTION, MAX_RAYLEIGH_FRACTION
 
 
 @dataclass
@@ -299,12 +299,13 @@ class Watchdog(Stage):
         a = int(m.particle_material.numpy()[i])
         r, mass = float(m.particle_radius.numpy()[i]), float(m.particle_mass.numpy()[i])
         v = solver.advice.impact_speed
-        best = (hertz_contact_time(r / 2, mass / 2, float(youngs[w, a, a]), v), float(youngs[w, a, a]))
+        contact_time = m.contact.contact_time
+        best = (contact_time(r / 2, mass / 2, float(youngs[w, a, a]), v), float(youngs[w, a, a]))
         start = m.world_plane_start.numpy()
         mats = m.plane_material.numpy()
         for p in range(start[w], start[w + 1]):
             e = float(youngs[w, a, mats[p]])
-            best = min(best, (hertz_contact_time(r, mass, e, v), e))
+            best = min(best, (contact_time(r, mass, e, v), e))
         return best
 
     def _likely_cause(self, solver, w: int, i: int, kind: str, first_scan: bool) -> str:

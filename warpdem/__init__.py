@@ -11,6 +11,7 @@ Importing warpdem imports Warp and NumPy only; trimesh, scipy, pyvista and matpl
 __version__ = "0.1.0"
 
 from warpdem.builder import ModelBuilder, resolve_device
+from warpdem.contact_model import ContactModel
 from warpdem.errors import CapacityError, ParameterError, SimulationError, WarpDEMError
 from warpdem.materials import Material, PairProperties
 from warpdem.solver import Solver, Stage, advise_time_step
@@ -33,6 +34,7 @@ def run_scene(scene, worlds, seeds=None, device=None, out=None, **kwargs):
 
 __all__ = [
     "CapacityError",
+    "ContactModel",
     "Material",
     "Model",
     "ModelBuilder",

@@ -275,7 +275,8 @@ def linear_spring_dashpot(device=None) -> list[CaseResult]:
 def _linear_tangential_period(k: float, device) -> CaseResult:
     """The tangential spring of the linear law: a sphere resting on a plane (k δ = m g, no damping, μ_s large)
     whose contact point is set moving sticks and oscillates, ξ(t) ∝ sin(ω t), with ω = sqrt(k_t / m_t),
-    k_t = (4 G*/E*) k = 2(1 − ν)/(2 − ν) k for like materials and m_t = 2m/7 the mass of a free solid sphere's contact point (1/m_t = 1/m + R²/I)."""
+    k_t = (4 G*/E*) k = 2(1 − ν)/(2 − ν) k for like materials and m_t = 2m/7 the mass of a free solid sphere's
+    contact point (1/m_t = 1/m + R²/I)."""
     r, g = 0.01, 9.81
     m = GLASS.density * 4 / 3 * math.pi * r**3
     contact = ContactModel(normal="linear", normal_stiffness=k, rolling="none")

@@ -32,19 +32,29 @@ Each batch is ONE :class:`~warpdem.scenes.base.Simulation` holding one world per
 ``scene.build(worlds, seeds)``, so a 17-row Box–Behnken design costs about one run (DESIGN.md §6). The device and
 the batch size are not part of the campaign's identity (a batch equals its rows run separately, tested), so a
 campaign may be resumed on another device or with other batches; each row's provenance records where it ran.
+
+Before anything is written, the file is checked whole against its scene (:func:`check_campaign`): factor names,
+responses (scalar results of the scene) and the parameters at every design point, each error naming the typed
+value with a did-you-mean. A scene with a ``dt`` parameter runs the whole campaign at ONE time step, the smallest
+over its design rows (:func:`campaign_dt`), recorded in the store, so no result depends on how rows are grouped
+into batches. Rows are numbered from 0 on the screen, in the store and in the exported CSV.
+
+A wall-time ``deadline`` (``warpdem doe --wall-limit SECONDS``) checkpoints the batches still running beside the
+store (:func:`checkpoint_root`) and raises :class:`CampaignInterrupted` once the finished batches are stored; the
+same command resumes, the stopped batches first (as the same groups of rows, from their checkpoints, bitwise).
 """
 
 from __future__ import annotations
 
 import math
-import platform
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from warpdem.calibration import doe
+from warpdem.calibration.executors import BatchInterrupted, LocalExecutor, Task, batch_folder
+from warpdem.calibration.executors import run_batch  # noqa: F401  (also reached as campaign.run_batch)
 from warpdem.calibration.store import DONE, PENDING, CampaignStore
 from warpdem.errors import ParameterError, WarpDEMError
 
@@ -66,16 +76,6 @@ _DESIGN_KEYS = {
     "steepest_ascent": ("kind", "coefficients", "step_count", "step", "origin", "descent", "start", "path_step"),
     "table": ("kind", "rows"),
 }
-
-
-@dataclass
-class Task:
-    """One world of a batch: design row, particle seed, replicate number and the scene parameters it runs."""
-
-    row: int
-    seed: int
-    replicate: int
-    params: dict
 
 
 @dataclass
@@ -163,11 +163,14 @@ class Campaign:
         return doe.steepest_ascent(f, d["coefficients"], d.get("step_count", 5), d.get("step", 1.0), d.get("origin"),
                                    bool(d.get("descent", False)), seed=s)
 
-    def tasks(self) -> list[Task]:
-        """One task per (design row, replicate): seed = seed + row·seeds_per_row + replicate."""
+    def tasks(self, dt: float | None = None) -> list[Task]:
+        """One task per (design row, replicate): seed = seed + row·seeds_per_row + replicate; ``dt`` [s] (the
+        campaign's one time step, :func:`campaign_dt`) is set in every task's parameters when given."""
         out = []
         for i, row in enumerate(self.design().rows()):
             params = dict(self.fixed)
+            if dt is not None:
+                params["dt"] = dt
             # 12 significant digits: 0.5 - 0.3 is stored and shown as 0.2, not 0.19999999999999996
             params.update({f.name: row[f.name] if f.integer else float(f"{row[f.name]:.12g}") for f in self.factors})
             for k in range(self.seeds_per_row):
@@ -258,51 +261,71 @@ def load_campaign(path: str | Path) -> Campaign:
         raise ParameterError(f"{path.name}: {err.field}", err.value, err.accepted) from None
 
 
-# --- one batch -------------------------------------------------------------------------------------------------
+# --- checks before anything is written -------------------------------------------------------------------------
 
 
-def _response_value(name: str, results: dict, scene: str):
-    if name not in results:
-        raise ParameterError("responses", name, f"a result of scene {scene!r}: " + ", ".join(results))
-    v = results[name].value
-    try:
-        x = float(v)
-    except (TypeError, ValueError):
-        raise ParameterError("responses", name, f"a scalar result of scene {scene!r} (this one is {type(v).__name__})") from None
-    return x
-
-
-def run_batch(spec: dict, tasks: list[Task], device: str | None = None) -> list[tuple[int, int, dict, dict]]:
-    """Run ``tasks`` as ONE simulation (one world per task) and return (row, seed, responses, provenance) per task.
-
-    A module-level function of plain data, so Dask can ship it to a worker. Responses are floats keyed by the
-    campaign's response names; provenance: warpdem version, device, seed, dt [s], simulated time [s], batch wall
-    time [s], worlds in the batch, host.
-    """
-    import warp as wp
-
-    import warpdem
-    from warpdem.builder import resolve_device
-    from warpdem.scenes.base import advance, get_scene
-
-    wp.config.quiet = True
-    scene = get_scene(spec["scene"])
-    worlds = [scene.resolve(t.params, preset=spec["preset"]) for t in tasks]
-    seeds = [t.seed for t in tasks]
-    dev = resolve_device(device)
-    t0 = time.perf_counter()
-    sim = scene.build(worlds, seeds, dev)
-    advance(sim)
-    results = scene.measure(sim)
-    wall = time.perf_counter() - t0
-    out = []
-    for t, r in zip(tasks, results):
-        responses = {name: _response_value(name, r, spec["scene"]) for name in spec["responses"]}
-        prov = {"warpdem_version": warpdem.__version__, "device": str(dev), "seed": t.seed, "dt": float(sim.solver.dt),
-                "simulated_time_s": float(sim.state.time), "wall_time_s": wall, "batch_worlds": len(tasks),
-                "host": platform.node()}
-        out.append((t.row, t.seed, responses, prov))
+def _within(where: str, err: ParameterError) -> ParameterError:
+    """``err`` with ``where`` in front of its field (and of its message, hint included)."""
+    out = ParameterError(f"{where}{err.field}", err.value, err.accepted)
+    out.args = (f"{where}{err}",)
     return out
+
+
+def response_names(scene: str) -> tuple[str, ...]:
+    """The scalar results of ``scene`` a campaign may name as responses (the gap ledger's one list of what each
+    scene reports, :data:`warpdem.calibration.gap.observables.OBSERVABLES`, its vector results left out)."""
+    from warpdem.calibration.gap.observables import OBSERVABLES
+
+    return tuple(o.name for o in OBSERVABLES.get(scene, ()) if o.count is None)
+
+
+def check_campaign(campaign: Campaign) -> list:
+    """Check the campaign whole against its scene before anything runs or is stored: every factor is a parameter
+    of the scene, every response a scalar result of it, and every design point (row) resolves within the
+    parameters' accepted ranges. Errors name the factor, response or row, the value as typed and a did-you-mean.
+    Returns the resolved parameters of the first task of each design row."""
+    from warpdem.params import did_you_mean
+    from warpdem.scenes.base import get_scene
+
+    scene = get_scene(campaign.scene)
+    for i, f in enumerate(campaign.factors):
+        try:
+            scene.resolve({f.name: f.low}, preset=campaign.preset)
+        except ParameterError as err:
+            if err.field != f.name or err.value != f.low:  # not a parameter of the scene (a value out of range
+                # is named by its design row below)
+                raise _within(f"factors[{i}] ", err) from None
+    accepted = response_names(campaign.scene)
+    if accepted:
+        for k, name in enumerate(campaign.responses):
+            if name not in accepted:
+                raise ParameterError(f"responses[{k}]", name, f"a scalar result of scene {campaign.scene!r}: "
+                                     + ", ".join(accepted), did_you_mean(name, accepted))
+    rows = {}
+    for t in campaign.tasks():
+        if t.row in rows:
+            continue
+        try:
+            rows[t.row] = scene.resolve(t.params, preset=campaign.preset)
+        except ParameterError as err:
+            raise _within(f"design row {t.row}: ", err) from None
+    return [rows[r] for r in sorted(rows)]
+
+
+def campaign_dt(campaign: Campaign, worlds=None) -> float | None:
+    """The one time step [s] of the whole campaign: the smallest over its design rows of the dt each row gets
+    alone (one-world probe builds on the CPU, nothing stepped), so that no result depends on how rows are
+    grouped into batches. None when the scene has no ``dt`` parameter or the campaign varies it as a factor; a
+    ``dt`` in ``fixed`` is that value."""
+    from warpdem.scenes.base import get_scene
+
+    scene = get_scene(campaign.scene)
+    if "dt" not in scene.params.specs or any(f.name == "dt" for f in campaign.factors):
+        return None
+    if campaign.fixed.get("dt") is not None:
+        return float(campaign.fixed["dt"])
+    worlds = check_campaign(campaign) if worlds is None else worlds
+    return float(min(scene.build([w], [campaign.seed], "cpu").solver.dt for w in worlds))
 
 
 # --- batch size ------------------------------------------------------------------------------------------------
@@ -397,7 +420,8 @@ class CampaignResult:
         return fit_surface(self.coded(), self.response(name), model, terms, self.campaign.factors, name)
 
     def table_text(self) -> str:
-        """The design rows with their natural settings and each response's mean over seeds."""
+        """The design rows (numbered from 0, as in the store and the exported CSV) with their natural settings and
+        each response's mean over seeds."""
         c = self.campaign
         nat = c.design().natural
         names = [f.name for f in c.factors]
@@ -405,7 +429,7 @@ class CampaignResult:
         lines = [head]
         means = {r: self.row_means(r) for r in c.responses}
         for i in range(len(nat)):
-            lines.append([str(i + 1)] + [f"{v:.6g}" for v in nat[i]] + [f"{means[r][i]:.6g}" for r in c.responses])
+            lines.append([str(i)] + [f"{v:.6g}" for v in nat[i]] + [f"{means[r][i]:.6g}" for r in c.responses])
         widths = [max(len(x[j]) for x in lines) for j in range(len(head))]
         return "\n".join("  ".join(x[j].rjust(widths[j]) for j in range(len(head))) for x in lines)
 
@@ -433,38 +457,87 @@ def default_model(campaign: Campaign) -> str | None:
     return None
 
 
+class CampaignInterrupted(Exception):
+    """The wall-time limit passed before every row was done: ``done`` of ``total`` (row, seed) runs are in the
+    store, ``checkpointed`` batches were stopped mid-way with a checkpoint. Running the campaign again resumes
+    it. Not an error: the command exits 0."""
+
+    def __init__(self, name: str, done: int, total: int, checkpointed: int):
+        self.name, self.done, self.total, self.checkpointed = name, done, total, checkpointed
+        super().__init__(f"wall-time limit reached in campaign {name!r}: {done}/{total} (row, seed) runs stored, "
+                         f"{checkpointed} batch(es) checkpointed mid-way")
+
+
+def checkpoint_root(store_path: str | Path, name: str) -> Path:
+    """Where the batches of campaign ``name`` stopped by a wall-time limit keep their checkpoints: beside the
+    store, ``<store stem>.checkpoints/<name>/``."""
+    p = Path(store_path)
+    return p.with_name(p.stem + ".checkpoints") / name
+
+
 def run_campaign(campaign: Campaign, store: CampaignStore | str | Path, executor=None, device=None,
-                 progress: bool = False, on_batch=None) -> CampaignResult:
+                 progress: bool = False, on_batch=None, deadline: float | None = None) -> CampaignResult:
     """Run every pending (row, seed) of ``campaign`` in batches and store each batch as soon as it finishes.
 
-    ``executor``: an object with ``map(spec, batches, device)`` yielding each batch's results as it completes
-    (default :class:`~warpdem.calibration.executors.LocalExecutor`). ``on_batch(results)`` is called after each
-    batch is stored. Rows already done in the store are skipped, so the same call resumes a killed campaign.
+    The campaign is checked whole (:func:`check_campaign`) before the store is touched; its one time step
+    (:func:`campaign_dt`) is recorded in the store under ``dt`` and reused by every later call. ``executor``: an
+    object with ``map(spec, batches, device, deadline, checkpoints)`` yielding each batch's outcome as it
+    completes (default :class:`~warpdem.calibration.executors.LocalExecutor`). ``on_batch(results)`` is called
+    after each batch is stored. Rows already done in the store are skipped, so the same call resumes a killed
+    campaign. ``deadline`` (epoch seconds): batches still running then are checkpointed (under
+    :func:`checkpoint_root`, their groups kept in the store as ``interrupted_batches`` and rerun first, as the
+    same groups, on the next call) and :class:`CampaignInterrupted` is raised once the finished ones are stored.
     """
-    from warpdem.calibration.executors import LocalExecutor
+    import shutil
 
+    worlds = check_campaign(campaign)
     own = not isinstance(store, CampaignStore)
     st = CampaignStore(store) if own else store
     try:
-        tasks = campaign.tasks()
+        if campaign.name in st.campaigns() and st.value(campaign.name, "dt") is not None:
+            dt = st.value(campaign.name, "dt")["dt"]
+        else:
+            dt = campaign_dt(campaign, worlds)
+        tasks = campaign.tasks(dt)
         st.open_campaign(campaign.name, campaign.spec(), [(t.row, t.seed, t.replicate, t.params) for t in tasks])
+        if dt is not None and st.value(campaign.name, "dt") is None:
+            st.set_value(campaign.name, "dt", {"dt": dt, "rule": "smallest over the design rows"})
         pending_keys = {(r.row, r.seed) for r in st.rows(campaign.name, PENDING)}
-        pending = [t for t in tasks if (t.row, t.seed) in pending_keys]
+        by_key = {(t.row, t.seed): t for t in tasks if (t.row, t.seed) in pending_keys}
+        groups = []
+        for keys in st.value(campaign.name, "interrupted_batches", []):  # stopped batches first, as they were
+            keys = [tuple(k) for k in keys]
+            if keys and all(k in by_key for k in keys):
+                groups.append([by_key.pop(k) for k in keys])
+        rest = list(by_key.values())
         device = device if device is not None else campaign.device
-        if pending:
-            size = auto_batch_size(campaign, len(pending), device)
-            groups = batches(pending, size)
+        root = checkpoint_root(st.path, campaign.name)
+        if rest:
+            groups += batches(rest, auto_batch_size(campaign, len(rest), device))
+        stopped = []
+        if groups:
             from warpdem.scenes.base import Progress
 
-            bar = Progress(f"doe {campaign.name}: {len(pending)} worlds in {len(groups)} batch(es)", enabled=progress)
-            done = len(tasks) - len(pending)
-            for results in (executor or LocalExecutor()).map(campaign.spec(), groups, device):
-                st.record(campaign.name, results)
-                done += len(results)
+            count = sum(len(g) for g in groups)
+            bar = Progress(f"doe {campaign.name}: {count} worlds in {len(groups)} batch(es)", enabled=progress)
+            done = len(tasks) - count
+            for outcome in (executor or LocalExecutor()).map(campaign.spec(), groups, device, deadline, root):
+                if isinstance(outcome, BatchInterrupted):
+                    stopped.append(outcome.keys)
+                    continue
+                st.record(campaign.name, outcome)
+                shutil.rmtree(batch_folder(root, [(r, s) for r, s, *_ in outcome]), ignore_errors=True)
+                done += len(outcome)
                 bar(done / len(tasks))
                 if on_batch is not None:
-                    on_batch(results)
-        return CampaignResult(campaign, st.rows(campaign.name))
+                    on_batch(outcome)
+            st.set_value(campaign.name, "interrupted_batches", stopped)
+        rows = st.rows(campaign.name)
+        if any(r.status == PENDING for r in rows):
+            if deadline is None:
+                raise WarpDEMError(f"campaign {campaign.name!r}: the executor returned without running every batch")
+            raise CampaignInterrupted(campaign.name, sum(r.status == DONE for r in rows), len(rows), len(stopped))
+        return CampaignResult(campaign, rows)
     finally:
         if own:
             st.close()

@@ -1,5 +1,6 @@
 """``warpdem doe CAMPAIGN.toml --store PATH.sqlite [--executor local|dask] [--scheduler ADDRESS] [--export CSV]
-[--plots DIR]``: run a DOE campaign as batched worlds; killed at any point, the same command resumes it."""
+[--plots DIR] [--wall-limit SECONDS]``: run a DOE campaign as batched worlds; killed at any point, or stopped by
+its wall-time limit, the same command resumes it."""
 
 from __future__ import annotations
 
@@ -19,12 +20,40 @@ def register(parser) -> None:
     parser.add_argument("--export", default=None, metavar="CSV", help="write every stored row to this CSV file")
     parser.add_argument("--plots", default=None, metavar="DIR", help="write response-surface, Pareto and predicted-vs-actual plots")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--wall-limit", type=float, default=None, metavar="SECONDS",
+                        help="after SECONDS of wall time, checkpoint the running batches, exit 0 and print the "
+                             "command that resumes")
+
+
+def output_path(option: str, value, folder: bool = False) -> Path:
+    """Prepare an output path before any work, as ``run --out`` does: create the missing folders (the path
+    itself with ``folder``, else its parent); an existing path of the wrong kind or a folder that cannot be
+    written is a :class:`ParameterError` naming the option, the path and the problem."""
+    import os
+
+    path = Path(value)
+    parent = path if folder else path.parent
+    wrong = path.exists() and (path.is_dir() != folder)
+    if wrong:
+        raise ParameterError(option, str(path), "a folder" if folder else "a file path (this is a folder)")
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ParameterError(option, str(path), f"a path whose folder can be created ({err.strerror or err})") from None
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ParameterError(option, str(path), f"a path in a writable folder ({str(parent)!r} is not writable)")
+    return path
 
 
 def run(args) -> int:
-    from warpdem.calibration.campaign import default_model, load_campaign, run_campaign
-    from warpdem.calibration.executors import make_executor
+    import sys
 
+    from warpdem.calibration.campaign import (CampaignInterrupted, check_campaign, default_model, load_campaign,
+                                              run_campaign)
+    from warpdem.calibration.executors import make_executor
+    from warpdem.scenes.base import resume_message, wall_deadline
+
+    deadline = wall_deadline(args.wall_limit)
     campaign = load_campaign(args.campaign)
     if args.batch_size is not None:
         if args.batch_size < 1:
@@ -32,12 +61,19 @@ def run(args) -> int:
         campaign.batch_size = args.batch_size
     if args.workers is not None and args.workers < 1:
         raise ParameterError("--workers", args.workers, "an integer >= 1")
-    for opt, value in (("--export", args.export), ("--plots", args.plots)):
-        if value and not Path(value).parent.exists():
-            raise ParameterError(opt, value, "a path in an existing folder")
     executor = make_executor(args.executor, args.scheduler, args.workers)
+    check_campaign(campaign)  # the whole file, before any folder or store is made
+    output_path("--store", args.store)
+    if args.export:
+        output_path("--export", args.export)
+    if args.plots:
+        output_path("--plots", args.plots, folder=True)
     try:
-        result = run_campaign(campaign, args.store, executor, device=args.device, progress=not args.quiet)
+        result = run_campaign(campaign, args.store, executor, device=args.device, progress=not args.quiet,
+                              deadline=deadline)
+    except CampaignInterrupted as stop:
+        print(resume_message(stop, getattr(args, "argv", sys.argv[1:])))
+        return 0
     finally:
         if hasattr(executor, "close"):
             executor.close()

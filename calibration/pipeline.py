@@ -117,8 +117,9 @@ class Pipeline:
     """One run of the pipeline: plan, store, executor, device; each stage fills ``self.results[stage]``."""
 
     def __init__(self, plan: Plan, store: CampaignStore, executor=None, device=None, progress: bool = False,
-                 plots_dir: Path | None = None):
+                 plots_dir: Path | None = None, deadline: float | None = None):
         self.plan, self.store, self.executor, self.device = plan, store, executor, device
+        self.deadline = deadline
         self.progress, self.plots_dir = progress, plots_dir
         self.results: dict = {}
         self.fits: dict = {}
@@ -127,7 +128,7 @@ class Pipeline:
     def campaign(self, name, scene, factors, design, responses, fixed=None, seeds_per_row=1, seed=0):
         c = Campaign(name=name, scene=scene, factors=tuple(factors), design_spec=design, responses=tuple(responses),
                      preset=self.plan.preset, seeds_per_row=seeds_per_row, seed=seed, fixed=dict(fixed or {}))
-        return run_campaign(c, self.store, self.executor, self.device, self.progress)
+        return run_campaign(c, self.store, self.executor, self.device, self.progress, deadline=self.deadline)
 
     def _fit(self, key, result, response, model):
         y = result.response(response)
@@ -289,9 +290,11 @@ class Pipeline:
 
 
 def run_pipeline(preset: str = "tiny", device=None, out: str | Path = "calibration_run", executor=None,
-                 stages=STAGES, progress: bool = False) -> dict:
+                 stages=STAGES, progress: bool = False, deadline: float | None = None) -> dict:
     """Run the stages (resuming from ``out/pipeline.sqlite``), write ``out/report.md``, ``out/pipeline.json`` and
-    plots under ``out/plots``; return the results dict."""
+    plots under ``out/plots``; return the results dict. Past ``deadline`` (epoch seconds) the running campaign
+    checkpoints and :class:`~warpdem.calibration.campaign.CampaignInterrupted` is raised (no report yet); the
+    same call resumes."""
     import warpdem
 
     if preset not in PLANS:
@@ -303,7 +306,7 @@ def run_pipeline(preset: str = "tiny", device=None, out: str | Path = "calibrati
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     with CampaignStore(out / "pipeline.sqlite") as store:
-        p = Pipeline(PLANS[preset], store, executor, device, progress, out / "plots")
+        p = Pipeline(PLANS[preset], store, executor, device, progress, out / "plots", deadline)
         for stage in STAGES:
             if stage in stages:
                 try:

@@ -1,6 +1,7 @@
-"""``warpdem calibrate paper [--preset tiny|small|paper] [--device D] [--out DIR] [--stages ...]``: the study's
-calibration and optimisation pipeline with our simulations; writes DIR/report.md, DIR/pipeline.json, plots, and
-resumes from DIR/pipeline.sqlite."""
+"""``warpdem calibrate paper [--preset tiny|small|paper] [--device D] [--out DIR] [--stages ...]
+[--wall-limit SECONDS]``: the study's calibration and optimisation pipeline with our simulations; writes
+DIR/report.md, DIR/pipeline.json, plots, and resumes from DIR/pipeline.sqlite (after a crash, or after its
+wall-time limit stopped it)."""
 
 from __future__ import annotations
 
@@ -17,18 +18,29 @@ def register(parser) -> None:
     parser.add_argument("--executor", default="local", choices=("local", "dask"), help="where batches run")
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS", help="Dask scheduler (default: a LocalCluster)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("--wall-limit", type=float, default=None, metavar="SECONDS",
+                        help="after SECONDS of wall time, checkpoint the running batches, exit 0 and print the "
+                             "command that resumes")
 
 
 def run(args) -> int:
+    import sys
     from pathlib import Path
 
+    from warpdem.calibration.campaign import CampaignInterrupted
     from warpdem.calibration.executors import make_executor
     from warpdem.calibration.pipeline import run_pipeline
+    from warpdem.scenes.base import resume_message, wall_deadline
 
+    deadline = wall_deadline(args.wall_limit)
     stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
     executor = make_executor(args.executor, args.scheduler)
     try:
-        results = run_pipeline(args.preset, args.device, args.out, executor, stages, progress=not args.quiet)
+        results = run_pipeline(args.preset, args.device, args.out, executor, stages, progress=not args.quiet,
+                               deadline=deadline)
+    except CampaignInterrupted as stop:
+        print(resume_message(stop, getattr(args, "argv", sys.argv[1:])))
+        return 0
     finally:
         if hasattr(executor, "close"):
             executor.close()

@@ -1,12 +1,17 @@
 """A crash-safe SQLite store of DOE campaigns (stdlib ``sqlite3``).
 
-Two tables:
+Three tables:
 
 - ``campaign``: one line per campaign name, with the canonical JSON of its spec and the SHA-256 of that JSON.
   Opening a name that exists with another spec is an error that names the keys that differ, so a store never
   mixes the rows of two different designs under one name.
 - ``rows``: one line per (campaign, row, seed) — the primary key, so no row can be stored twice — with the row's
   parameters, status (``pending`` / ``done``), responses and provenance as JSON.
+- ``campaign_values``: named JSON values of a campaign that are not inputs but must stay the same over every
+  command that runs it — the one time step of the whole campaign (``dt``), the batches a wall-time limit stopped
+  with their checkpoints (``interrupted_batches``), the progress of each worker (``progress.<worker>``).
+
+Row numbers are the design's, from 0, as on the screen and in the exported CSV.
 
 All (row, seed) lines of a campaign are inserted as ``pending`` when it is first opened; a finished batch turns
 its lines ``done`` in one transaction. A process killed at any point (SIGKILL included) leaves every line either
@@ -46,6 +51,13 @@ CREATE TABLE IF NOT EXISTS rows (
     provenance_json TEXT,
     finished REAL,
     PRIMARY KEY (campaign, row, seed)
+);
+CREATE TABLE IF NOT EXISTS campaign_values (
+    campaign TEXT NOT NULL REFERENCES campaign(name),
+    key TEXT NOT NULL,
+    value_json TEXT NOT NULL,
+    updated REAL NOT NULL,
+    PRIMARY KEY (campaign, key)
 );
 """
 
@@ -105,8 +117,11 @@ class CampaignStore:
         self.path = Path(path)
         if self.path.exists() and self.path.is_dir():
             raise StoreError(f"store {str(self.path)!r} is a directory, not an SQLite file")
-        if not self.path.parent.exists():
-            raise StoreError(f"store {str(self.path)!r}: folder {str(self.path.parent)!r} does not exist")
+        try:  # the folder is created as `run --out` creates its own
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise StoreError(f"store {str(self.path)!r}: cannot create folder {str(self.path.parent)!r} "
+                             f"({err.strerror or err})") from None
         try:
             self.db = sqlite3.connect(self.path, timeout=30.0, isolation_level=None)
             self.db.execute("PRAGMA journal_mode=WAL")
@@ -152,6 +167,23 @@ class CampaignStore:
         if cur is None:
             raise StoreError(f"store {str(self.path)!r} has no campaign {name!r} (it has: {', '.join(self.campaigns()) or 'none'})")
         return json.loads(cur[0])
+
+    def set_value(self, name: str, key: str, value) -> None:
+        """Store the JSON ``value`` under ``key`` for campaign ``name`` (replacing the previous one)."""
+        with self._transaction():
+            self.db.execute("INSERT OR REPLACE INTO campaign_values VALUES (?, ?, ?, ?)",
+                            (name, key, canonical_json(value), time.time()))
+
+    def value(self, name: str, key: str, default=None):
+        """The value stored under ``key`` for campaign ``name``, else ``default``."""
+        cur = self.db.execute("SELECT value_json FROM campaign_values WHERE campaign = ? AND key = ?",
+                              (name, key)).fetchone()
+        return default if cur is None else json.loads(cur[0])
+
+    def values(self, name: str, prefix: str = "") -> dict:
+        """Every value of campaign ``name`` whose key starts with ``prefix``, by key."""
+        cur = self.db.execute("SELECT key, value_json FROM campaign_values WHERE campaign = ? ORDER BY key", (name,))
+        return {k: json.loads(v) for k, v in cur if k.startswith(prefix)}
 
     # --- rows ------------------------------------------------------------------------------------------------
 

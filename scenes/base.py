@@ -96,16 +96,58 @@ class Scene:
         raise NotImplementedError
 
 
+class WallLimitReached(Exception):
+    """The wall-time limit passed before the run ended: the run was checkpointed at simulated time ``time`` [s]
+    (of ``duration``) into ``checkpoint``, and resumes from there. Not an error: the command exits 0."""
+
+    def __init__(self, checkpoint: Path, time: float, duration: float):
+        self.checkpoint, self.time, self.duration = Path(checkpoint), float(time), float(duration)
+        super().__init__(f"wall-time limit reached at t = {self.time:.6g} s of {self.duration:.6g} s; "
+                         f"checkpoint {self.checkpoint}")
+
+
+def wall_deadline(limit_s: float | None, field: str = "--wall-limit", start: float | None = None) -> float | None:
+    """The epoch time [s] (``time.time()``, comparable across processes and hosts of one cluster) at which a
+    ``limit_s`` wall-time limit counted from ``start`` (default now) passes; None without a limit."""
+    if limit_s is None:
+        return None
+    from warpdem.errors import check_range
+
+    return (time.time() if start is None else start) + check_range(field, limit_s, 0.0, None, lo_open=True)
+
+
+def resume_message(stop: Exception, argv: list[str], option: str | None = None, value: str | None = None) -> str:
+    """What a command stopped by its wall-time limit prints: the reason, then the one-line shell command that
+    resumes it — ``warpdem`` with ``argv`` (the arguments as typed), ``option value`` set in place of any
+    earlier value (``--opt v`` and ``--opt=v`` forms)."""
+    import shlex
+
+    out, skip = [], False
+    for arg in argv:
+        if skip:
+            skip = False
+        elif option is not None and arg == option:
+            skip = True
+        elif option is None or not arg.startswith(option + "="):
+            out.append(arg)
+    tail = [option, value] if option is not None else []
+    return f"{stop}; resume with:\n" + shlex.join(["warpdem", *out, *tail])
+
+
 def advance(sim: Simulation, duration: float | None = None, progress=None, frames=None, frame_interval=None,
-            control=None) -> None:
+            control=None, deadline: float | None = None) -> None:
     """Run ``sim`` for ``duration`` (default: the scene's) calling its hooks every ``hook_interval`` and writing
     frames every ``frame_interval`` [s]. ``progress(done_fraction)`` is called after every hook interval.
 
     ``control`` (robustness hook, :class:`warpdem.checkpoint.Checkpointer`): ``control.resume(sim)`` may restore
     a checkpoint and return the loop position to continue from; ``control.after_interval(sim, loop)`` runs at
-    the end of every interval (checkpoints)."""
+    the end of every interval (checkpoints). ``deadline`` (epoch seconds, :func:`wall_deadline`): once it has
+    passed, the end of the current interval is checkpointed through ``control.save`` and
+    :class:`WallLimitReached` is raised; every call advances at least one interval, so repeated resumes end."""
     solver = sim.solver
     total = sim.duration if duration is None else duration
+    if deadline is not None and control is None:
+        raise ParameterError("deadline", deadline, "a wall-time limit together with a checkpointer (control)")
     loop = control.resume(sim) if control is not None else None
     if loop:  # restarted: the hooks of the interval that ended at the checkpoint have run already
         start, next_frame = loop["start"], loop["next_frame"]
@@ -129,7 +171,12 @@ def advance(sim: Simulation, duration: float | None = None, progress=None, frame
             progress(min(1.0, (sim.state.time - start) / total) if total > 0 else 1.0)
         if control is not None:
             written = (frames.particle_entries, frames.body_entries) if frames is not None else ([], [])
-            control.after_interval(sim, {"start": start, "next_frame": next_frame, "frames": written})
+            position = {"start": start, "next_frame": next_frame, "frames": written}
+            control.after_interval(sim, position)
+            more = sim.state.time - start < total - 0.5 * solver.dt
+            if deadline is not None and more and time.time() >= deadline:
+                solver.check()  # a blown-up state is an error now, never a checkpoint to resume
+                raise WallLimitReached(control.save(sim, position), sim.state.time - start, total)
     solver.check()
 
 
@@ -192,6 +239,7 @@ def run_scene(
     checkpoint_every: float | None = None,
     resume: str | Path | None = None,
     watchdog: dict | bool = True,
+    deadline: float | None = None,
 ) -> list[dict[str, Measurement]]:
     """Build, run and measure a scene with one world per entry of ``worlds``; with ``out``, write
     ``summary.json`` (params and results of every world, provenance), ``frames/`` and ``renders/``.
@@ -199,12 +247,17 @@ def run_scene(
     Robustness (warpdem.checkpoint / watchdog / accounting): ``checkpoint_every`` [s] writes checkpoints to
     ``out/checkpoints/``; ``resume`` (a checkpoint file or a run folder) continues from the newest valid one;
     ``watchdog`` (True, False or Watchdog keyword arguments) stops a blown-up run, or fails only that world of a
-    batch; the summary's ``mass_balance`` must close (else AccountingError)."""
+    batch; the summary's ``mass_balance`` must close (else AccountingError). ``deadline`` (epoch seconds, see
+    :func:`wall_deadline`) checkpoints into ``out/checkpoints/`` and raises :class:`WallLimitReached` once it has
+    passed; ``resume=out`` continues bitwise."""
     import warpdem
 
     seeds = list(range(len(worlds))) if seeds is None else list(seeds)
     if len(seeds) != len(worlds):
         raise ParameterError("seeds", len(seeds), f"one seed per world ({len(worlds)})")
+    if deadline is not None and out is None:
+        raise ParameterError("--wall-limit", deadline - time.time(), "a value together with an output folder "
+                             "(--out) that holds its checkpoint")
     t0 = time.perf_counter()
     sim = scene.build(worlds, seeds, device)
     frames = None
@@ -217,7 +270,7 @@ def run_scene(
     bar = Progress(f"{scene.name}", enabled=progress)
     control, dog = _robustness(sim, scene, worlds, seeds, out, checkpoint_every, resume, watchdog)
     try:
-        advance(sim, progress=bar, frames=frames, frame_interval=frame_interval, control=control)
+        advance(sim, progress=bar, frames=frames, frame_interval=frame_interval, control=control, deadline=deadline)
     except SimulationError as err:
         raise SimulationError(f"{err}\n{control.describe_last()}") from None
     results = scene.measure(sim)

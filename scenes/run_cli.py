@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from warpdem.errors import ParameterError
@@ -26,6 +27,9 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="write a checkpoint every SECONDS of simulated time (needs --out)")
     parser.add_argument("--resume", default=None, metavar="DIR",
                         help="continue from the newest valid checkpoint of a run folder (or a checkpoint file)")
+    parser.add_argument("--wall-limit", type=float, default=None, metavar="SECONDS",
+                        help="after SECONDS of wall time, checkpoint, exit 0 and print the command that resumes "
+                             "(needs --out)")
 
 
 def run(args) -> int:
@@ -33,7 +37,9 @@ def run(args) -> int:
 
     wp.config.quiet = True
     from warpdem.builder import resolve_device
-    from warpdem.scenes.base import get_scene, run_scene
+    from warpdem.scenes.base import WallLimitReached, get_scene, resume_message, run_scene, wall_deadline
+
+    deadline = wall_deadline(args.wall_limit)
 
     config = None
     if args.scene.endswith(".toml") or Path(args.scene).is_file():
@@ -60,9 +66,16 @@ def run(args) -> int:
     frame_interval = args.frames if args.frames is not None else scene.presets[preset].get("frame_interval_s")
     if args.force_dt:
         scene.force_dt = True
-    results = run_scene(scene, [params] * args.seeds, [seed0 + k for k in range(args.seeds)], device, out, preset,
-                        frame_interval=frame_interval if out else None, renders=not args.no_render, progress=True,
-                        checkpoint_every=args.checkpoint_every, resume=args.resume)
+    if deadline is not None and not out:
+        raise ParameterError("--wall-limit", args.wall_limit, "a value together with --out DIR (the checkpoint "
+                             "it resumes from is written to DIR/checkpoints/)")
+    try:
+        results = run_scene(scene, [params] * args.seeds, [seed0 + k for k in range(args.seeds)], device, out, preset,
+                            frame_interval=frame_interval if out else None, renders=not args.no_render, progress=True,
+                            checkpoint_every=args.checkpoint_every, resume=args.resume, deadline=deadline)
+    except WallLimitReached as stop:
+        print(resume_message(stop, getattr(args, "argv", sys.argv[1:]), "--resume", str(out)))
+        return 0
     for k, r in enumerate(results):
         head = f"seed {seed0 + k}: " if args.seeds > 1 else ""
         if "failed" in r:

@@ -192,13 +192,26 @@ def test_bad_campaign_is_a_clear_error(change, field):
     assert err.value.field == field
 
 
-def test_bad_response_and_parameter_names_fail_at_the_first_batch(tmp_path):
-    with pytest.raises(ParameterError, match="restitution"):
-        cp.run_campaign(drop_campaign(responses=["restitutoin"], batch_size=17), tmp_path / "a.sqlite")
-    with pytest.raises(ParameterError, match="did you mean 'sliding_friction'"):
-        cp.run_campaign(drop_campaign(factors=[{"name": "sliding_frictoin", "low": 0.2, "high": 0.8},
-                                               *DROP_BBD["factors"][:1], DROP_BBD["factors"][2]]),
-                        tmp_path / "b.sqlite")
+def test_bad_names_and_ranges_fail_before_the_store_is_written(tmp_path):
+    """The campaign is checked whole against its scene (factors, responses, every design point) before the
+    store exists: the error names the typed value and a did-you-mean, and the fixed file then runs."""
+    cases = [
+        (dict(responses=["restitutoin"]), r"responses\[0\] = 'restitutoin' is invalid.*did you mean 'restitution'"),
+        (dict(factors=[{"name": "sliding_frictoin", "low": 0.2, "high": 0.8}, *DROP_BBD["factors"][:1],
+                       DROP_BBD["factors"][2]]), r"factors\[0\] parameter = 'sliding_frictoin'.*did you mean 'sliding_friction'"),
+        (dict(factors=[*DROP_BBD["factors"][:2], {"name": "pair.fertilizer.PA.rollng_friction", "low": 0.1, "high": 0.3}]),
+         r"factors\[2\] pair.fertilizer.PA.rollng_friction = 'rollng_friction'.*did you mean 'rolling_friction'"),
+        # the centre (0.3) is in range, the design points at the low edge are not
+        (dict(factors=[DROP_BBD["factors"][0], {"name": "sliding_friction", "low": -0.2, "high": 0.8},
+                       DROP_BBD["factors"][2]]), r"design row 0: sliding_friction = -0.2 is invalid"),
+        (dict(responses=["dt_s"]), r"responses\[0\] = 'dt_s' is invalid: accepted a scalar result of scene 'drop'"),
+    ]
+    for k, (change, message) in enumerate(cases):
+        store = tmp_path / f"sub{k}" / "s.sqlite"
+        with pytest.raises(ParameterError, match=message):
+            cp.run_campaign(drop_campaign(**change), store)
+        assert not store.parent.exists(), "nothing written before the check"
+    assert cp.run_campaign(drop_campaign(), tmp_path / "sub0" / "s.sqlite").complete  # created like run --out
 
 
 def test_load_campaign_file_errors(tmp_path):
@@ -214,5 +227,8 @@ def test_load_campaign_file_errors(tmp_path):
     missing.write_text('scene = "drop"\nresponses = ["restitution"]\n[design]\nkind = "bbd"\n')
     with pytest.raises(ParameterError, match="m.toml: factors"):
         cp.load_campaign(missing)
-    with pytest.raises(StoreError, match="does not exist"):
-        CampaignStore(tmp_path / "no" / "s.sqlite")
+    (tmp_path / "file").write_text("")
+    with pytest.raises(StoreError, match="cannot create folder"):
+        CampaignStore(tmp_path / "file" / "s.sqlite")
+    with pytest.raises(StoreError, match="is a directory"):
+        CampaignStore(tmp_path)

@@ -19,8 +19,19 @@ from warpdem.calibration.store import CampaignStore
 from warpdem.errors import ParameterError
 
 
-def test_rolling_stage_smoke_resume_and_report(tmp_path):
-    res = pl.run_pipeline("tiny", "cpu", tmp_path, stages=("rolling",))
+def test_rolling_stage_smoke_resume_and_report(tmp_path, capsys):
+    # stopped by --wall-limit inside its first batch: exit 0, the same command printed to resume, no report yet
+    from warpdem import cli
+
+    argv = ["calibrate", "paper", "--preset", "tiny", "--device", "cpu", "--stages", "rolling", "--quiet",
+            "--out", str(tmp_path), "--wall-limit", "0.000001"]
+    assert cli.main(argv) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert "wall-time limit reached in campaign 'rolling-PA': 0/" in lines[-2] and "resume with:" in lines[-2]
+    assert lines[-1] == "warpdem " + " ".join(argv) and not (tmp_path / "report.md").exists()
+    res = pl.run_pipeline("tiny", "cpu", tmp_path, stages=("rolling",))  # resumes it
+    with CampaignStore(tmp_path / "pipeline.sqlite") as st:
+        assert st.rows("rolling-PA")[0].provenance["resumed_at_s"] > 0.0, "from the checkpoint, not restarted"
     roll = res["stages"]["rolling"]["materials"]
     assert set(roll) == {"PA", "PC", "PLA"}
     from warpdem.scenes.incline import SCENE, rolling_distance_closed_form

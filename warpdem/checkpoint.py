@@ -431,12 +431,20 @@ class Checkpointer:
             return
         while self._next <= t + 0.5 * dt:
             self._next += self.every
+        self.save(sim, loop)
+
+    def save(self, sim, loop: dict) -> Path:
+        """Write a checkpoint now (the periodic ones, and the one a wall-time limit asks for) and drop all but
+        the newest ``keep``; returns its path."""
+        if self.directory is None:
+            raise ParameterError("checkpoint folder", None, "an output folder (--out) to write checkpoints into")
         loop = dict(loop, next_checkpoint=self._next)
         path = self.directory / FILE_PATTERN.format(step=sim.state.step_count)
         save_checkpoint(sim, path, self.run, loop)
-        self.last_path, self.last_time = path, t
+        self.last_path, self.last_time = path, sim.state.time
         for old in checkpoint_files(self.directory)[self.keep:]:
             old.unlink(missing_ok=True)
+        return path
 
     def describe_last(self) -> str:
         """'the last checkpoint, t = … s, is kept at PATH' (or that there is none)."""

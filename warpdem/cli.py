@@ -48,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
         mod.register(p)
         modules[name] = mod
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # the command as typed (resume lines repeat it)
     if args.version:
         from warpdem import __version__
 

@@ -232,3 +232,27 @@ def test_load_campaign_file_errors(tmp_path):
         CampaignStore(tmp_path / "file" / "s.sqlite")
     with pytest.raises(StoreError, match="is a directory"):
         CampaignStore(tmp_path)
+
+
+def test_one_dt_for_the_whole_campaign_whatever_the_batch_size(tmp_path):
+    """Without a fixed dt each drop world would get its own Hertz-time step and a batch the smallest of its
+    worlds', so results moved with --batch-size; the campaign runs every row at the smallest over its design."""
+    from warpdem.scenes.drop import SCENE
+
+    def campaign(batch_size):
+        return drop_campaign(design={"kind": "full_factorial", "levels": 2}, batch_size=batch_size,
+                             factors=[{"name": "particle_diameter_mm", "low": 6.0, "high": 12.0},
+                                      {"name": "restitution", "low": 0.4, "high": 0.6}],
+                             fixed={"drop_height_mm": 3.0})
+
+    alone = [SCENE.build([SCENE.resolve(t.params, preset="tiny")], [t.seed], "cpu").solver.dt
+             for t in campaign(1).tasks()]
+    assert len(set(alone)) > 1, "the rows alone would run at different steps"
+    wide = cp.run_campaign(campaign(4), tmp_path / "wide.sqlite")
+    narrow = cp.run_campaign(campaign(1), tmp_path / "narrow.sqlite")
+    for result, path in ((wide, "wide"), (narrow, "narrow")):
+        with CampaignStore(tmp_path / f"{path}.sqlite") as st:
+            assert st.value("drop-bbd", "dt")["dt"] == min(alone)
+        assert {r.provenance["dt"] for r in result.rows} == {min(alone)}
+        assert all(r.params["dt"] == min(alone) for r in result.rows)
+    assert [r.responses for r in wide.rows] == [r.responses for r in narrow.rows]

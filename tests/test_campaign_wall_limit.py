@@ -160,3 +160,21 @@ def test_doe_cli_wall_limit_prints_the_resume_command(tmp_path, capsys, monkeypa
     code, lines = _warpdem(argv[:-2], capsys)
     assert code == 0 and "17/17" in lines[0]
     assert (tmp_path / "runs" / "out" / "c.csv").is_file(), "export folders are created like run --out's"
+    # row numbers agree: screen table, CSV and store all count design rows from 0
+    screen = [int(line.split()[0]) for line in lines[2:19]]
+    assert lines[1].split()[0] == "row" and screen == list(range(17))
+    import csv
+
+    with open(tmp_path / "runs" / "out" / "c.csv", newline="") as f:
+        assert [int(r["row"]) for r in csv.DictReader(f)] == list(range(17))
+    with CampaignStore(tmp_path / "runs" / "c.sqlite") as st:
+        assert [r.row for r in st.rows("drop-bbd")] == list(range(17))
+
+
+def test_doe_cli_bad_file_writes_nothing(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "c.toml").write_text(CAMPAIGN_TOML.replace('"rebound_height_mm"', '"rebound_hieght_mm"'))
+    assert cli.main(["doe", "c.toml", "--store", "runs/c.sqlite"]) == 2
+    err = capsys.readouterr().err
+    assert "responses[1] = 'rebound_hieght_mm' is invalid" in err and "did you mean 'rebound_height_mm'" in err
+    assert not (tmp_path / "runs").exists()

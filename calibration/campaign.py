@@ -457,6 +457,23 @@ def default_model(campaign: Campaign) -> str | None:
     return None
 
 
+def note_progress(store: CampaignStore, name: str, results) -> dict:
+    """Add a finished batch to its worker's progress in the store (``progress.<worker>``: device, batches and
+    worlds done, sphere-steps, wall time, sphere-steps/s) and return that entry."""
+    prov = results[0][3]
+    key = f"progress.{prov.get('worker', 'local')}"
+    p = store.value(name, key) or {"worker": prov.get("worker", "local"), "device": prov["device"],
+                                   "host": prov.get("host"), "batches_done": 0, "worlds_done": 0,
+                                   "sphere_steps": 0, "wall_time_s": 0.0}
+    p["batches_done"] += 1
+    p["worlds_done"] += len(results)
+    p["sphere_steps"] += int(prov.get("batch_sphere_steps", 0))
+    p["wall_time_s"] += float(prov["wall_time_s"])
+    p["sphere_steps_per_s"] = p["sphere_steps"] / p["wall_time_s"] if p["wall_time_s"] > 0 else 0.0
+    store.set_value(name, key, p)
+    return p
+
+
 class CampaignInterrupted(Exception):
     """The wall-time limit passed before every row was done: ``done`` of ``total`` (row, seed) runs are in the
     store, ``checkpointed`` batches were stopped mid-way with a checkpoint. Running the campaign again resumes
@@ -489,6 +506,7 @@ def run_campaign(campaign: Campaign, store: CampaignStore | str | Path, executor
     same groups, on the next call) and :class:`CampaignInterrupted` is raised once the finished ones are stored.
     """
     import shutil
+    import sys
 
     worlds = check_campaign(campaign)
     own = not isinstance(store, CampaignStore)
@@ -528,6 +546,11 @@ def run_campaign(campaign: Campaign, store: CampaignStore | str | Path, executor
                 st.record(campaign.name, outcome)
                 shutil.rmtree(batch_folder(root, [(r, s) for r, s, *_ in outcome]), ignore_errors=True)
                 done += len(outcome)
+                p = note_progress(st, campaign.name, outcome)
+                if progress:
+                    print(f"doe {campaign.name}: {p['worker']} ({p['device']}): {p['batches_done']} batch(es), "
+                          f"{p['worlds_done']} worlds done, {p['sphere_steps_per_s']:.3g} sphere-steps/s",
+                          file=sys.stderr)
                 bar(done / len(tasks))
                 if on_batch is not None:
                     on_batch(outcome)

@@ -12,17 +12,25 @@ from warpdem.errors import ParameterError
 def register(parser) -> None:
     parser.add_argument("campaign", help="campaign TOML file (scene, factors, design, responses, ...)")
     parser.add_argument("--store", required=True, metavar="PATH.sqlite", help="SQLite store (created if absent; resumes if present)")
-    parser.add_argument("--executor", default="local", choices=("local", "dask"), help="where batches run (default local)")
-    parser.add_argument("--scheduler", default=None, metavar="ADDRESS", help="Dask scheduler (default: an embedded LocalCluster)")
-    parser.add_argument("--workers", type=int, default=None, help="LocalCluster workers (default: one per GPU, else 2)")
     parser.add_argument("--device", default=None, help="cpu or cuda:N (default: the campaign's, else CUDA if present)")
     parser.add_argument("--batch-size", type=int, default=None, help="worlds per batch (default: as many as fit)")
     parser.add_argument("--export", default=None, metavar="CSV", help="write every stored row to this CSV file")
     parser.add_argument("--plots", default=None, metavar="DIR", help="write response-surface, Pareto and predicted-vs-actual plots")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_batch_options(parser)
+
+
+def add_batch_options(parser) -> None:
+    """The options of every command that runs campaigns (``doe``, ``calibrate``): executor, cluster, wall limit."""
+    parser.add_argument("--executor", default="local", choices=("local", "dask"), help="where batches run (default local)")
+    parser.add_argument("--gpus", default=None, metavar="N|all",
+                        help="dask: a local cluster of one worker per GPU, each pinned to its own (default: all visible)")
+    parser.add_argument("--workers", type=int, default=None, metavar="N", help="dask: a local cluster of N CPU workers")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="dask: join the cluster of this scheduler (tcp://host:8786), on any number of hosts")
     parser.add_argument("--wall-limit", type=float, default=None, metavar="SECONDS",
                         help="after SECONDS of wall time, checkpoint the running batches, exit 0 and print the "
                              "command that resumes")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def output_path(option: str, value, folder: bool = False) -> Path:
@@ -59,9 +67,7 @@ def run(args) -> int:
         if args.batch_size < 1:
             raise ParameterError("--batch-size", args.batch_size, "an integer >= 1")
         campaign.batch_size = args.batch_size
-    if args.workers is not None and args.workers < 1:
-        raise ParameterError("--workers", args.workers, "an integer >= 1")
-    executor = make_executor(args.executor, args.scheduler, args.workers)
+    executor = make_executor(args.executor, args.scheduler, args.workers, args.gpus)
     check_campaign(campaign)  # the whole file, before any folder or store is made
     output_path("--store", args.store)
     if args.export:

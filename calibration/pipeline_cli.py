@@ -5,25 +5,25 @@ wall-time limit stopped it)."""
 
 from __future__ import annotations
 
-TARGETS = ("paper",)
+from warpdem.calibration.campaign_cli import add_batch_options
 
 
 def register(parser) -> None:
-    parser.add_argument("target", choices=TARGETS, help="'paper' = the fluted-wheel EDEM study")
+    parser.add_argument("target", choices=tuple(TARGETS), help="'paper' = the fluted-wheel EDEM study")
     parser.add_argument("--preset", default="small", help="tiny | small | paper (default small)")
     parser.add_argument("--device", default=None, help="cpu or cuda:N (default: CUDA if present, else CPU)")
     parser.add_argument("--out", default="calibration_run", help="output folder (report.md, pipeline.json, plots/, pipeline.sqlite)")
     parser.add_argument("--stages", default="rolling,repose,metering",
                         help="comma-separated stages to run (default all: rolling,repose,metering)")
-    parser.add_argument("--executor", default="local", choices=("local", "dask"), help="where batches run")
-    parser.add_argument("--scheduler", default=None, metavar="ADDRESS", help="Dask scheduler (default: a LocalCluster)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bars")
-    parser.add_argument("--wall-limit", type=float, default=None, metavar="SECONDS",
-                        help="after SECONDS of wall time, checkpoint the running batches, exit 0 and print the "
-                             "command that resumes")
+    add_batch_options(parser)
 
 
 def run(args) -> int:
+    return TARGETS[args.target](args)
+
+
+def run_paper(args) -> int:
+    """``calibrate paper``: the study's pipeline (rolling friction, repose, metering BBDs)."""
     import sys
     from pathlib import Path
 
@@ -34,7 +34,7 @@ def run(args) -> int:
 
     deadline = wall_deadline(args.wall_limit)
     stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
-    executor = make_executor(args.executor, args.scheduler)
+    executor = make_executor(args.executor, args.scheduler, args.workers, args.gpus)
     try:
         results = run_pipeline(args.preset, args.device, args.out, executor, stages, progress=not args.quiet,
                                deadline=deadline)
@@ -48,3 +48,7 @@ def run(args) -> int:
         print(f"{stage}: " + (f"skipped ({r['skipped']})" if "skipped" in r else "done"))
     print(f"wall time {results['wall_time_s']:.1f} s on {results['device']}; wrote {Path(args.out) / 'report.md'}")
     return 0
+
+
+TARGETS = {"paper": run_paper}
+"""``calibrate TARGET`` -> the function (args -> exit code) that runs it; a new target is one more entry."""

@@ -499,7 +499,9 @@ def run_campaign(campaign: Campaign, store: CampaignStore | str | Path, executor
     The campaign is checked whole (:func:`check_campaign`) before the store is touched; its one time step
     (:func:`campaign_dt`) is recorded in the store under ``dt`` and reused by every later call. ``executor``: an
     object with ``map(spec, batches, device, deadline, checkpoints)`` yielding each batch's outcome as it
-    completes (default :class:`~warpdem.calibration.executors.LocalExecutor`). ``on_batch(results)`` is called
+    completes and ``worker_count()`` (default :class:`~warpdem.calibration.executors.LocalExecutor`); without a
+    ``batch_size``, a batch holds at most the rows over the worker count, so every worker (GPU) gets a share.
+    ``on_batch(results)`` is called
     after each batch is stored. Rows already done in the store are skipped, so the same call resumes a killed
     campaign. ``deadline`` (epoch seconds): batches still running then are checkpointed (under
     :func:`checkpoint_root`, their groups kept in the store as ``interrupted_batches`` and rerun first, as the
@@ -530,8 +532,13 @@ def run_campaign(campaign: Campaign, store: CampaignStore | str | Path, executor
         rest = list(by_key.values())
         device = device if device is not None else campaign.device
         root = checkpoint_root(st.path, campaign.name)
+        executor = executor or LocalExecutor()
         if rest:
-            groups += batches(rest, auto_batch_size(campaign, len(rest), device))
+            size = auto_batch_size(campaign, len(rest), device)
+            workers = executor.worker_count()
+            if campaign.batch_size is None and workers > 1:  # every worker (GPU) gets a share of the rows
+                size = min(size, -(-len(rest) // workers))
+            groups += batches(rest, size)
         stopped = []
         if groups:
             from warpdem.scenes.base import Progress
@@ -539,7 +546,7 @@ def run_campaign(campaign: Campaign, store: CampaignStore | str | Path, executor
             count = sum(len(g) for g in groups)
             bar = Progress(f"doe {campaign.name}: {count} worlds in {len(groups)} batch(es)", enabled=progress)
             done = len(tasks) - count
-            for outcome in (executor or LocalExecutor()).map(campaign.spec(), groups, device, deadline, root):
+            for outcome in executor.map(campaign.spec(), groups, device, deadline, root):
                 if isinstance(outcome, BatchInterrupted):
                     stopped.append(outcome.keys)
                     continue

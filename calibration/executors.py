@@ -136,6 +136,9 @@ def run_batch(spec: dict, tasks: list[Task], device: str | None = None, deadline
 class LocalExecutor:
     """Runs the batches one after another in this process; after ``deadline`` it starts no further batch."""
 
+    def worker_count(self) -> int:
+        return 1
+
     def map(self, spec, batches, device=None, deadline=None, checkpoints=None):
         for k, tasks in enumerate(batches):
             if k and deadline is not None and time.time() >= deadline:
@@ -290,13 +293,19 @@ class DaskExecutor:
             self._client.wait_for_workers(len(specs), timeout=120)
         return self._client
 
+    def worker_count(self) -> int:
+        """Workers of the cluster now (of the local plan before it starts)."""
+        if self._client is None and self.plan is not None:
+            return len(self.plan)
+        return max(1, len(self._connect().scheduler_info()["workers"]))
+
     def map(self, spec, batches, device=None, deadline=None, checkpoints=None):
         from distributed import KilledWorker, as_completed
 
         client = self._connect()
         probes: dict = {}
         queue = sorted(range(len(batches)), key=lambda i: -batch_cost(spec, batches[i], probes))
-        slots = max(1, len(client.scheduler_info()["workers"]))
+        slots = self.worker_count()
         running = as_completed()
         which = {}
         failed = []

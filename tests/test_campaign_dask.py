@@ -96,7 +96,7 @@ def test_worker_killed_mid_batch_loses_and_repeats_no_row(tmp_path):
 
     from warpdem.calibration.executors import DaskExecutor
 
-    c = drop_campaign(batch_size=9)  # 17 tasks -> 2 batches, one per worker
+    c = drop_campaign()  # no batch size: the 17 rows are shared by the 2 workers as batches of 9 and 8
     local = cp.run_campaign(c, tmp_path / "local.sqlite", LocalExecutor())
     stored, killed = [], {}
     with DaskExecutor(workers=2) as ex:

@@ -488,7 +488,7 @@ class CampaignInterrupted(Exception):
 def checkpoint_root(store_path: str | Path, name: str) -> Path:
     """Where the batches of campaign ``name`` stopped by a wall-time limit keep their checkpoints: beside the
     store, ``<store stem>.checkpoints/<name>/``."""
-    p = Path(store_path)
+    p = Path(store_path).resolve()  # absolute: Dask workers may run in another folder
     return p.with_name(p.stem + ".checkpoints") / name
 
 

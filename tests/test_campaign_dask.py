@@ -26,6 +26,13 @@ def test_dask_local_cluster_two_workers_equals_in_process(tmp_path):
     with DaskExecutor(workers=2) as ex:
         dask = cp.run_campaign(c, tmp_path / "dask.sqlite", ex, on_batch=lambda r: stored.append(len(r)))
         assert len(ex._client.scheduler_info()["workers"]) == 2
+        # a passed wall-time deadline: the two batches in flight checkpoint on their workers, none other starts
+        with pytest.raises(cp.CampaignInterrupted) as stop:
+            cp.run_campaign(c, tmp_path / "cut.sqlite", ex, deadline=0.0)
+        assert (stop.value.done, stop.value.checkpointed) == (0, 2)
+    resumed = cp.run_campaign(c, tmp_path / "cut.sqlite")  # in this process, from the workers' checkpoints
+    assert [r.responses for r in resumed.rows] == [r.responses for r in local.rows]
+    assert sum(r.provenance["resumed_at_s"] > 0 for r in resumed.rows) == 12
     assert sorted(stored) == [5, 6, 6]
     assert dask.complete and len(dask.rows) == 17
     batch_sizes = {r.provenance["batch_worlds"] for r in dask.rows}

@@ -118,7 +118,7 @@ def test_campaign_stopped_mid_batch_keeps_rows_and_resumes_bitwise(tmp_path, mon
         cp.run_campaign(c, store, deadline=0.0)
     assert (stop.value.done, stop.value.total, stop.value.checkpointed) == (0, 17, 1)
     root = cp.checkpoint_root(store, c.name)
-    assert root == tmp_path / "cut.checkpoints" / c.name and len(list(root.glob("batch-*/checkpoint_*.npz"))) == 1
+    assert root == (tmp_path / "cut.checkpoints" / c.name).resolve() and len(list(root.glob("batch-*/checkpoint_*.npz"))) == 1
     with CampaignStore(store) as st:
         first = st.value(c.name, "interrupted_batches")
         assert first == [[[t.row, t.seed] for t in c.tasks()[:6]]]

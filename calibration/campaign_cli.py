@@ -33,24 +33,26 @@ def add_batch_options(parser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def output_path(option: str, value, folder: bool = False) -> Path:
-    """Prepare an output path before any work, as ``run --out`` does: create the missing folders (the path
-    itself with ``folder``, else its parent); an existing path of the wrong kind or a folder that cannot be
-    written is a :class:`ParameterError` naming the option, the path and the problem."""
+def output_paths(paths: list[tuple[str, str, bool]]) -> None:
+    """Prepare output paths, given as (option, path, is a folder), before any work, as ``run --out`` does: every
+    one is checked first — an existing path of the wrong kind, or a nearest existing folder that is a file or
+    cannot be written, is a :class:`ParameterError` naming the option, the path and the problem — then the
+    missing folders are created (the path itself for a folder, else its parent)."""
     import os
 
-    path = Path(value)
-    parent = path if folder else path.parent
-    wrong = path.exists() and (path.is_dir() != folder)
-    if wrong:
-        raise ParameterError(option, str(path), "a folder" if folder else "a file path (this is a folder)")
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise ParameterError(option, str(path), f"a path whose folder can be created ({err.strerror or err})") from None
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise ParameterError(option, str(path), f"a path in a writable folder ({str(parent)!r} is not writable)")
-    return path
+    for option, value, folder in paths:
+        path = Path(value)
+        if path.exists() and path.is_dir() != folder:
+            raise ParameterError(option, value, "a folder" if folder else "a file path (this is a folder)")
+        base = path if folder else path.parent
+        while not base.exists() and base != base.parent:
+            base = base.parent
+        if not base.is_dir():
+            raise ParameterError(option, value, f"a path whose folder can be created ({str(base)!r} is a file)")
+        if not os.access(base, os.W_OK | os.X_OK):
+            raise ParameterError(option, value, f"a path in a writable folder ({str(base)!r} is not writable)")
+    for option, value, folder in paths:
+        (Path(value) if folder else Path(value).parent).mkdir(parents=True, exist_ok=True)
 
 
 def run(args) -> int:
@@ -69,11 +71,8 @@ def run(args) -> int:
         campaign.batch_size = args.batch_size
     executor = make_executor(args.executor, args.scheduler, args.workers, args.gpus)
     check_campaign(campaign)  # the whole file, before any folder or store is made
-    output_path("--store", args.store)
-    if args.export:
-        output_path("--export", args.export)
-    if args.plots:
-        output_path("--plots", args.plots, folder=True)
+    output_paths([("--store", args.store, False)] + ([("--export", args.export, False)] if args.export else [])
+                 + ([("--plots", args.plots, True)] if args.plots else []))
     try:
         result = run_campaign(campaign, args.store, executor, device=args.device, progress=not args.quiet,
                               deadline=deadline)

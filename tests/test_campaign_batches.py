@@ -256,3 +256,16 @@ def test_one_dt_for_the_whole_campaign_whatever_the_batch_size(tmp_path):
         assert {r.provenance["dt"] for r in result.rows} == {min(alone)}
         assert all(r.params["dt"] == min(alone) for r in result.rows)
     assert [r.responses for r in wide.rows] == [r.responses for r in narrow.rows]
+
+
+def test_executors_do_not_import_the_campaign_module():
+    """The campaign imports its executors; the executors (run on Dask workers) never import the campaign back."""
+    import ast
+
+    from warpdem.calibration import executors
+
+    tree = ast.parse(open(executors.__file__, encoding="utf-8").read())
+    names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+    names += [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
+    names += [f"{n.module}.{a.name}" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) for a in n.names]
+    assert not [n for n in names if n.startswith("warpdem.calibration.campaign")], names

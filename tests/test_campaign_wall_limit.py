@@ -178,3 +178,19 @@ def test_doe_cli_bad_file_writes_nothing(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err
     assert "responses[1] = 'rebound_hieght_mm' is invalid" in err and "did you mean 'rebound_height_mm'" in err
     assert not (tmp_path / "runs").exists()
+
+
+def test_doe_cli_output_paths_are_checked_before_work(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "c.toml").write_text(CAMPAIGN_TOML)
+    (tmp_path / "afile").write_text("")
+    (tmp_path / "adir").mkdir()
+    for option, value, problem in (("--export", "adir", "accepted a file path (this is a folder)"),
+                                   ("--store", "afile/s.sqlite", "accepted a path whose folder can be created"),
+                                   ("--plots", "afile", "accepted a folder")):
+        argv = ["doe", "c.toml", "--store", "runs/s.sqlite", option, value]
+        if option == "--store":
+            argv = ["doe", "c.toml", option, value]
+        assert cli.main(argv) == 2
+        assert f"{option} = '{value}' is invalid: {problem}" in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists(), "nothing run, nothing written"

@@ -74,35 +74,41 @@ def test_wall_limit_needs_an_output_folder(capsys):
     assert "--wall-limit = 0.0 is invalid: accepted a value in (0, inf)" in capsys.readouterr().err
 
 
-def test_advance_stopped_twice_then_finished_equals_uninterrupted_state(tmp_path):
-    """Engine level, every dynamic array compared: the incline rig (tangential and rolling history on two
-    planes) stopped twice by a passed deadline and resumed from its checkpoints."""
+@pytest.mark.parametrize("scene_name, duration, measured", [("incline", 0.03, False), ("metering", 0.15, True)])
+def test_advance_stopped_twice_then_finished_equals_uninterrupted_state(tmp_path, scene_name, duration, measured):
+    """Engine level, every dynamic array and the scene's results compared: the incline rig (tangential and
+    rolling history on two planes) and the metering device while its factories fill it and the wheel turns
+    (meshes, factory RNG, sensors), each stopped twice by a passed deadline and resumed from its checkpoints."""
     from warpdem.checkpoint import Checkpointer, latest_checkpoint
-    from warpdem.scenes.base import WallLimitReached, advance
-    from warpdem.scenes.incline import SCENE
+    from warpdem.scenes.base import WallLimitReached, advance, get_scene
 
-    p = SCENE.resolve({}, preset="tiny")
+    scene = get_scene(scene_name)
+    p = scene.resolve({}, preset="tiny")
 
     def build():
-        return SCENE.build([p, p], [0, 1], "cpu")
+        return scene.build([p, p], [0, 1], "cpu")
 
     whole = build()
-    advance(whole, duration=0.03)
+    advance(whole, duration=duration)
     cut = build()
     with pytest.raises(WallLimitReached) as stop:
-        advance(cut, duration=0.03, control=Checkpointer(tmp_path), deadline=0.0)
-    assert 0.0 < stop.value.time < 0.03 and stop.value.checkpoint.is_file()
+        advance(cut, duration=duration, control=Checkpointer(tmp_path), deadline=0.0)
+    assert 0.0 < stop.value.time < duration and stop.value.checkpoint.is_file()
     for deadline in (0.0, None):
         cut = build()
         control = Checkpointer(tmp_path, resume_from=latest_checkpoint(tmp_path))
         try:
-            advance(cut, duration=0.03, control=control, deadline=deadline)
+            advance(cut, duration=duration, control=control, deadline=deadline)
         except WallLimitReached as again:
             assert deadline is not None and again.time > stop.value.time
     assert cut.state.time == whole.state.time and cut.state.step_count == whole.state.step_count
     for name, arr in vars(whole.state).items():
         if hasattr(arr, "numpy"):
             assert np.array_equal(arr.numpy(), getattr(cut.state, name).numpy()), name
+    if not measured:  # the particle has not reached the incline's foot yet: no rolling distance to measure
+        return
+    a, b = scene.measure(whole), scene.measure(cut)
+    assert [{k: m.as_dict() for k, m in r.items()} for r in a] == [{k: m.as_dict() for k, m in r.items()} for r in b]
 
 
 def test_campaign_stopped_mid_batch_keeps_rows_and_resumes_bitwise(tmp_path, monkeypatch):

@@ -1,5 +1,6 @@
 """``warpdem doe CAMPAIGN.toml --store PATH.sqlite [--executor local|dask] [--scheduler ADDRESS] [--export CSV]
-[--plots DIR]``: run a DOE campaign as batched worlds; killed at any point, the same command resumes it."""
+[--plots DIR] [--wall-limit SECONDS]``: run a DOE campaign as batched worlds; killed at any point, or stopped by
+its wall-time limit, the same command resumes it."""
 
 from __future__ import annotations
 
@@ -11,33 +12,73 @@ from warpdem.errors import ParameterError
 def register(parser) -> None:
     parser.add_argument("campaign", help="campaign TOML file (scene, factors, design, responses, ...)")
     parser.add_argument("--store", required=True, metavar="PATH.sqlite", help="SQLite store (created if absent; resumes if present)")
-    parser.add_argument("--executor", default="local", choices=("local", "dask"), help="where batches run (default local)")
-    parser.add_argument("--scheduler", default=None, metavar="ADDRESS", help="Dask scheduler (default: an embedded LocalCluster)")
-    parser.add_argument("--workers", type=int, default=None, help="LocalCluster workers (default: one per GPU, else 2)")
     parser.add_argument("--device", default=None, help="cpu or cuda:N (default: the campaign's, else CUDA if present)")
     parser.add_argument("--batch-size", type=int, default=None, help="worlds per batch (default: as many as fit)")
     parser.add_argument("--export", default=None, metavar="CSV", help="write every stored row to this CSV file")
     parser.add_argument("--plots", default=None, metavar="DIR", help="write response-surface, Pareto and predicted-vs-actual plots")
+    add_batch_options(parser)
+
+
+def add_batch_options(parser) -> None:
+    """The options of every command that runs campaigns (``doe``, ``calibrate``): executor, cluster, wall limit."""
+    parser.add_argument("--executor", default="local", choices=("local", "dask"), help="where batches run (default local)")
+    parser.add_argument("--gpus", default=None, metavar="N|all",
+                        help="dask: a local cluster of one worker per GPU, each pinned to its own (default: all visible)")
+    parser.add_argument("--workers", type=int, default=None, metavar="N", help="dask: a local cluster of N CPU workers")
+    parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                        help="dask: join the cluster of this scheduler (tcp://host:8786), on any number of hosts")
+    parser.add_argument("--wall-limit", type=float, default=None, metavar="SECONDS",
+                        help="after SECONDS of wall time, checkpoint the running batches, exit 0 and print the "
+                             "command that resumes")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def run(args) -> int:
-    from warpdem.calibration.campaign import default_model, load_campaign, run_campaign
-    from warpdem.calibration.executors import make_executor
+def output_paths(paths: list[tuple[str, str, bool]]) -> None:
+    """Prepare output paths, given as (option, path, is a folder), before any work, as ``run --out`` does: every
+    one is checked first — an existing path of the wrong kind, or a nearest existing folder that is a file or
+    cannot be written, is a :class:`ParameterError` naming the option, the path and the problem — then the
+    missing folders are created (the path itself for a folder, else its parent)."""
+    import os
 
+    for option, value, folder in paths:
+        path = Path(value)
+        if path.exists() and path.is_dir() != folder:
+            raise ParameterError(option, value, "a folder" if folder else "a file path (this is a folder)")
+        base = path if folder else path.parent
+        while not base.exists() and base != base.parent:
+            base = base.parent
+        if not base.is_dir():
+            raise ParameterError(option, value, f"a path whose folder can be created ({str(base)!r} is a file)")
+        if not os.access(base, os.W_OK | os.X_OK):
+            raise ParameterError(option, value, f"a path in a writable folder ({str(base)!r} is not writable)")
+    for option, value, folder in paths:
+        (Path(value) if folder else Path(value).parent).mkdir(parents=True, exist_ok=True)
+
+
+def run(args) -> int:
+    import sys
+
+    from warpdem.calibration.campaign import (CampaignInterrupted, check_campaign, default_model, load_campaign,
+                                              run_campaign)
+    from warpdem.calibration.executors import make_executor
+    from warpdem.scenes.base import resume_message, wall_deadline
+
+    deadline = wall_deadline(args.wall_limit)
     campaign = load_campaign(args.campaign)
     if args.batch_size is not None:
         if args.batch_size < 1:
             raise ParameterError("--batch-size", args.batch_size, "an integer >= 1")
         campaign.batch_size = args.batch_size
-    if args.workers is not None and args.workers < 1:
-        raise ParameterError("--workers", args.workers, "an integer >= 1")
-    for opt, value in (("--export", args.export), ("--plots", args.plots)):
-        if value and not Path(value).parent.exists():
-            raise ParameterError(opt, value, "a path in an existing folder")
-    executor = make_executor(args.executor, args.scheduler, args.workers)
+    executor = make_executor(args.executor, args.scheduler, args.workers, args.gpus)
+    check_campaign(campaign)  # the whole file, before any folder or store is made
+    output_paths([("--store", args.store, False)] + ([("--export", args.export, False)] if args.export else [])
+                 + ([("--plots", args.plots, True)] if args.plots else []))
     try:
-        result = run_campaign(campaign, args.store, executor, device=args.device, progress=not args.quiet)
+        result = run_campaign(campaign, args.store, executor, device=args.device, progress=not args.quiet,
+                              deadline=deadline)
+    except CampaignInterrupted as stop:
+        print(resume_message(stop, getattr(args, "argv", sys.argv[1:])))
+        return 0
     finally:
         if hasattr(executor, "close"):
             executor.close()

@@ -192,13 +192,26 @@ def test_bad_campaign_is_a_clear_error(change, field):
     assert err.value.field == field
 
 
-def test_bad_response_and_parameter_names_fail_at_the_first_batch(tmp_path):
-    with pytest.raises(ParameterError, match="restitution"):
-        cp.run_campaign(drop_campaign(responses=["restitutoin"], batch_size=17), tmp_path / "a.sqlite")
-    with pytest.raises(ParameterError, match="did you mean 'sliding_friction'"):
-        cp.run_campaign(drop_campaign(factors=[{"name": "sliding_frictoin", "low": 0.2, "high": 0.8},
-                                               *DROP_BBD["factors"][:1], DROP_BBD["factors"][2]]),
-                        tmp_path / "b.sqlite")
+def test_bad_names_and_ranges_fail_before_the_store_is_written(tmp_path):
+    """The campaign is checked whole against its scene (factors, responses, every design point) before the
+    store exists: the error names the typed value and a did-you-mean, and the fixed file then runs."""
+    cases = [
+        (dict(responses=["restitutoin"]), r"responses\[0\] = 'restitutoin' is invalid.*did you mean 'restitution'"),
+        (dict(factors=[{"name": "sliding_frictoin", "low": 0.2, "high": 0.8}, *DROP_BBD["factors"][:1],
+                       DROP_BBD["factors"][2]]), r"factors\[0\] parameter = 'sliding_frictoin'.*did you mean 'sliding_friction'"),
+        (dict(factors=[*DROP_BBD["factors"][:2], {"name": "pair.fertilizer.PA.rollng_friction", "low": 0.1, "high": 0.3}]),
+         r"factors\[2\] pair.fertilizer.PA.rollng_friction = 'rollng_friction'.*did you mean 'rolling_friction'"),
+        # the centre (0.3) is in range, the design points at the low edge are not
+        (dict(factors=[DROP_BBD["factors"][0], {"name": "sliding_friction", "low": -0.2, "high": 0.8},
+                       DROP_BBD["factors"][2]]), r"design row 0: sliding_friction = -0.2 is invalid"),
+        (dict(responses=["dt_s"]), r"responses\[0\] = 'dt_s' is invalid: accepted a scalar result of scene 'drop'"),
+    ]
+    for k, (change, message) in enumerate(cases):
+        store = tmp_path / f"sub{k}" / "s.sqlite"
+        with pytest.raises(ParameterError, match=message):
+            cp.run_campaign(drop_campaign(**change), store)
+        assert not store.parent.exists(), "nothing written before the check"
+    assert cp.run_campaign(drop_campaign(), tmp_path / "sub0" / "s.sqlite").complete  # created like run --out
 
 
 def test_load_campaign_file_errors(tmp_path):
@@ -214,5 +227,45 @@ def test_load_campaign_file_errors(tmp_path):
     missing.write_text('scene = "drop"\nresponses = ["restitution"]\n[design]\nkind = "bbd"\n')
     with pytest.raises(ParameterError, match="m.toml: factors"):
         cp.load_campaign(missing)
-    with pytest.raises(StoreError, match="does not exist"):
-        CampaignStore(tmp_path / "no" / "s.sqlite")
+    (tmp_path / "file").write_text("")
+    with pytest.raises(StoreError, match="cannot create folder"):
+        CampaignStore(tmp_path / "file" / "s.sqlite")
+    with pytest.raises(StoreError, match="is a directory"):
+        CampaignStore(tmp_path)
+
+
+def test_one_dt_for_the_whole_campaign_whatever_the_batch_size(tmp_path):
+    """Without a fixed dt each drop world would get its own Hertz-time step and a batch the smallest of its
+    worlds', so results moved with --batch-size; the campaign runs every row at the smallest over its design."""
+    from warpdem.scenes.drop import SCENE
+
+    def campaign(batch_size):
+        return drop_campaign(design={"kind": "full_factorial", "levels": 2}, batch_size=batch_size,
+                             factors=[{"name": "particle_diameter_mm", "low": 6.0, "high": 12.0},
+                                      {"name": "restitution", "low": 0.4, "high": 0.6}],
+                             fixed={"drop_height_mm": 3.0})
+
+    alone = [SCENE.build([SCENE.resolve(t.params, preset="tiny")], [t.seed], "cpu").solver.dt
+             for t in campaign(1).tasks()]
+    assert len(set(alone)) > 1, "the rows alone would run at different steps"
+    wide = cp.run_campaign(campaign(4), tmp_path / "wide.sqlite")
+    narrow = cp.run_campaign(campaign(1), tmp_path / "narrow.sqlite")
+    for result, path in ((wide, "wide"), (narrow, "narrow")):
+        with CampaignStore(tmp_path / f"{path}.sqlite") as st:
+            assert st.value("drop-bbd", "dt")["dt"] == min(alone)
+        assert {r.provenance["dt"] for r in result.rows} == {min(alone)}
+        assert all(r.params["dt"] == min(alone) for r in result.rows)
+    assert [r.responses for r in wide.rows] == [r.responses for r in narrow.rows]
+
+
+def test_executors_do_not_import_the_campaign_module():
+    """The campaign imports its executors; the executors (run on Dask workers) never import the campaign back."""
+    import ast
+
+    from warpdem.calibration import executors
+
+    tree = ast.parse(open(executors.__file__, encoding="utf-8").read())
+    names = [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
+    names += [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
+    names += [f"{n.module}.{a.name}" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) for a in n.names]
+    assert not [n for n in names if n.startswith("warpdem.calibration.campaign")], names

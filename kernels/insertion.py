@@ -38,3 +38,290 @@ def mesh_point_clearance(
     else:
         clearance_out[tid] = max_distance
         inside_out[tid] = 0
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Placement of factory particles on the device (warpdem.insertion.DeviceFeeder)
+# ---------------------------------------------------------------------------------------------------------
+#
+# Each world with a factory has a dense grid of cubic cells over its factories' regions (one margin cell on
+# every side), cell edge >= the largest sum of radii plus the gap, each cell listing up to `cell_capacity`
+# particle slots. A placement round: every pending slot draws a candidate centre in its region and tests it
+# against the particles listed in the 27 cells around it (a full cell blocks: never an overlap); the accepted
+# candidates are listed in a second grid and each defers to an accepted candidate of its world with a lower
+# slot index that it overlaps (of each overlapping pair the first is kept, as the host factory does); the
+# survivors are activated and listed with the particles for the next round. ``gap`` [m] is the largest surface
+# gap any factory asks for.
+
+REGION_BOX = wp.constant(0)
+REGION_CYLINDER = wp.constant(1)
+
+
+@wp.struct
+class SphereSlots:
+    """What activating a particle slot writes: the slot's size and mass (Model) and its motion, active flag and
+    contact history (State); the arrays of :class:`warpdem.types.Model` / ``State`` of the same names."""
+
+    particle_radius: wp.array(dtype=float)
+    particle_mass: wp.array(dtype=float)
+    particle_inv_mass: wp.array(dtype=float)
+    particle_inv_inertia: wp.array(dtype=float)
+    particle_q: wp.array(dtype=wp.vec3)
+    particle_qd: wp.array(dtype=wp.vec3)
+    particle_omega: wp.array(dtype=wp.vec3)
+    particle_active: wp.array(dtype=wp.int32)
+    contact_partner: wp.array(dtype=wp.int32)
+    wall_key: wp.array(dtype=wp.int32)
+    contact_slot_count: int
+    contact_particle_stride: int
+    contact_slot_stride: int
+    wall_slot_count: int
+
+
+@wp.func
+def write_sphere_slot(slots: SphereSlots, i: int, r: float, density: float, position: wp.vec3, velocity: wp.vec3):
+    """Make slot ``i`` an active solid sphere of radius ``r`` [m] and ``density`` [kg/m³] at ``position`` [m]
+    with ``velocity`` [m/s]: m = ρ 4/3 π r³, I = 2/5 m r², zero spin, no contact history."""
+    m = density * (4.0 / 3.0) * wp.pi * r * r * r
+    slots.particle_radius[i] = r
+    slots.particle_mass[i] = m
+    slots.particle_inv_mass[i] = 1.0 / m
+    slots.particle_inv_inertia[i] = 1.0 / (0.4 * m * r * r)
+    slots.particle_q[i] = position
+    slots.particle_qd[i] = velocity
+    slots.particle_omega[i] = wp.vec3(0.0, 0.0, 0.0)
+    for s in range(slots.contact_slot_count):
+        slots.contact_partner[i * slots.contact_particle_stride + s * slots.contact_slot_stride] = -1
+    for s in range(slots.wall_slot_count):
+        slots.wall_key[i * slots.wall_slot_count + s] = -1
+    slots.particle_active[i] = 1
+
+
+@wp.func
+def grid_cell(p: wp.vec3, lo: wp.vec3, inv_cell: float, dims: wp.vec3i) -> wp.vec3i:
+    """Cell (ix, iy, iz) of point ``p`` in a grid from ``lo`` of ``dims`` cells; (-1, -1, -1) outside."""
+    ix = int(wp.floor((p[0] - lo[0]) * inv_cell))
+    iy = int(wp.floor((p[1] - lo[1]) * inv_cell))
+    iz = int(wp.floor((p[2] - lo[2]) * inv_cell))
+    if ix < 0 or iy < 0 or iz < 0 or ix >= dims[0] or iy >= dims[1] or iz >= dims[2]:
+        return wp.vec3i(-1, -1, -1)
+    return wp.vec3i(ix, iy, iz)
+
+
+@wp.func
+def grid_flat(c: wp.vec3i, dims: wp.vec3i, start: int) -> int:
+    return start + (c[0] * dims[1] + c[1]) * dims[2] + c[2]
+
+
+@wp.func
+def grid_append(cell: int, item: int, cell_capacity: int, cell_count: wp.array(dtype=wp.int32),
+                cell_item: wp.array(dtype=wp.int32)):
+    """List ``item`` in ``cell``; beyond the capacity only the count grows (the cell then blocks placement)."""
+    k = wp.atomic_add(cell_count, cell, 1)
+    if k < cell_capacity:
+        cell_item[cell * cell_capacity + k] = item
+
+
+@wp.kernel
+def bin_items(
+    # Model:
+    item_world: wp.array(dtype=wp.int32),
+    world_grid_lo: wp.array(dtype=wp.vec3),
+    world_grid_dims: wp.array(dtype=wp.vec3i),
+    world_grid_start: wp.array(dtype=wp.int32),
+    inv_cell: float,
+    cell_capacity: int,
+    # State in:
+    item_q_in: wp.array(dtype=wp.vec3),
+    item_flag_in: wp.array(dtype=wp.int32),
+    # Data out:
+    cell_count_out: wp.array(dtype=wp.int32),
+    cell_item_out: wp.array(dtype=wp.int32),
+):
+    """List every flagged item (a particle by its active flag, or a candidate by its accept flag) by its index in
+    its world's placement grid (cell counts zeroed by the caller)."""
+    i = wp.tid()
+    if item_flag_in[i] == 0:
+        return
+    w = item_world[i]
+    start = world_grid_start[w]
+    if start < 0:
+        return
+    dims = world_grid_dims[w]
+    c = grid_cell(item_q_in[i], world_grid_lo[w], inv_cell, dims)
+    if c[0] < 0:
+        return
+    grid_append(grid_flat(c, dims, start), i, cell_capacity, cell_count_out, cell_item_out)
+
+
+@wp.func
+def grid_blocked(
+    p: wp.vec3,
+    r: float,
+    gap: float,
+    below: int,
+    c: wp.vec3i,
+    dims: wp.vec3i,
+    start: int,
+    cell_capacity: int,
+    cell_count: wp.array(dtype=wp.int32),
+    cell_item: wp.array(dtype=wp.int32),
+    item_q: wp.array(dtype=wp.vec3),
+    item_radius: wp.array(dtype=float),
+) -> bool:
+    """True when a sphere at ``p`` of radius ``r`` [m] comes within ``gap`` of a listed item of index < ``below``
+    in the 27 cells around cell ``c``, or when one of those cells holds more items than it lists (then we cannot
+    tell, and block rather than risk an overlap)."""
+    for dx in range(-1, 2):
+        for dy in range(-1, 2):
+            for dz in range(-1, 2):
+                nc = wp.vec3i(c[0] + dx, c[1] + dy, c[2] + dz)
+                if nc[0] < 0 or nc[1] < 0 or nc[2] < 0 or nc[0] >= dims[0] or nc[1] >= dims[1] or nc[2] >= dims[2]:
+                    continue
+                cell = grid_flat(nc, dims, start)
+                count = cell_count[cell]
+                if count > cell_capacity:
+                    return True
+                for s in range(count):
+                    j = cell_item[cell * cell_capacity + s]
+                    if j < below:
+                        reach = r + item_radius[j] + gap
+                        d = p - item_q[j]
+                        if wp.dot(d, d) < reach * reach:
+                            return True
+    return False
+
+
+@wp.func
+def region_sample(kind: int, a: wp.vec3, b: wp.vec3, e1: wp.vec3, e2: wp.vec3, size: wp.vec2, r: float,
+                  u: wp.vec3) -> wp.vec3:
+    """Centre in the region for a sphere of radius ``r`` from three uniforms ``u`` in [0, 1): a box [a, b]
+    (a + r + u (b - a - 2 r)), or a cylinder of base a, unit axis b, radial unit axes e1, e2, radius size[0]
+    and height size[1] (uniform over the disc of radius R - r and the height r .. H - r)."""
+    if kind == REGION_BOX:
+        return wp.vec3(a[0] + r + u[0] * (b[0] - a[0] - 2.0 * r), a[1] + r + u[1] * (b[1] - a[1] - 2.0 * r),
+                       a[2] + r + u[2] * (b[2] - a[2] - 2.0 * r))
+    rho = wp.max(size[0] - r, 0.0) * wp.sqrt(u[0])
+    phi = 2.0 * wp.pi * u[1]
+    h = r + u[2] * wp.max(size[1] - 2.0 * r, 0.0)
+    return a + (rho * wp.cos(phi)) * e1 + (rho * wp.sin(phi)) * e2 + h * b
+
+
+@wp.kernel
+def propose_candidates(
+    # Model:
+    slot_rank: wp.array(dtype=wp.int32),
+    slot_factory: wp.array(dtype=wp.int32),
+    slot_world: wp.array(dtype=wp.int32),
+    slot_cumulative_mass: wp.array(dtype=wp.float64),
+    slot_radius: wp.array(dtype=float),
+    factory_seed: wp.array(dtype=wp.int32),
+    factory_rate: wp.array(dtype=wp.float64),
+    factory_start: wp.array(dtype=wp.float64),
+    factory_region_kind: wp.array(dtype=wp.int32),
+    factory_region_a: wp.array(dtype=wp.vec3),
+    factory_region_b: wp.array(dtype=wp.vec3),
+    factory_region_e1: wp.array(dtype=wp.vec3),
+    factory_region_e2: wp.array(dtype=wp.vec3),
+    factory_region_size: wp.array(dtype=wp.vec2),
+    world_grid_lo: wp.array(dtype=wp.vec3),
+    world_grid_dims: wp.array(dtype=wp.vec3i),
+    world_grid_start: wp.array(dtype=wp.int32),
+    inv_cell: float,
+    cell_capacity: int,
+    gap: float,
+    particle_radius: wp.array(dtype=float),
+    particle_count: int,
+    due_time: wp.float64,
+    # State in:
+    particle_q_in: wp.array(dtype=wp.vec3),
+    cell_count_in: wp.array(dtype=wp.int32),
+    cell_item_in: wp.array(dtype=wp.int32),
+    slot_placed_in: wp.array(dtype=wp.int32),
+    # State out:
+    slot_attempts_out: wp.array(dtype=wp.int32),
+    candidate_q_out: wp.array(dtype=wp.vec3),
+    candidate_ok_out: wp.array(dtype=wp.int32),
+):
+    """Slot k (of a factory's queue, in draw order) is due at ``due_time`` [s] once the factory's target mass
+    rate · (due_time - start) reaches the queue's cumulative mass up to and including k [kg] (a negative rate:
+    the whole queue is due at the start); each due, unplaced slot draws one candidate centre (its own random
+    stream: factory seed, rank in the queue, attempt, so a world places as it does alone) and keeps it if it
+    overlaps no listed particle."""
+    k = wp.tid()
+    candidate_ok_out[k] = 0
+    if slot_placed_in[k] != 0:
+        return
+    f = slot_factory[k]
+    if due_time < factory_start[f]:
+        return
+    rate = factory_rate[f]
+    if rate >= wp.float64(0.0) and slot_cumulative_mass[k] > rate * (due_time - factory_start[f]) * wp.float64(1.0 + 1e-12):
+        return
+    attempt = slot_attempts_out[k]
+    slot_attempts_out[k] = attempt + 1
+    rng = wp.rand_init(factory_seed[f] + 7919 * attempt, slot_rank[k])
+    u = wp.vec3(wp.randf(rng), wp.randf(rng), wp.randf(rng))
+    r = slot_radius[k]
+    p = region_sample(factory_region_kind[f], factory_region_a[f], factory_region_b[f], factory_region_e1[f],
+                      factory_region_e2[f], factory_region_size[f], r, u)
+    candidate_q_out[k] = p
+    w = slot_world[k]
+    dims = world_grid_dims[w]
+    c = grid_cell(p, world_grid_lo[w], inv_cell, dims)
+    if c[0] < 0:
+        return
+    if grid_blocked(p, r, gap, particle_count, c, dims, world_grid_start[w], cell_capacity, cell_count_in,
+                    cell_item_in, particle_q_in, particle_radius):
+        return
+    candidate_ok_out[k] = 1
+
+
+@wp.kernel
+def commit_candidates(
+    # Model:
+    slot_particle: wp.array(dtype=wp.int32),
+    slot_factory: wp.array(dtype=wp.int32),
+    slot_world: wp.array(dtype=wp.int32),
+    slot_radius: wp.array(dtype=float),
+    factory_density: wp.array(dtype=float),
+    factory_velocity: wp.array(dtype=wp.vec3),
+    world_grid_lo: wp.array(dtype=wp.vec3),
+    world_grid_dims: wp.array(dtype=wp.vec3i),
+    world_grid_start: wp.array(dtype=wp.int32),
+    inv_cell: float,
+    cell_capacity: int,
+    gap: float,
+    time: wp.float64,
+    # State in:
+    candidate_q_in: wp.array(dtype=wp.vec3),
+    candidate_ok_in: wp.array(dtype=wp.int32),
+    candidate_count_in: wp.array(dtype=wp.int32),
+    candidate_item_in: wp.array(dtype=wp.int32),
+    # State out:
+    slot_placed_out: wp.array(dtype=wp.int32),
+    slot_time_out: wp.array(dtype=wp.float64),
+    cell_count_out: wp.array(dtype=wp.int32),
+    cell_item_out: wp.array(dtype=wp.int32),
+    slots_out: SphereSlots,
+):
+    """Activate each accepted candidate that overlaps no accepted candidate of a lower slot index in its world,
+    and list it in the particle grid for the next round."""
+    k = wp.tid()
+    if candidate_ok_in[k] == 0:
+        return
+    f = slot_factory[k]
+    w = slot_world[k]
+    dims = world_grid_dims[w]
+    start = world_grid_start[w]
+    p = candidate_q_in[k]
+    r = slot_radius[k]
+    c = grid_cell(p, world_grid_lo[w], inv_cell, dims)
+    if grid_blocked(p, r, gap, k, c, dims, start, cell_capacity, candidate_count_in, candidate_item_in,
+                    candidate_q_in, slot_radius):
+        return
+    i = slot_particle[k]
+    write_sphere_slot(slots_out, i, r, factory_density[f], p, factory_velocity[f])
+    slot_placed_out[k] = 1
+    slot_time_out[k] = time
+    grid_append(grid_flat(c, dims, start), i, cell_capacity, cell_count_out, cell_item_out)

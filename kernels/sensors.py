@@ -188,3 +188,64 @@ def probe_gather(
     probe_position_out[i] = particle_position_in[j]
     probe_velocity_out[i] = particle_velocity_in[j]
     probe_active_out[i] = particle_active_in[j]
+
+
+@wp.kernel
+def record_landings(
+    # Model:
+    particle_world: wp.array(dtype=wp.int32),
+    particle_radius: wp.array(dtype=float),
+    particle_mass: wp.array(dtype=float),
+    ground_height: wp.array(dtype=wp.float64),
+    ground_speed: wp.array(dtype=wp.float64),
+    tolerance: wp.float64,
+    time: wp.float64,
+    previous_time: wp.float64,
+    has_previous: int,
+    # State in:
+    particle_q_prev_in: wp.array(dtype=wp.vec3),
+    particle_active_prev_in: wp.array(dtype=wp.int32),
+    particle_q_in: wp.array(dtype=wp.vec3),
+    particle_active_in: wp.array(dtype=wp.int32),
+    # Data out:
+    ever_active_out: wp.array(dtype=wp.int32),
+    slot_mass_out: wp.array(dtype=wp.float64),
+    landed_out: wp.array(dtype=wp.int32),
+    landing_time_out: wp.array(dtype=wp.float64),
+    landing_s_out: wp.array(dtype=wp.float64),
+    landing_mass_out: wp.array(dtype=wp.float64),
+):
+    """First touch of each particle on its world's ground plane z = ground_height[w] (surface moving at
+    -ground_speed[w] ŷ), in ground coordinates s = y + V t [m]: a particle has landed when its lowest point is
+    within ``tolerance`` [m] of the ground. The touch (gap = 0) is placed on the chord through the previous and
+    this sample (ballistic fall between them); one caught within the tolerance before touching is extrapolated,
+    by at most one more interval. Also records each slot's mass [kg] when first seen active."""
+    i = wp.tid()
+    if particle_active_in[i] == 0:
+        return
+    if ever_active_out[i] == 0:
+        ever_active_out[i] = 1
+        slot_mass_out[i] = wp.float64(particle_mass[i])
+    if landed_out[i] != 0:
+        return
+    w = particle_world[i]
+    zg = ground_height[w]
+    r = wp.float64(particle_radius[i])
+    q = particle_q_in[i]
+    gap = wp.float64(q[2]) - r - zg
+    if gap > tolerance:
+        return
+    t_land = time
+    y_land = wp.float64(q[1])
+    if has_previous != 0 and particle_active_prev_in[i] != 0:
+        p = particle_q_prev_in[i]
+        prev_gap = wp.float64(p[2]) - r - zg
+        f = wp.float64(1.0)
+        if prev_gap > gap:
+            f = wp.clamp(prev_gap / (prev_gap - gap), wp.float64(0.0), wp.float64(2.0))
+        t_land = previous_time + f * (time - previous_time)
+        y_land = wp.float64(p[1]) + f * (wp.float64(q[1]) - wp.float64(p[1]))
+    landed_out[i] = 1
+    landing_time_out[i] = t_land
+    landing_s_out[i] = y_land + ground_speed[w] * t_land
+    landing_mass_out[i] = wp.float64(particle_mass[i])

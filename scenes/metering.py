@@ -57,12 +57,13 @@ import math
 from dataclasses import replace
 
 import numpy as np
+import warp as wp
 
 from warpdem.bodies import Kinematics, add_mesh_body
 from warpdem.builder import ModelBuilder
 from warpdem.errors import ParameterError
 from warpdem.geometry import mesh_parts, metering_device_geometry
-from warpdem.insertion import FactoryFeeder, slot_capacity
+from warpdem.insertion import DeviceFeeder, slot_capacity
 from warpdem.params import ParamSet, ParamSpec, contact_specs, register_params, time_step_spec
 from warpdem.particles import BoxRegion, Factory, paper_size_distribution
 from warpdem.scenes.base import Measurement, Scene, Simulation
@@ -211,61 +212,82 @@ def run_duration(p) -> float:
 
 
 class LandingRecorder:
-    """Where and when each particle first touches its world's ground plane, in ground coordinates.
+    """Where and when each particle first touches its world's ground plane, in ground coordinates, recorded on
+    the device (:func:`warpdem.kernels.sensors.record_landings`, one launch per hook, nothing read back).
 
     ``ground_height`` [world_count] m, ``ground_speed`` [world_count] m/s (the ground surface moves at −V ŷ, so
     the ground point under y at time t has the fixed coordinate s = y + V t). Call as a hook. Arrays over the
-    particle slots: ``landed`` (bool), ``landing_time`` [s], ``landing_s`` [m], ``landing_mass`` [kg].
+    particle slots, read from the device when asked: ``landed`` (bool), ``landing_time`` [s], ``landing_s`` [m],
+    ``landing_mass`` [kg], ``ever_active`` (bool) and ``mass`` [kg] (each slot's mass when first seen active).
     """
 
     def __init__(self, model, ground_height, ground_speed):
         n = model.particle_count
-        self.world = model.particle_world.numpy().copy()
-        self.ground_height = np.asarray(ground_height, float)
-        self.ground_speed = np.asarray(ground_speed, float)
-        self.landed = np.zeros(n, bool)
-        self.landing_time = np.full(n, np.nan)
-        self.landing_s = np.full(n, np.nan)
-        self.landing_mass = np.zeros(n)
-        self.ever_active = np.zeros(n, bool)
-        self.mass = np.zeros(n)
-        self._prev_q = None
+        self.device = model.device
+        self.particle_world = model.particle_world
+        with wp.ScopedDevice(self.device):
+            self.ground_height = wp.array(np.asarray(ground_height, np.float64), dtype=wp.float64)
+            self.ground_speed = wp.array(np.asarray(ground_speed, np.float64), dtype=wp.float64)
+            self._ever_active = wp.zeros(n, dtype=wp.int32)
+            self._mass = wp.zeros(n, dtype=wp.float64)
+            self._landed = wp.zeros(n, dtype=wp.int32)
+            self._landing_time = wp.full(n, math.nan, dtype=wp.float64)
+            self._landing_s = wp.full(n, math.nan, dtype=wp.float64)
+            self._landing_mass = wp.zeros(n, dtype=wp.float64)
+            self._prev_q = wp.zeros(n, dtype=wp.vec3)
+            self._prev_active = wp.zeros(n, dtype=wp.int32)
         self._prev_t = 0.0
-        self._prev_active = np.zeros(n, bool)
+        self._has_prev = 0
 
     def __call__(self, sim) -> None:
-        self.sample(sim.state.time, sim.state.particle_q.numpy(), sim.state.particle_active.numpy(),
-                    sim.model.particle_radius.numpy(), sim.model.particle_mass.numpy())
+        self.sample(sim.state.time, sim.state.particle_q, sim.state.particle_active, sim.model.particle_radius,
+                    sim.model.particle_mass)
 
     def sample(self, t: float, q, active, radius, mass) -> None:
-        """Record new landings at time ``t`` [s] from positions q [n, 3] m, active [n], radius [n] m, mass [n] kg."""
-        q = np.array(q, dtype=np.float64)  # a copy: on the CPU numpy() is a live view
-        active = np.asarray(active).astype(bool)
-        new = active & ~self.ever_active
-        self.ever_active |= active
-        self.mass[new] = mass[new]
-        zg = self.ground_height[self.world]
-        gap = q[:, 2] - radius - zg
-        hit = np.flatnonzero(active & ~self.landed & (gap <= LANDING_TOLERANCE))
-        if hit.size:
-            t_land = np.full(hit.size, t)
-            y_land = q[hit, 1].copy()
-            if self._prev_q is not None:
-                seen = self._prev_active[hit]
-                h = hit[seen]
-                prev_gap = self._prev_q[h, 2] - radius[h] - zg[h]
-                # first touch (gap = 0) on the chord through the last two samples: the fall before it is
-                # ballistic. A particle caught within the tolerance before touching is extrapolated, by at
-                # most one more interval.
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    f = np.clip(np.where(prev_gap > gap[h], prev_gap / (prev_gap - gap[h]), 1.0), 0.0, 2.0)
-                t_land[seen] = self._prev_t + f * (t - self._prev_t)
-                y_land[seen] = self._prev_q[h, 1] + f * (q[h, 1] - self._prev_q[h, 1])
-            self.landed[hit] = True
-            self.landing_time[hit] = t_land
-            self.landing_s[hit] = y_land + self.ground_speed[self.world[hit]] * t_land
-            self.landing_mass[hit] = mass[hit]
-        self._prev_q, self._prev_t, self._prev_active = q, float(t), active
+        """Record new landings at time ``t`` [s] from positions q [n, 3] m, active [n], radius [n] m, mass [n] kg
+        (Warp arrays on the recorder's device, or NumPy arrays, copied there)."""
+        from warpdem.kernels.sensors import record_landings
+
+        def dev(x, dtype):
+            return x if isinstance(x, wp.array) else wp.array(np.asarray(x), dtype=dtype, device=self.device)
+
+        q, active = dev(np.asarray(q, np.float32) if not isinstance(q, wp.array) else q, wp.vec3), \
+            dev(np.asarray(active, np.int32) if not isinstance(active, wp.array) else active, wp.int32)
+        radius = dev(np.asarray(radius, np.float32) if not isinstance(radius, wp.array) else radius, float)
+        mass = dev(np.asarray(mass, np.float32) if not isinstance(mass, wp.array) else mass, float)
+        n = q.shape[0]
+        wp.launch(record_landings, n, inputs=[
+            self.particle_world, radius, mass, self.ground_height, self.ground_speed, wp.float64(LANDING_TOLERANCE),
+            wp.float64(t), wp.float64(self._prev_t), self._has_prev, self._prev_q, self._prev_active, q, active],
+            outputs=[self._ever_active, self._mass, self._landed, self._landing_time, self._landing_s,
+                     self._landing_mass], device=self.device)
+        wp.copy(self._prev_q, q)
+        wp.copy(self._prev_active, active)
+        self._prev_t, self._has_prev = float(t), 1
+
+    @property
+    def landed(self) -> np.ndarray:
+        return self._landed.numpy().astype(bool)
+
+    @property
+    def ever_active(self) -> np.ndarray:
+        return self._ever_active.numpy().astype(bool)
+
+    @property
+    def mass(self) -> np.ndarray:
+        return self._mass.numpy().copy()
+
+    @property
+    def landing_time(self) -> np.ndarray:
+        return self._landing_time.numpy().copy()
+
+    @property
+    def landing_s(self) -> np.ndarray:
+        return self._landing_s.numpy().copy()
+
+    @property
+    def landing_mass(self) -> np.ndarray:
+        return self._landing_mass.numpy().copy()
 
 
 class MeteringScene(Scene):
@@ -288,6 +310,12 @@ class MeteringScene(Scene):
                   "sampling_start_s": 1.8, "stiffness_scale": 0.03, "frame_interval_s": 0.02},
         # the study: 2 kg at 5 kg/s generated at the top of the hopper, Table 13 stiffness
         "paper": {},
+        # the study's geometry, mass and rate with the fertilizer softened (E × 0.3, 0.1, 0.03; dt grows as
+        # E^-1/2, so 1.8, 3.2 and 5.8 × fewer steps): candidates for a reduced preset, to be chosen by
+        # `warpdem bench softening` (README, "Reduced presets") as the softest that agrees with `paper`
+        "paper-soft-0.3": {"stiffness_scale": 0.3},
+        "paper-soft-0.1": {"stiffness_scale": 0.1},
+        "paper-soft-0.03": {"stiffness_scale": 0.03},
     }
     headline = ("cell_masses_g", "cvfu_pct", "mean_mass_flow_g_per_s", "shaft_torque_N_m")
 
@@ -362,7 +390,7 @@ class MeteringScene(Scene):
         half_x = max(o.size[0] for o in outlets) / 2 + 0.01
         gate = PlaneGate((cx, 0.5 * (y0 + y1), gate_z), (0.0, 0.0, -1.0), (half_x, 0.5 * (y1 - y0)),
                          u_axis=(1.0, 0.0, 0.0), world_count=W, device=model.device)
-        feeder = FactoryFeeder(model, factories, slots, HOOK_INTERVAL)
+        feeder = DeviceFeeder(model, factories, slots, HOOK_INTERVAL)
         landing = LandingRecorder(model, ground_z, ground_v)
 
         sim = Simulation(model, state, solver, list(worlds), list(seeds), duration=max(map(run_duration, worlds)),
@@ -372,9 +400,12 @@ class MeteringScene(Scene):
 
         def sample_gate(s):
             gate.sample(s.state.time, s.state.particle_q, particle_mass=s.model.particle_mass,
-                        particle_world=s.model.particle_world, particle_active=s.state.particle_active)
+                        particle_world=s.model.particle_world, particle_active=s.state.particle_active, read=False)
 
-        sim.hooks += [feeder, landing, sample_gate, lambda s: stage.record(s.solver)]
+        def record_torque(s):
+            stage.record(s.solver)
+
+        sim.hooks += [feeder, landing, sample_gate, record_torque]
         sim.bodies = lambda: body_meshes(stage, bodies, state.time)
         return sim
 
@@ -384,8 +415,11 @@ class MeteringScene(Scene):
         state, model = sim.state, sim.model
         active = state.particle_active.numpy().astype(bool)
         world = model.particle_world.numpy()
-        mass = landing.mass  # mass of every slot that was ever active [kg]
-        flow_t, flow = windowed(np.array(gate.interval_start), np.array(gate.times), gate.mass_in,
+        # read from the device once: each slot's mass when first active [kg], the landings, the delivered mass
+        mass, landed, ever_active = landing.mass, landing.landed, landing.ever_active
+        landing_s, landing_mass, generated = landing.landing_s, landing.landing_mass, feeder.generated_mass
+        gate_mass_in = gate.mass_in  # one read of the device history
+        flow_t, flow = windowed(np.array(gate.interval_start), np.array(gate.times), gate_mass_in,
                                 sim.worlds[0]["flow_window_s"])
         left = state.world_left_domain.numpy()
         for w, p in enumerate(sim.worlds):
@@ -396,8 +430,8 @@ class MeteringScene(Scene):
             t0 = p["sampling_start_s"]
             s0 = float(sim.data["outlets"][w].center[1]) + v * t0
             edges = s0 + length * np.arange(n_cells + 1)
-            sel = mine & landing.landed
-            cells, _ = np.histogram(landing.landing_s[sel], bins=edges, weights=landing.landing_mass[sel])
+            sel = mine & landed
+            cells, _ = np.histogram(landing_s[sel], bins=edges, weights=landing_mass[sel])
             cells_g = 1e3 * cells
             cv = cvfu(cells_g) if cells_g.mean() > 0 else math.nan
             # the strip samples what left the outlet one fall time before it landed
@@ -406,15 +440,15 @@ class MeteringScene(Scene):
             t_samples = np.array(gate.times)
             in_window = (np.array(gate.interval_start) >= window[0] - 1e-9) & (t_samples <= window[1] + 1e-9)
             span = max(float(np.sum(t_samples[in_window] - np.array(gate.interval_start)[in_window])), 1e-12)
-            mean_flow = 1e3 * float(gate.mass_in[in_window, w].sum()) / span
+            mean_flow = 1e3 * float(gate_mass_in[in_window, w].sum()) / span
             torque_t, torque = shaft_torque(stage, w)
             tq_window = (torque_t > window[0]) & (torque_t <= window[1] + 1e-9)
             torque_start = np.concatenate([[0.0], torque_t[:-1]])
             _, torque_series = windowed(torque_start, torque_t, torque * (torque_t - torque_start), p["flow_window_s"])
-            ever = mine & landing.ever_active
-            on_ground = float(mass[ever & landing.landed].sum())
-            in_device = float(mass[ever & active & ~landing.landed].sum())
-            gone = float(mass[ever & ~active & ~landing.landed].sum())
+            ever = mine & ever_active
+            on_ground = float(mass[ever & landed].sum())
+            in_device = float(mass[ever & active & ~landed].sum())
+            gone = float(mass[ever & ~active & ~landed].sum())
             out.append({
                 "cell_masses_g": Measurement(cells_g.tolist(), "g"),
                 "cvfu_pct": Measurement(cv, "%"),
@@ -425,7 +459,7 @@ class MeteringScene(Scene):
                 "shaft_torque_N_m": Measurement(float(np.mean(torque[tq_window])) if tq_window.any() else math.nan,
                                                 "N m", sd=float(np.std(torque[tq_window])) if tq_window.any() else None),
                 "shaft_torque_over_time_N_m": Measurement(torque_series[:, 0].tolist(), "N m"),
-                "generated_g": Measurement(1e3 * float(feeder.generated_mass[w]), "g"),
+                "generated_g": Measurement(1e3 * float(generated[w]), "g"),
                 "in_device_g": Measurement(1e3 * in_device, "g"),
                 "on_ground_g": Measurement(1e3 * on_ground, "g"),
                 "left_domain_g": Measurement(1e3 * gone, "g"),

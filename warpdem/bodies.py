@@ -492,10 +492,17 @@ class MeshBodiesStage(Stage):
         return self.kinematics[b].pose(t)
 
     def record(self, solver) -> None:
-        """Sample the reactions (a ``Solver.run`` callback: ``callback=stage.record``). Host reads between launches."""
-        self._samples.append((solver.state.time, self.body_impulse.numpy().astype(np.float64),
-                              self.body_angular_impulse.numpy().astype(np.float64),
-                              self.body_force.numpy().astype(np.float64), self.body_torque.numpy().astype(np.float64)))
+        """Sample the reactions (a ``Solver.run`` callback: ``callback=stage.record``): device copies, no host read;
+        :meth:`history` reads them."""
+        self._samples.append((solver.state.time, wp.clone(self.body_impulse), wp.clone(self.body_angular_impulse),
+                              wp.clone(self.body_force), wp.clone(self.body_torque)))
+
+    def _host_samples(self) -> list:
+        """The samples with their arrays on the host (float64), converted once."""
+        for k, s in enumerate(self._samples):
+            if isinstance(s[1], wp.array):
+                self._samples[k] = (s[0], *(a.numpy().astype(np.float64) for a in s[1:]))
+        return self._samples
 
     def history(self, body) -> dict[str, np.ndarray]:
         """Time history of the samples taken by :meth:`record` for one body: ``time`` [k] s, ``force_mean`` [k, 3]
@@ -503,14 +510,15 @@ class MeshBodiesStage(Stage):
         time integrals, so no step is missed), ``force_last`` / ``torque_last`` [k, 3] of the sampled step."""
         b = self._body(body)
         t0, i0, a0 = self._sample_origin
-        times = np.array([t0] + [s[0] for s in self._samples])
-        imp = np.stack([i0[b]] + [s[1][b] for s in self._samples])
-        ang = np.stack([a0[b]] + [s[2][b] for s in self._samples])
+        samples = self._host_samples()
+        times = np.array([t0] + [s[0] for s in samples])
+        imp = np.stack([i0[b]] + [s[1][b] for s in samples])
+        ang = np.stack([a0[b]] + [s[2][b] for s in samples])
         span = np.diff(times)[:, None]
         span[span <= 0] = np.nan
         return dict(time=times[1:], force_mean=np.diff(imp, axis=0) / span, torque_mean=np.diff(ang, axis=0) / span,
-                    force_last=np.array([s[3][b] for s in self._samples]).reshape(-1, 3),
-                    torque_last=np.array([s[4][b] for s in self._samples]).reshape(-1, 3))
+                    force_last=np.array([s[3][b] for s in samples]).reshape(-1, 3),
+                    torque_last=np.array([s[4][b] for s in samples]).reshape(-1, 3))
 
     _dt = 0.0
 

@@ -128,18 +128,22 @@ class _Gate(_Sensor):
         self._prev_active = None
         self._prev_time = None
         self.interval_start: list[float] = []
-        self._mass_rows: list[np.ndarray] = []
-        self._count_rows: list[np.ndarray] = []
+        # per-interval totals [rows, world_count, 2] kept on the device, read when asked for
+        self._history_mass = wp.zeros(64 * 2 * self.world_count, dtype=wp.float64, device=self.device)
+        self._history_count = wp.zeros(64 * 2 * self.world_count, dtype=wp.int32, device=self.device)
+        self._rows_used = 0
 
     def _gate_inputs(self) -> list:
         raise NotImplementedError  # each gate geometry supplies its kernel's model parameters
 
     def sample(self, t, particle_position, particle_mass=None, particle_world=None, particle_active=None,
-               particle_inv_mass=None, particle_position_prev=None, particle_active_prev=None):
+               particle_inv_mass=None, particle_position_prev=None, particle_active_prev=None, read: bool = True):
         """Count what passed since the previous sample (or since ``particle_position_prev``).
 
         The first call without explicit previous arrays only records the state and returns None; later calls
-        return (mass_in [world_count], mass_out [world_count]) kg for the interval ending at ``t`` [s].
+        return (mass_in [world_count], mass_out [world_count]) kg for the interval ending at ``t`` [s]; with
+        ``read=False`` they return None and nothing is read from the device (the totals stay in the device
+        history that ``mass_in`` … read at once).
         """
         import warp as wp
 
@@ -165,36 +169,55 @@ class _Gate(_Sensor):
                 inputs=[*self._gate_inputs(), self.world_count, inverse, prev_p, prev_a, pos, m, w, a],
                 outputs=[self._mass, self._count], device=self.device,
             )
-            mass = self._mass.numpy().reshape(self.world_count, 2).copy()  # numpy() aliases CPU memory
-            count = self._count.numpy().reshape(self.world_count, 2).copy()
+            self._append_row()
             self.times.append(float(t))
             self.interval_start.append(float(t) if self._prev_time is None else self._prev_time)
-            self._mass_rows.append(mass)
-            self._count_rows.append(count)
-            result = mass[:, 0].copy(), mass[:, 1].copy()
-        self._prev_position = wp.clone(pos)
-        self._prev_active = wp.clone(a)
+            if read:
+                mass = self._mass.numpy().reshape(self.world_count, 2)
+                result = mass[:, 0].copy(), mass[:, 1].copy()
+        if self._prev_position is None or self._prev_position.shape[0] != n:
+            self._prev_position = wp.clone(pos)
+            self._prev_active = wp.clone(a)
+        else:  # in place: no allocation per sample
+            wp.copy(self._prev_position, pos)
+            wp.copy(self._prev_active, a)
         self._prev_time = float(t)
         return result
 
-    def _rows(self, rows, side):
-        return np.array(rows).reshape(-1, self.world_count, 2)[:, :, side]
+    def _append_row(self) -> None:
+        """Copy this interval's totals into the device history (device to device; doubled when full)."""
+        import warp as wp
+
+        width = 2 * self.world_count
+        if self._rows_used == self._history_mass.shape[0] // width:
+            grown_mass = wp.zeros(2 * self._history_mass.shape[0], dtype=wp.float64, device=self.device)
+            grown_count = wp.zeros(2 * self._history_count.shape[0], dtype=wp.int32, device=self.device)
+            wp.copy(grown_mass, self._history_mass)
+            wp.copy(grown_count, self._history_count)
+            self._history_mass, self._history_count = grown_mass, grown_count
+        wp.copy(self._history_mass, self._mass, dest_offset=self._rows_used * width, count=width)
+        wp.copy(self._history_count, self._count, dest_offset=self._rows_used * width, count=width)
+        self._rows_used += 1
+
+    def _rows(self, history, side):
+        width = 2 * self.world_count
+        return history.numpy()[: self._rows_used * width].reshape(-1, self.world_count, 2)[:, :, side].copy()
 
     @property
     def mass_in(self) -> np.ndarray:
-        return self._rows(self._mass_rows, 0)
+        return self._rows(self._history_mass, 0)
 
     @property
     def mass_out(self) -> np.ndarray:
-        return self._rows(self._mass_rows, 1)
+        return self._rows(self._history_mass, 1)
 
     @property
     def count_in(self) -> np.ndarray:
-        return self._rows(self._count_rows, 0)
+        return self._rows(self._history_count, 0)
 
     @property
     def count_out(self) -> np.ndarray:
-        return self._rows(self._count_rows, 1)
+        return self._rows(self._history_count, 1)
 
     def flow_rate(self) -> np.ndarray:
         """Net mass rate (in - out) per interval [kg/s], shape [intervals, world_count]; NaN for intervals of

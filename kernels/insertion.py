@@ -301,12 +301,13 @@ def commit_candidates(
     # State out:
     slot_placed_out: wp.array(dtype=wp.int32),
     slot_time_out: wp.array(dtype=wp.float64),
+    factory_placed_out: wp.array(dtype=wp.int32),
     cell_count_out: wp.array(dtype=wp.int32),
     cell_item_out: wp.array(dtype=wp.int32),
     slots_out: SphereSlots,
 ):
     """Activate each accepted candidate that overlaps no accepted candidate of a lower slot index in its world,
-    and list it in the particle grid for the next round."""
+    count it for its factory and list it in the particle grid for the next round."""
     k = wp.tid()
     if candidate_ok_in[k] == 0:
         return
@@ -324,4 +325,5 @@ def commit_candidates(
     write_sphere_slot(slots_out, i, r, factory_density[f], p, factory_velocity[f])
     slot_placed_out[k] = 1
     slot_time_out[k] = time
+    wp.atomic_add(factory_placed_out, f, 1)
     grid_append(grid_flat(c, dims, start), i, cell_capacity, cell_count_out, cell_item_out)

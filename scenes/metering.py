@@ -310,9 +310,10 @@ class MeteringScene(Scene):
                   "sampling_start_s": 1.8, "stiffness_scale": 0.03, "frame_interval_s": 0.02},
         # the study: 2 kg at 5 kg/s generated at the top of the hopper, Table 13 stiffness
         "paper": {},
-        # the study's geometry, mass and rate with the fertilizer softened (E × 0.3, 0.1, 0.03; dt grows as
-        # E^-1/2, so 1.8, 3.2 and 5.8 × fewer steps): candidates for a reduced preset, to be chosen by
-        # `warpdem bench softening` (README, "Reduced presets") as the softest that agrees with `paper`
+        # the study's geometry, mass and rate with the fertilizer softened (E × 0.3, 0.1, 0.03: dt 13.9, 21.5 and
+        # 34.7 µs against paper's 7.93 µs, 1.7, 2.7 and 4.4 × fewer steps): candidates for a reduced preset, to be
+        # chosen with `warpdem bench softening` (README, "The study's scale") as the softest that agrees with
+        # `paper` within the seed noise
         "paper-soft-0.3": {"stiffness_scale": 0.3},
         "paper-soft-0.1": {"stiffness_scale": 0.1},
         "paper-soft-0.03": {"stiffness_scale": 0.03},

@@ -93,6 +93,72 @@ def test_metering_counts_active_particles(tmp_path):
     assert r["steps"] == round(0.004 / r["dt"])
 
 
+def test_metering_reports_mesh_contacts_and_a_profile(tmp_path):
+    """The metering benchmark (its CPU run at tiny; the GPU run is the same command with --preset paper --device
+    cuda:0) reports sphere-steps/s with the device's mesh bodies in contact, and with --profile the time of every
+    hook, of a frame write and of every stage of the step."""
+    r = _bench(tmp_path, "metering", "--preset", "tiny", "--settle-time", "0.05", "--sim-time", "0.005",
+               "--profile", "3")
+    _check_shared(r, "metering")
+    assert r["mesh_bodies"] >= 4 and r["mesh_triangles"] > 100  # hopper, housing, wheels, flap, baffle
+    assert 0.0 < r["mesh_contacts_per_particle"] < 10.0  # fertilizer rests on the wheel and the housing
+    prof = r["profile"]
+    assert set(prof["hooks"]) >= {"DeviceFeeder", "LandingRecorder", "sample_gate", "record_torque"}
+    for hook in prof["hooks"].values():
+        assert hook["calls"] == 1 + round(0.005 / 1e-3) and hook["s"] >= 0.0  # at the start, after each interval
+    assert 0.0 < prof["hooks_s"] < r["wall_s"] and prof["steps_s"] > 0.0
+    assert prof["frame_write_ms"] > 0.0 and prof["frame_interval_s"] > 0.0
+    stages = prof["stages"]
+    assert stages["search"]["steps"] == 3 and stages["integrate"]["launches"] == 3
+    assert stages["MeshBodiesStage.contacts"]["launches"] == 3, sorted(stages)  # the mesh contacts, timed too
+
+
+def test_softening_table_compares_each_scale_with_the_stiffest_within_seed_noise():
+    """Closed form: three seeds a scale; the difference of means against twice the standard error of the
+    difference, 2 √(SD²/3 + SD_ref²/3)."""
+    from warpdem.bench_scenes import SOFTENING_SCALARS, softening_table
+
+    def summary(flows):
+        worlds = [{"results": {**{k: {"value": 1.0} for k in SOFTENING_SCALARS},
+                               "mean_mass_flow_g_per_s": {"value": f}, "cell_masses_g": {"value": [f] * 5}}}
+                  for f in flows]
+        return {"worlds": worlds, "dt": 1e-5, "simulated_time_s": 1.0, "wall_time_s": 2.0, "device": "cpu",
+                "preset": "paper"}
+
+    table = softening_table({1.0: summary([20.0, 22.0, 24.0]), 0.3: summary([21.0, 23.0, 25.0]),
+                             0.1: summary([30.0, 31.0, 32.0])})
+    assert table["reference_stiffness_scale"] == 1.0
+    rows = {r["stiffness_scale"]: r for r in table["rows"]}
+    noise = 2 * math.sqrt(4 / 3 + 4 / 3)  # SD 2 in both
+    flow = rows[0.3]["against_reference"]["mean_mass_flow_g_per_s"]
+    assert flow["difference"] == pytest.approx(1.0) and flow["noise"] == pytest.approx(noise)
+    assert flow["within_noise"] and rows[0.3]["agrees"]
+    assert not rows[0.1]["agrees"]  # 9 g/s off, noise 2 √(4/3 + 1/3) = 2.58
+    assert rows[1.0]["mean_mass_flow_g_per_s"] == {"mean": 22.0, "sd": 2.0, "n": 3}
+    assert rows[0.1]["cell_masses_g"]["mean"] == [31.0] * 5
+
+
+def test_softening_runs_each_scale_as_a_batch_and_resumes(tmp_path):
+    """The command at tiny on the CPU (the GPU run is --preset paper): one batch of seeds per scale, a table and a
+    CSV; run again, the finished scales are read back, not run again."""
+    work = tmp_path / "work"
+    argv = ("softening", "--preset", "tiny", "--stiffness", "0.02", "0.01", "--seeds", "2", "--work", str(work),
+            "--set", "sampling_start_s=0.1", "--set", "cell_length_mm=10", "--csv", str(tmp_path / "soft.csv"))
+    r = _bench(tmp_path, *argv)
+    assert r["benchmark"] == "softening" and r["reference_stiffness_scale"] == 0.02
+    assert [row["stiffness_scale"] for row in r["rows"]] == [0.02, 0.01]
+    for row in r["rows"]:
+        assert row["seeds"] == 2 and row["mean_mass_flow_g_per_s"]["n"] == 2 and len(row["cell_masses_g"]["mean"]) == 5
+        assert isinstance(row["agrees"], bool) and row["wall_time_s"] > 0
+    assert r["rows"][1]["dt_s"] > r["rows"][0]["dt_s"]  # softer: longer step
+    lines = (tmp_path / "soft.csv").read_text().splitlines()
+    assert len(lines) == 3 and lines[0].startswith("stiffness_scale,seeds,dt_s,wall_time_s")
+    stamp = (work / "stiffness_0.01" / "summary.json").stat().st_mtime_ns
+    again = _bench(tmp_path, *argv)
+    assert (work / "stiffness_0.01" / "summary.json").stat().st_mtime_ns == stamp
+    assert again["rows"] == r["rows"]
+
+
 def test_batch_is_the_17_row_operating_design(tmp_path):
     r = _bench(tmp_path, "batch", "--preset", "tiny", "--settle-time", "0.002", "--sim-time", "0.002")
     _check_shared(r, "batch")

@@ -162,7 +162,8 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=1,
                         help="CPU threads for the particle stages (settle; Solver(threads=…)); 1 on CUDA")
     parser.add_argument("--profile", type=int, default=0, metavar="STEPS",
-                        help="also time each stage over STEPS un-captured steps (settle)")
+                        help="also time each stage over STEPS un-captured steps (settle; metering and batch: also "
+                             "every hook, device synchronised, and one frame write)")
     parser.add_argument("--device", default=None)
     parser.add_argument("--json", default=None, help="write the result to this JSON file")
     parser.add_argument("--baseline", default=None, help="(compare) previous JSON")

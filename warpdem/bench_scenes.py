@@ -237,9 +237,76 @@ def default_preset(device) -> str:
     return "small" if resolve_device(device).is_cuda else "tiny"
 
 
-def _timed_scene(benchmark: str, worlds, seeds, device, settle_time: float, sim_time: float) -> dict:
+class HookProfile:
+    """Times each scene hook with the device synchronised before and after it (so a hook's time includes the
+    device work it launched, and the steps before it are not charged to it): ``report()`` gives, per hook, the
+    calls, total seconds and milliseconds per call. Install with :meth:`install` (wraps ``sim.hooks``)."""
+
+    def __init__(self, device):
+        self.device = device
+        self.totals: dict[str, list] = {}
+
+    def install(self, sim) -> None:
+        sim.hooks[:] = [self._wrap(h) for h in sim.hooks]
+
+    def _wrap(self, hook):
+        name = getattr(hook, "__name__", None) or type(hook).__name__
+        acc = self.totals.setdefault(name, [0.0, 0])
+
+        def timed(sim):
+            wp.synchronize_device(self.device)
+            t0 = time.perf_counter()
+            hook(sim)
+            wp.synchronize_device(self.device)
+            acc[0] += time.perf_counter() - t0
+            acc[1] += 1
+
+        timed.__name__ = name
+        return timed
+
+    def report(self) -> dict:
+        return {name: {"calls": n, "s": t, "ms_per_call": 1e3 * t / max(n, 1)} for name, (t, n) in self.totals.items()}
+
+
+def _frame_write_ms(sim) -> float:
+    """Wall time [ms] of writing one frame of ``sim`` (particles and bodies, VTK) to a scratch folder."""
+    import tempfile
+
+    from warpdem.io import FrameWriter
+    from warpdem.scenes.base import write_frame
+
+    with tempfile.TemporaryDirectory() as folder:
+        frames = FrameWriter(folder)
+        wp.synchronize_device(sim.model.device)
+        t0 = time.perf_counter()
+        write_frame(sim, frames)
+        return 1e3 * (time.perf_counter() - t0)
+
+
+def mesh_contact_fields(sim) -> dict:
+    """Mesh-contact figures of a scene's mesh-body stage: bodies, triangles, and the mesh contacts per active
+    particle now (occupied wall slots of the mesh stage)."""
+    stages = [ext for ext in sim.model.extensions if hasattr(ext, "slot_body") and hasattr(ext, "meshes")]
+    if not stages:
+        return {"mesh_bodies": 0, "mesh_triangles": 0, "mesh_contacts_per_particle": 0.0}
+    active = sim.state.particle_active.numpy().astype(bool)
+    bodies = triangles = contacts = 0
+    for stage in stages:
+        bodies += int(stage.body_count)
+        triangles += sum(int(m.indices.shape[0]) // 3 for m in stage.meshes.values())
+        slots = stage.slot_body.numpy().reshape(sim.model.particle_count, -1)
+        contacts += int(np.count_nonzero(slots[active] >= 0))
+    return {"mesh_bodies": bodies, "mesh_triangles": triangles,
+            "mesh_contacts_per_particle": contacts / max(1, int(active.sum()))}
+
+
+def _timed_scene(benchmark: str, worlds, seeds, device, settle_time: float, sim_time: float,
+                 profile_steps: int = 0) -> dict:
     """Build the metering scene with one world per entry of ``worlds``, run ``settle_time`` [s] untimed, then
-    ``sim_time`` [s] timed; returns the shared fields with ``n`` = mean active particles, and the build time."""
+    ``sim_time`` [s] timed; returns the shared fields with ``n`` = mean active particles, the build time and the
+    mesh-contact figures. With ``profile_steps`` > 0 (``--profile``) the timed part also times every hook (device
+    synchronised around it: the wall time then includes those synchronisations), one frame write, and after it
+    ``profile_steps`` un-captured steps stage by stage (:meth:`Solver.profile_steps`), under ``profile``."""
     from warpdem.scenes.base import advance
     from warpdem.scenes.metering import SCENE
 
@@ -247,10 +314,13 @@ def _timed_scene(benchmark: str, worlds, seeds, device, settle_time: float, sim_
     sim = SCENE.build(worlds, seeds, device)
     build_wall = time.perf_counter() - t0
     t0 = time.perf_counter()
-    if settle_time > 0:  # the factories fill the device here (host-side insertion, once per world and hook)
+    if settle_time > 0:  # the factories fill the device here
         advance(sim, settle_time)
     wp.synchronize_device(sim.model.device)
     settle_wall = time.perf_counter() - t0
+    hooks = HookProfile(sim.model.device) if profile_steps > 0 else None
+    if hooks is not None:
+        hooks.install(sim)
     counter = ActiveCounter()
     sim.hooks.append(counter)
     wp.synchronize_device(sim.model.device)
@@ -263,19 +333,34 @@ def _timed_scene(benchmark: str, worlds, seeds, device, settle_time: float, sim_
     out = _result(benchmark, sim.model, sim.state, sim.solver, round(sphere_steps / max(1, steps)), steps, wall,
                   sphere_steps)
     out.update(worlds=len(worlds), build_wall_s=build_wall, settle_wall_s=settle_wall, settle_time_s=settle_time,
-               sim_time_s=sim_time,
-               active_particles_end=counter.samples[-1][1])
+               sim_time_s=sim_time, active_particles_end=counter.samples[-1][1], **mesh_contact_fields(sim))
+    out["profile"] = None
+    if hooks is not None:
+        host = hooks.report()
+        hook_s = sum(h["s"] for h in host.values())
+        frame_ms = _frame_write_ms(sim)
+        frame_interval = float(worlds[0]["frame_interval_s"])
+        out["profile"] = {
+            "hooks": host,
+            "hooks_s": hook_s,
+            "steps_s": wall - hook_s,
+            "hook_interval_s": sim.hook_interval,
+            "frame_write_ms": frame_ms,
+            "frame_interval_s": frame_interval,
+            "frame_output_s_per_simulated_s": 1e-3 * frame_ms / frame_interval,
+            "stages": sim.solver.profile_steps(profile_steps),
+        }
     return out
 
 
 def bench_metering(preset: str | None = None, device=None, settle_time: float = 0.3,
-                   sim_time: float = DEFAULT_SIM_TIME) -> dict:
-    """``metering``: one world of the metering scene at ``preset``."""
+                   sim_time: float = DEFAULT_SIM_TIME, profile_steps: int = 0) -> dict:
+    """``metering``: one world of the metering scene at ``preset`` (``profile_steps``: see :func:`_timed_scene`)."""
     from warpdem.scenes.metering import SCENE
 
     device = resolve_device(device)
     preset = default_preset(device) if preset is None else preset
-    out = _timed_scene("metering", [SCENE.resolve(preset=preset)], [0], device, settle_time, sim_time)
+    out = _timed_scene("metering", [SCENE.resolve(preset=preset)], [0], device, settle_time, sim_time, profile_steps)
     out["preset"] = preset
     return out
 
@@ -297,7 +382,7 @@ def operating_campaign(preset: str):
 
 
 def bench_batch(preset: str | None = None, device=None, settle_time: float = 0.3,
-                sim_time: float = DEFAULT_SIM_TIME) -> dict:
+                sim_time: float = DEFAULT_SIM_TIME, profile_steps: int = 0) -> dict:
     """``batch``: the 17 rows of :func:`operating_campaign` as one batch, then its first centre row alone."""
     from warpdem.scenes.metering import SCENE
 
@@ -309,7 +394,7 @@ def bench_batch(preset: str | None = None, device=None, settle_time: float = 0.3
     seeds = [t.seed for t in tasks]
     single = int(np.flatnonzero(campaign.design().point_type == "center")[0])
     alone = _timed_scene("batch", [worlds[single]], [seeds[single]], device, settle_time, sim_time)
-    out = _timed_scene("batch", worlds, seeds, device, settle_time, sim_time)
+    out = _timed_scene("batch", worlds, seeds, device, settle_time, sim_time, profile_steps)
     out.update(
         preset=preset,
         batch_wall_s=out["wall_s"],
@@ -326,7 +411,113 @@ def bench_batch(preset: str | None = None, device=None, settle_time: float = 0.3
     return out
 
 
-BENCHMARKS = {"drum": bench_drum, "metering": bench_metering, "batch": bench_batch}
+# --- softening -------------------------------------------------------------------------------------------------
+
+SOFTENING_SCALES = (1.0, 0.3, 0.1, 0.03)
+"""Default fertilizer stiffness scales of ``softening`` (1 = Table 13)."""
+SOFTENING_SCALARS = ("mean_mass_flow_g_per_s", "mean_cell_mass_g", "cvfu_pct", "shaft_torque_N_m")
+"""Per-world results compared across stiffness scales (with the five cell masses)."""
+
+
+def softening_batch(preset: str, scale: float, seeds: int, sets=()):
+    """(worlds, seeds) of one stiffness scale: the metering scene at ``preset`` with ``stiffness_scale`` = ``scale``
+    and the ``sets`` overrides, seeds 0 … seeds-1 (the same for every scale: a paired comparison)."""
+    from warpdem.scenes.metering import SCENE
+
+    world = SCENE.resolve({"stiffness_scale": float(scale)}, list(sets), preset)
+    return [world] * int(seeds), list(range(int(seeds)))
+
+
+def _seed_stats(values) -> dict:
+    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], float)
+    sd = float(v.std(ddof=1)) if v.size > 1 else math.nan
+    return {"mean": float(v.mean()) if v.size else math.nan, "sd": sd, "n": int(v.size)}
+
+
+def softening_table(summaries: dict) -> dict:
+    """Rows of the comparison from each scale's ``summary.json`` (dict scale -> summary): per result the mean and
+    the seed SD over the worlds; beside the stiffest scale (``reference``), the difference and whether it lies
+    within the seed noise, |Δ| ≤ 2 √(SD²/n + SD_ref²/n_ref) (two standard errors of the difference)."""
+    rows = []
+    for scale, summary in sorted(summaries.items(), reverse=True):
+        worlds = [w["results"] for w in summary["worlds"] if w.get("status") != "failed"]
+        row = {"stiffness_scale": scale, "seeds": len(worlds), "dt_s": summary["dt"],
+               "simulated_time_s": summary["simulated_time_s"], "wall_time_s": summary["wall_time_s"],
+               "device": summary["device"], "preset": summary["preset"]}
+        for key in SOFTENING_SCALARS:
+            row[key] = _seed_stats([w[key]["value"] for w in worlds])
+        cells = np.array([w["cell_masses_g"]["value"] for w in worlds], float).reshape(len(worlds), -1)
+        row["cell_masses_g"] = {"mean": cells.mean(axis=0).tolist(),
+                                "sd": (cells.std(axis=0, ddof=1) if len(worlds) > 1 else np.full(cells.shape[1], np.nan)).tolist()}
+        rows.append(row)
+    reference = rows[0] if rows else None
+    for row in rows:
+        agree = {}
+        for key in SOFTENING_SCALARS:
+            a, b = row[key], reference[key]
+            noise = 2.0 * math.sqrt(a["sd"] ** 2 / max(a["n"], 1) + b["sd"] ** 2 / max(b["n"], 1))
+            diff = a["mean"] - b["mean"]
+            agree[key] = {"difference": diff, "noise": noise, "within_noise": bool(abs(diff) <= noise)}
+        row["against_reference"] = agree
+        row["agrees"] = all(v["within_noise"] for v in agree.values())
+    return {"reference_stiffness_scale": reference["stiffness_scale"] if reference else None, "rows": rows}
+
+
+def write_softening_csv(table: dict, path) -> None:
+    """One line per stiffness scale: mean and seed SD of every compared result, the cells' means, the wall time."""
+    import csv
+
+    head = ["stiffness_scale", "seeds", "dt_s", "wall_time_s"]
+    for key in SOFTENING_SCALARS:
+        head += [f"{key}_mean", f"{key}_sd", f"{key}_within_noise"]
+    with open(path, "w", newline="") as f:
+        out = csv.writer(f)
+        out.writerow(head + [f"cell{k + 1}_g_mean" for k in range(len(table["rows"][0]["cell_masses_g"]["mean"]))]
+                     + ["agrees"] if table["rows"] else head)
+        for row in table["rows"]:
+            line = [row["stiffness_scale"], row["seeds"], row["dt_s"], row["wall_time_s"]]
+            for key in SOFTENING_SCALARS:
+                line += [row[key]["mean"], row[key]["sd"], row["against_reference"][key]["within_noise"]]
+            out.writerow(line + row["cell_masses_g"]["mean"] + [row["agrees"]])
+
+
+def bench_softening(preset: str = "paper", device=None, scales=SOFTENING_SCALES, seeds: int = 3, work="runs/softening",
+                    sets=(), checkpoint_every: float | None = None) -> dict:
+    """``softening``: the metering scene at ``preset`` (paper geometry and mass) with the fertilizer's Young's
+    modulus scaled by each of ``scales``, ``seeds`` seeds each, every scale one batch of worlds (the time step
+    follows the stiffness, so scales cannot share a batch), then the comparison table (:func:`softening_table`).
+
+    Each scale runs into ``work``/stiffness_<scale>/ (summary.json; with ``checkpoint_every`` [s simulated],
+    checkpoints): a scale whose summary exists is not run again, one with checkpoints resumes from the newest, so
+    a command killed at its time limit loses at most one checkpoint interval and the next one goes on."""
+    from pathlib import Path
+
+    from warpdem.checkpoint import checkpoint_files
+    from warpdem.scenes.base import run_scene
+    from warpdem.scenes.metering import SCENE
+
+    device = resolve_device(device)
+    work = Path(work)
+    summaries = {}
+    for scale in scales:
+        folder = work / f"stiffness_{scale:g}"
+        summary = folder / "summary.json"
+        if not summary.is_file():
+            worlds, seed_list = softening_batch(preset, scale, seeds, sets)
+            resume = folder if checkpoint_files(folder / "checkpoints") else None
+            run_scene(SCENE, worlds, seed_list, device, folder, preset, checkpoint_every=checkpoint_every,
+                      resume=resume)
+        import json
+
+        with open(summary) as f:
+            summaries[float(scale)] = json.load(f)
+    table = softening_table(summaries)
+    table.update(benchmark="softening", preset=preset, device=str(device),
+                 device_name=device.name if device.is_cuda else None, seeds=int(seeds), sets=list(sets))
+    return table
+
+
+BENCHMARKS = {"drum": bench_drum, "metering": bench_metering, "batch": bench_batch, "softening": bench_softening}
 
 
 # --- command line ----------------------------------------------------------------------------------------------
@@ -342,6 +533,16 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help=f"(drum) drum speed about its horizontal axis [r/min], in [0, {MAX_RPM:g}]")
     parser.add_argument("--sim-time", type=float, default=DEFAULT_SIM_TIME,
                         help=f"(metering, batch) timed simulated time [s], in (0, {MAX_SIM_TIME:g}]")
+    parser.add_argument("--stiffness", type=float, nargs="+", default=list(SOFTENING_SCALES),
+                        help="(softening) fertilizer stiffness scales, in (0, 1] (default 1 0.3 0.1 0.03)")
+    parser.add_argument("--seeds", type=int, default=3, help="(softening) seeds per stiffness scale")
+    parser.add_argument("--work", default="runs/softening",
+                        help="(softening) folder of each scale's run (summary.json, checkpoints); reruns resume")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="(softening) a metering parameter for every run")
+    parser.add_argument("--checkpoint-every", type=float, default=None, metavar="SECONDS",
+                        help="(softening) checkpoint each run every SECONDS of simulated time")
+    parser.add_argument("--csv", default=None, help="(softening) also write the table as CSV")
 
 
 def run(args) -> dict:
@@ -357,5 +558,17 @@ def run(args) -> dict:
     if args.preset is not None and args.preset not in SCENE.presets:
         raise ParameterError("--preset", args.preset, " | ".join(SCENE.presets))
     check_range("--sim-time", args.sim_time, 0.0, MAX_SIM_TIME, lo_open=True)
-    return BENCHMARKS[args.benchmark](args.preset, args.device, args.settle_time, args.sim_time)
+    if args.profile < 0:
+        raise ParameterError("--profile", args.profile, "an integer ≥ 0 (steps profiled stage by stage)")
+    if args.benchmark == "softening":
+        for scale in args.stiffness:
+            check_range("--stiffness", scale, 0.0, 1.0, lo_open=True)
+        if args.seeds < 1:
+            raise ParameterError("--seeds", args.seeds, "an integer ≥ 1")
+        table = bench_softening(args.preset or "paper", args.device, args.stiffness, args.seeds, args.work, args.set,
+                                args.checkpoint_every)
+        if args.csv:
+            write_softening_csv(table, args.csv)
+        return table
+    return BENCHMARKS[args.benchmark](args.preset, args.device, args.settle_time, args.sim_time, args.profile)
 

@@ -279,6 +279,7 @@ class DeviceFeeder:
             self.slot_placed = wp.zeros(F, dtype=wp.int32)
             self.slot_attempts = wp.zeros(F, dtype=wp.int32)
             self.slot_time = wp.full(F, math.nan, dtype=wp.float64)
+            self.factory_placed = wp.zeros(max(len(self.factories), 1), dtype=wp.int32)
             self.candidate_q = wp.zeros(F, dtype=wp.vec3)
             self.candidate_ok = wp.zeros(F, dtype=wp.int32)
             cap = self.CELL_CAPACITY
@@ -351,15 +352,15 @@ class DeviceFeeder:
         commit = rec(kins.commit_candidates, F, [
             self.slot_particle, self.slot_factory, self.slot_world, self.slot_radius, self.factory_density,
             self.factory_velocity, *grid, self.gap, wp.float64(0.0), self.candidate_q, self.candidate_ok,
-            self.candidate_count, self.candidate_item, self.slot_placed, self.slot_time, self.grid_count,
-            self.grid_item, sphere_slots(model, state)])
+            self.candidate_count, self.candidate_item, self.slot_placed, self.slot_time, self.factory_placed,
+            self.grid_count, self.grid_item, sphere_slots(model, state)])
         self._launches = (bin_particles, propose, bin_cand, commit)
 
     @property
     def done(self) -> bool:
-        """True when every factory has delivered its whole queue (one read of the device flags)."""
+        """True when every factory has delivered its whole queue (one read of the factories' placed counts)."""
         if not self.done_placing and self.queue_length:
-            self.done_placing = int(self.slot_placed.numpy().sum()) == self.queue_length
+            self.done_placing = int(self.factory_placed.numpy().sum()) == self.queue_length
         return self.done_placing or not self.queue_length
 
     def due_counts(self, time: float) -> np.ndarray:

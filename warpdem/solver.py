@@ -295,20 +295,26 @@ class Solver:
             outputs=[s.world_left_domain],
         )
 
-    def _launch_step(self):
+    def _extensions(self, phase: str) -> None:
+        """Run ``phase`` (before_contacts, contacts, after_integrate) of every extra stage; while
+        :meth:`profile_steps` runs, each is timed as a stage of its own ("MeshBodiesStage.contacts")."""
         for ext in self.model.extensions:
-            ext.before_contacts(self)
+            if self._profile is None:
+                getattr(ext, phase)(self)
+            elif getattr(type(ext), phase, None) is not getattr(Stage, phase):  # Stage's own are no-ops
+                self._run(f"{type(ext).__name__}.{phase}", lambda: getattr(ext, phase)(self))
+
+    def _launch_step(self):
+        self._extensions("before_contacts")
         self._flag_neighbor_search()
         # the branch is decided on the device: inside a captured CUDA graph it is a conditional node, so the
         # Verlet list costs no host synchronisation; outside a graph (CPU, eager CUDA steps) it reads the flag
         wp.capture_if(self.search_flag, on_true=self._search)
         self._particle_forces()
         self._plane_contacts()
-        for ext in self.model.extensions:
-            ext.contacts(self)
+        self._extensions("contacts")
         self._integrate()
-        for ext in self.model.extensions:
-            ext.after_integrate(self)
+        self._extensions("after_integrate")
 
     # -- public ---------------------------------------------------------------------------------------------------
     def step(self, steps: int = 1) -> None:

@@ -33,16 +33,21 @@ The model, as the study sets it up in EDEM:
   balance ``generated_g`` = ``in_device_g`` (active, not landed: in the device or falling) + ``on_ground_g``
   (landed) + ``left_domain_g`` (left the domain without landing).
 
-Flow: the device meters what its grooves carry through the seal (the layout is in the geometry's docstring; no gap
-on the particle path pinches a particle). The study's eq. 1, q = L γ S ψ Z per turn, with the default wheel's flute
-area S = 2.59 cm² (D 38 mm, tip circle 68 mm, so 15 mm deep grooves; Z 6), L = 3 cm and the bulk density γ = 0.6 ×
-1580 = 948 kg/m³ gives 44 ψ g per turn, 25.8 ψ g/s at 35 rpm; the ``small`` preset measures 23 g/s at the centre
-point (CVFU 10 %, one seed), a filling coefficient ψ ≈ 0.9. Table 20's soil-bin cells (21.6 g per 200 mm at 1 m/s)
-imply 108 g/s for its wheel (D 37 mm, Z 7, L 30 mm, 35 rpm; eq. 1 at ψ = 1: 29 g/s). No fluted wheel of that size
-can deliver it: even the whole annulus between the root circle and a 68 mm tip circle (the study's 70 mm mounting
-hole is the largest it can be) filled at every turn gives 42 g/s, 2.5 × too little. So the soil-bin cells, 200 mm ×
-1000 mm wide, must have collected more than one such wheel's discharge (or a faster shaft); the scene does not
-scale its flow to match it.
+Flow (issue 13: which is the outlier, the simulated device or the soil-bin test?): the device meters what its
+grooves carry through the seal (the layout is in the geometry's docstring; no gap on the particle path pinches a
+particle). The study's eq. 1, q = L γ S ψ Z per turn, with the default wheel's flute area measured on its mesh, S =
+2.59 cm² (D 38 mm, tip circle 68 mm, so 15 mm deep grooves; Z 6), L = 3 cm and the bulk density γ = 0.6 × 1580 = 948
+kg/m³ gives 44 ψ g per turn, 25.8 ψ g/s at 35 rpm; the ``small`` preset measures 23 g/s at the centre point (CVFU 10
+%, one seed), a filling coefficient ψ ≈ 0.9: the simulated device agrees with the study's own equation. Table 20's
+soil-bin cells (21.7 g per 200 mm at 1 m/s) imply 108 g/s for its wheel (D 37 mm, Z 7, θ 63°, L 30 mm, 35 rpm; S =
+2.52 cm², eq. 1 at ψ = 1: 29.3 g/s), 3.7 × eq. 1. No fluted wheel of that size can deliver it: even the whole
+annulus between the root circle and a 68 mm tip circle (the study's 70 mm mounting hole is the largest it can be)
+filled at every turn gives 42.4 g/s, 2.5 × too little. Nor is the housing the limit: its seals leave no leakage path
+past the wheel, and the 50 × 29 mm outlet passes about 250 g/s (Beverloo's law for a slot, W = C ρ_b √g (L − k d)(b
+− k d)^1.5 with C 0.58, k 1.5, d 4.3 mm). So the test is the outlier: the soil-bin cells, 200 mm × 1000 mm wide,
+must have collected more than one such wheel's discharge (or the shaft ran faster than stated). The scene does not
+scale its flow to match; the ``paper`` preset's own flow comes from ``warpdem bench softening --stiffness 1`` on a
+GPU (README).
 
 Fidelity: ``stiffness_scale`` multiplies the fertilizer's Young's modulus (Table 13: 98 MPa); the time step
 follows its Rayleigh and Hertz times (dt ∝ E^-0.4 to E^-0.5). The ``tiny`` preset softens the fertilizer 100 ×

@@ -10,6 +10,15 @@ import pytest
 from warpdem.scenes import metering
 from warpdem.scenes.base import advance
 
+def _published(sim, key):
+    """An object the scene publishes for its hooks and measure: ``sim.outputs`` once scenes publish typed outputs
+    (``mesh_stage``, ``ground_height``), ``sim.data`` before."""
+    outputs = getattr(sim, "outputs", None)
+    if outputs is not None:
+        return getattr(outputs, {"stage": "mesh_stage", "ground_z": "ground_height"}.get(key, key))
+    return sim.data[key]
+
+
 DURATION = 0.7  # s: the tiny preset's first fertilizer reaches the ground at about 0.45 s
 
 
@@ -18,7 +27,7 @@ def recorded():
     scene = metering.SCENE
     sim = scene.build([scene.resolve(preset="tiny")], [7], "cpu")
     samples = []
-    stage = sim.data["stage"]
+    stage = _published(sim, "stage")
 
     def keep(s):  # after the scene's own hooks: the state they saw
         samples.append((s.state.time, s.state.particle_q.numpy().astype(np.float64).copy(),
@@ -33,7 +42,7 @@ def recorded():
 def _host_landings(sim, samples):
     """The host recorder's algorithm: first sample within the tolerance, touch interpolated on the chord."""
     radius = sim.model.particle_radius.numpy().astype(np.float64)
-    z_g = sim.data["ground_z"][0]
+    z_g = _published(sim, "ground_z")[0]
     v = sim.worlds[0]["forward_speed_m_per_s"]
     n = radius.size
     landed = np.zeros(n, bool)
@@ -58,7 +67,7 @@ def _host_landings(sim, samples):
 
 def test_landings_on_the_device_match_the_host_recorder(recorded):
     sim, samples = recorded
-    rec = sim.data["landing"]
+    rec = _published(sim, "landing")
     landed, s_land = _host_landings(sim, samples)
     assert landed.sum() > 20  # the test sees real landings
     np.testing.assert_array_equal(rec.landed, landed)
@@ -73,7 +82,7 @@ def test_gate_history_on_the_device_matches_host_crossings(recorded):
     """Mass through the gate rectangle per hook interval: positive crossings of the plane's normal (downwards)
     inside the rectangle, counted from the hook samples."""
     sim, samples = recorded
-    gate = sim.data["gate"]
+    gate = _published(sim, "gate")
     mass = sim.model.particle_mass.numpy().astype(np.float64)
     expected = []
     for (t0, q0, a0, _), (t1, q1, a1, _) in zip(samples[:-1], samples[1:]):
@@ -93,7 +102,7 @@ def test_gate_history_on_the_device_matches_host_crossings(recorded):
 
 def test_torque_record_on_the_device_matches_host_reads(recorded):
     sim, samples = recorded
-    stage = sim.data["stage"]
+    stage = _published(sim, "stage")
     b = stage.index("wheel", 0)
     hist = stage.history(b)
     t = np.array([s[0] for s in samples])
@@ -113,7 +122,7 @@ def test_measured_cells_and_generated_mass_match_the_host_sums(recorded):
     assert result["generated_g"].value == pytest.approx(1e3 * mass[ever].sum(), rel=1e-6)
     landed, s_land = _host_landings(sim, samples)
     p = sim.worlds[0]
-    s0 = float(sim.data["outlets"][0].center[1]) + p["forward_speed_m_per_s"] * p["sampling_start_s"]
+    s0 = float(_published(sim, "outlets")[0].center[1]) + p["forward_speed_m_per_s"] * p["sampling_start_s"]
     edges = s0 + 1e-3 * p["cell_length_mm"] * np.arange(p["cell_count"] + 1)
     cells, _ = np.histogram(s_land[landed], bins=edges, weights=mass[landed])
     np.testing.assert_allclose(result["cell_masses_g"].value, 1e3 * cells, rtol=1e-6, atol=1e-9)

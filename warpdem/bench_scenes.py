@@ -20,6 +20,12 @@ then its first centre row alone, each with the same warm-up and the same timed s
 ``batch_over_single`` is the ratio of their timed wall times (target ≤ 3 on a GPU). A preset that overrides the
 shaft speed (``tiny``: 90 r/min) gets the levels scaled by its speed over the study's 35 r/min.
 
+``softening``: the metering scene at ``--preset`` (default ``paper``) with the fertilizer's Young's modulus scaled by
+each ``--stiffness`` (default 1 0.3 0.1 0.03), ``--seeds`` seeds a scale, each scale one batch run in full into
+``--work``/stiffness_<scale>/ (resumable); the table compares every scale with the stiffest, within the seed noise
+(:func:`softening_table`), as JSON and ``--csv``. ``metering`` and ``batch`` with ``--profile STEPS`` add the
+hooks' time, a frame write and a stage-by-stage profile (:func:`_timed_scene`).
+
     warpdem bench drum --n 2000 --steps 200 --settle-time 0.1 --device cpu --json drum.json
     warpdem bench metering --preset tiny --settle-time 0.2 --sim-time 0.1 --device cpu --json metering.json
     warpdem bench batch --preset tiny --settle-time 0.2 --sim-time 0.1 --device cpu --json batch.json
@@ -28,8 +34,10 @@ shaft speed (``tiny``: 90 r/min) gets the levels scaled by its speed over the st
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import time
+from pathlib import Path
 
 import numpy as np
 import warp as wp
@@ -482,16 +490,16 @@ def write_softening_csv(table: dict, path) -> None:
 
 
 def bench_softening(preset: str = "paper", device=None, scales=SOFTENING_SCALES, seeds: int = 3, work="runs/softening",
-                    sets=(), checkpoint_every: float | None = None) -> dict:
+                    sets=(), checkpoint_every: float | None = None, on_scale=None) -> dict:
     """``softening``: the metering scene at ``preset`` (paper geometry and mass) with the fertilizer's Young's
     modulus scaled by each of ``scales``, ``seeds`` seeds each, every scale one batch of worlds (the time step
     follows the stiffness, so scales cannot share a batch), then the comparison table (:func:`softening_table`).
 
     Each scale runs into ``work``/stiffness_<scale>/ (summary.json; with ``checkpoint_every`` [s simulated],
     checkpoints): a scale whose summary exists is not run again, one with checkpoints resumes from the newest, so
-    a command killed at its time limit loses at most one checkpoint interval and the next one goes on."""
-    from pathlib import Path
-
+    a command killed at its time limit loses at most one checkpoint interval and the next one goes on.
+    ``on_scale(table)`` is called with the table of the scales finished so far after each one (the command
+    line writes its JSON and CSV there, so a killed command leaves the finished rows)."""
     from warpdem.checkpoint import checkpoint_files
     from warpdem.scenes.base import run_scene
     from warpdem.scenes.metering import SCENE
@@ -507,13 +515,14 @@ def bench_softening(preset: str = "paper", device=None, scales=SOFTENING_SCALES,
             resume = folder if checkpoint_files(folder / "checkpoints") else None
             run_scene(SCENE, worlds, seed_list, device, folder, preset, checkpoint_every=checkpoint_every,
                       resume=resume)
-        import json
-
         with open(summary) as f:
             summaries[float(scale)] = json.load(f)
-    table = softening_table(summaries)
-    table.update(benchmark="softening", preset=preset, device=str(device),
-                 device_name=device.name if device.is_cuda else None, seeds=int(seeds), sets=list(sets))
+        table = softening_table(summaries)
+        table.update(benchmark="softening", preset=preset, device=str(device),
+                     device_name=device.name if device.is_cuda else None, seeds=int(seeds), sets=list(sets),
+                     scales_requested=[float(x) for x in scales])
+        if on_scale is not None:
+            on_scale(table)
     return table
 
 
@@ -565,10 +574,14 @@ def run(args) -> dict:
             check_range("--stiffness", scale, 0.0, 1.0, lo_open=True)
         if args.seeds < 1:
             raise ParameterError("--seeds", args.seeds, "an integer ≥ 1")
-        table = bench_softening(args.preset or "paper", args.device, args.stiffness, args.seeds, args.work, args.set,
-                                args.checkpoint_every)
-        if args.csv:
-            write_softening_csv(table, args.csv)
-        return table
+        def write(table):  # after every finished scale
+            if args.json:
+                with open(args.json, "w") as f:
+                    json.dump(table, f, indent=2)
+            if args.csv:
+                write_softening_csv(table, args.csv)
+
+        return bench_softening(args.preset or "paper", args.device, args.stiffness, args.seeds, args.work, args.set,
+                               args.checkpoint_every, on_scale=write)
     return BENCHMARKS[args.benchmark](args.preset, args.device, args.settle_time, args.sim_time, args.profile)
 

@@ -4,11 +4,12 @@ resumes from DIR/pipeline.sqlite."""
 
 from __future__ import annotations
 
-TARGETS = ("paper",)
+TARGETS = ("paper", "rigs")
 
 
 def register(parser) -> None:
-    parser.add_argument("target", choices=TARGETS, help="'paper' = the fluted-wheel EDEM study")
+    parser.add_argument("target", choices=TARGETS, help="'paper' = the fluted-wheel EDEM study; 'rigs' = its three "
+                        "calibration rigs at its parameters (warpdem.calibration.rigs)")
     parser.add_argument("--preset", default="small", help="tiny | small | paper (default small)")
     parser.add_argument("--device", default=None, help="cpu or cuda:N (default: CUDA if present, else CPU)")
     parser.add_argument("--out", default="calibration_run", help="output folder (report.md, pipeline.json, plots/, pipeline.sqlite)")
@@ -17,10 +18,19 @@ def register(parser) -> None:
     parser.add_argument("--executor", default="local", choices=("local", "dask"), help="where batches run")
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS", help="Dask scheduler (default: a LocalCluster)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("--seeds", type=int, default=3, help="rigs: seeds per rig and variant (default 3)")
+    parser.add_argument("--rigs", default="drop,incline,repose", help="rigs: which rigs (default all)")
+    parser.add_argument("--variants", default=None,
+                        help="rigs: run the repose factor study on these variants ('all' or comma-separated) instead")
 
 
 def run(args) -> int:
     from pathlib import Path
+
+    if args.target == "rigs":
+        from warpdem.calibration.rigs import run_cli
+
+        return run_cli(args)
 
     from warpdem.calibration.executors import make_executor
     from warpdem.calibration.pipeline import run_pipeline

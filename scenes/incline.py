@@ -5,13 +5,53 @@ material; the rolling distance on the horizontal plate calibrates the rolling fr
     warpdem run incline --set material=PC --set rolling_friction=0.15 --out runs/incline
     python -m warpdem.scenes.incline --preset small          # μr sweep and inversion of Table 2
 
-Geometry (our reading of "released 100 mm above the horizontal plate"): the particle rests on the incline with
-its **lowest point** ``release_height_mm`` above the horizontal plate, so its centre descends exactly that
-height before it touches the horizontal plate. Both plates are analytic planes of ``material``: the horizontal
-plate z = 0 and the incline through the foot line x = 0, rising towards −x. The infinite incline plane continues
-below z = 0 for x > 0, where a particle on the horizontal plate never reaches it, so the two planes form exactly
-the valley of the rig. One particle per world, so a μr sweep (and all three materials) is one batch. The rolling
-distance is measured from the foot of the incline along +x to the particle's centre where it stops
+Rig quantities and their source (paper, "Rolling friction coefficients", Fig. 9, Tables 2–5):
+
+- two plates of the same material (PA, PC or PLA), one horizontal, one at 30° (text; ``incline_deg``);
+- released "from a position 100 mm above the horizontal plate", at rest (text; ``release_height_mm``, read as
+  ``release_reading`` says, below);
+- the rolling distance on the horizontal plate, mean of 5 repeats (Table 2: PA 212.09, PC 244.09, PLA 230.36 mm,
+  shipped in ``scenes/data``); EDEM: μr swept over 0.1–0.2 (Table 3), 5 repeats each, a straight line fitted
+  (Table 4), Table 2 substituted (Table 5: 0.156, 0.154, 0.157);
+- not in the study, our choices: the granule is a sphere of the equivalent diameter 4.29 mm (the study's EDEM
+  granule was a 3-D scan); Table 13's fertilizer–plate μs and e (the study calibrated μs only later, by the
+  repose tests, so its rolling-test simulations ran at a μs the paper does not give); the corner is the sharp
+  valley where the two planes meet (the incline's lower edge lies on the horizontal plate); the distance is
+  read from the foot (the valley line) to the centre at rest — the landing point is R tan 15° = 0.57 mm further,
+  0.2 % of the distance.
+
+Readings of "100 mm above the horizontal plate" (``release_reading``): ``lowest_point`` — the granule's lowest
+point is h above the plate (the default); ``centre`` — its centre is; ``along_incline`` — its contact point is h
+from the foot along the incline (a 50 mm height). The study's own numbers decide between them as follows
+(``warpdem calibrate rigs --preset small``, CPU; simulation = closed form to 0.3 %): at Table 5's μr and Table
+13's μs the distances are, for PA / PC / PLA, +58.5 / +35.3 / +12.7 % off Table 2 with ``lowest_point``,
++55.1 / +32.4 / +10.3 % with ``centre`` and −21.0 / −32.6 / −43.8 % with ``along_incline``; the study's inversion
+gives μr 0.189 / 0.179 / none (PLA) with ``lowest_point``. No reading reproduces Table 2 for all three materials,
+and no release height does either: the heights that would give Table 2 at Table 5's μr are 62.9 / 73.8 / 88.7 mm
+(lowest-point reading, Table 13's μs) or 62.8 / 70.9 / 68.9 mm (a μs at which the granule rolls) — they differ
+by 13–40 % between materials. The reason is in the study's tables themselves: Table 5's μr agree within 2 %
+while Table 2's distances differ by 15 % (PC / PA 1.151), and a rolling sphere's distance depends on μr, the
+release and (weakly) e alone (PC / PA 1.02 at any height). With Table 13's μs the materials differ by how much
+they slide (all three slide down: a 30° roll needs μs ≥ (2/7) tan 30° + (5/7) μr = 0.276), in the opposite
+order (PLA shortest). The two plausible readings bracket Table 2 (``lowest_point`` 13–59 % long,
+``along_incline`` 21–44 % short) without deciding between them; we keep ``lowest_point``, the literal one (a
+position "above the horizontal plate" is a height). What remains is physics, not a reading: the study's granule
+arrives on the plate with about 1/3 less energy than a sphere with its μr (from 100 mm it behaves as a sphere
+from ~67 mm: the scanned shape and the corner are the candidates), and the materials' spread of Table 2.
+
+PLA: μs = 0.173 is below what rolling needs, so the granule slides down the incline and onto the plate; once
+μr ≥ μs friction cannot spin it up against the rolling torque and it slides to rest at μs g whatever μr is. The
+distance therefore stops falling at ~247 mm (100 mm release), above Table 2's 230.36 mm: no μr reproduces it,
+and the μr sweep of 0.10–0.20 is not monotonic (μr 0.17–0.20 all give 247 mm). The study's 0.157 therefore
+implies that its granule did not slide like this: its rolling-test simulations ran at a higher μs than Table 13's
+0.173 (μs was calibrated after them), and with less energy on the plate (a rolling sphere gives 230 mm at
+0.157 only from ~69 mm).
+
+Geometry: both plates are analytic planes of ``material``: the horizontal plate z = 0 and the incline through
+the foot line x = 0, rising towards −x. The infinite incline plane continues below z = 0 for x > 0, where a
+particle on the horizontal plate never reaches it, so the two planes form exactly the valley of the rig. One
+particle per world, so a μr sweep (and all three materials and readings) is one batch. The rolling distance
+is measured from the foot of the incline along +x to the particle's centre where it stops
 (:func:`warpdem.scenes.measure.rolling_distance`).
 
 Rolling model: EDEM's standard model (constant directional torque) by default, as the study used EDEM's default
@@ -40,13 +80,18 @@ from warpdem.solver import Solver
 
 G = 9.81
 ROLLING_CHOICES = ("standard", "epsd", "none")
+RELEASE_READINGS = ("lowest_point", "centre", "along_incline")
+"""Readings of the study's "released from a position 100 mm above the horizontal plate" (see the module docstring)."""
 
 PARAMS = register_params(ParamSet("incline", (
     # main pair: fertilizer against both plates; unset (auto) = Table 13 for the chosen material
     *contact_specs(MATERIAL_NAMES, "PA", None, None, None),
     ParamSpec("incline_deg", 30.0, "deg", lo=1.0, hi=80.0, help="angle of the inclined plate to the horizontal"),
     ParamSpec("release_height_mm", 100.0, "mm", lo=1.0, hi=2000.0,
-              help="height of the particle's lowest point above the horizontal plate, at rest on the incline"),
+              help="where the particle starts, read as release_reading says (the study: 100 mm)"),
+    ParamSpec("release_reading", "lowest_point", "", kind="choice", choices=RELEASE_READINGS,
+              help="how release_height_mm is read: height of the particle's lowest point (or of its centre) above "
+                   "the horizontal plate, or distance from the foot to the contact point along the incline"),
     ParamSpec("particle_diameter_mm", EQUIVALENT_DIAMETER * 1e3, "mm", lo=0.1, hi=100.0, help="particle diameter"),
     ParamSpec("rolling_model", "standard", "", kind="choice", choices=ROLLING_CHOICES,
               help="rolling resistance law (EDEM standard = the study's default)"),
@@ -118,6 +163,22 @@ def rolling_distance_closed_form(release_height: float, radius: float, mu_r: flo
     return dict(out, distance=x + v * v / (2.0 * decel), stop_time=t + v / decel)
 
 
+def centre_descent(p) -> float:
+    """How far the particle's centre descends [m] from the release to where it touches the horizontal plate
+    (at the foot its centre is one radius r above it), under the world's ``release_reading`` of
+    ``release_height_mm`` h: ``lowest_point`` h, ``centre`` h − r, ``along_incline`` (contact point h from the
+    foot along the incline) h sin θ + r cos θ − r."""
+    h = 1e-3 * p["release_height_mm"]
+    r = 0.5e-3 * p["particle_diameter_mm"]
+    th = math.radians(p["incline_deg"])
+    descent = {"lowest_point": h, "centre": h - r,
+               "along_incline": h * math.sin(th) + r * math.cos(th) - r}[p["release_reading"]]
+    if descent <= 0.0:
+        raise ParameterError("release_height_mm", p["release_height_mm"],
+                             f"a release that puts the particle above the foot (read as {p['release_reading']})")
+    return descent
+
+
 def _main_pair(p, prop: str) -> float:
     """``prop`` of the main pair (fertilizer against the plates) of a world, Table 13 when unset."""
     default = pair_defaults(FERTILIZER, p["material"])[prop]
@@ -145,10 +206,11 @@ class InclineScene(Scene):
             th = math.radians(p["incline_deg"])
             normal = np.array([math.sin(th), 0.0, math.cos(th)])
             r = 0.5e-3 * p["particle_diameter_mm"]
-            h = 1e-3 * p["release_height_mm"]
+            h = centre_descent(p)
             b.add_plane((0.0, 0.0, 0.0), (0.0, 0.0, 1.0), p["material"], world=w)
             b.add_plane((0.0, 0.0, 0.0), normal, p["material"], world=w)
-            # centre at height h + r, one radius off the incline along its normal
+            # centre at height h + r (where it touches both plates, at the foot, it is at height r), one radius
+            # off the incline along its normal
             z = h + r
             x = -(z - r * normal[2]) / math.tan(th) + r * normal[0]
             b.add_particle((x, 0.0, z), r, FERTILIZER, world=w)

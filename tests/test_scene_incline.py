@@ -124,3 +124,44 @@ def test_bad_input():
         SCENE.build([a, b], [0, 1], "cpu")
     with pytest.raises(ParameterError, match="duration_s"):
         SCENE.build([SCENE.resolve({"rolling_friction": 0.0}, (), "tiny")], [0], "cpu")
+
+
+def test_release_readings_place_the_particle_and_match_the_closed_form():
+    """Each reading of "released 100 mm above the horizontal plate" (here 10 mm, tiny; one world each) puts the
+    sphere at rest on the incline where it says (lowest point or centre at that height, or the contact point
+    that far from the foot along the incline), and the rolling distance is the closed form's for the centre's
+    descent (1 %)."""
+    from warpdem.scenes.incline import RELEASE_READINGS, centre_descent
+
+    worlds = [SCENE.resolve({"release_reading": reading}, (), "tiny") for reading in RELEASE_READINGS]
+    h, th = 0.01, math.radians(30.0)
+    sim = SCENE.build(worlds, [0] * len(worlds), "cpu")
+    q = sim.state.particle_q.numpy()
+    for (x, _, z), reading, p in zip(q, RELEASE_READINGS, worlds):
+        assert x * math.sin(th) + z * math.cos(th) == pytest.approx(R, rel=1e-5)  # touching the incline
+        contact = np.array([x, z]) - R * np.array([math.sin(th), math.cos(th)])
+        expected = {"lowest_point": z - R, "centre": z, "along_incline": -contact[0] / math.cos(th)}[reading]
+        assert expected == pytest.approx(h, rel=1e-5), reading
+        assert centre_descent(p) == pytest.approx(z - R, rel=1e-5)
+    advance(sim)
+    for p, r in zip(worlds, SCENE.measure(sim)):
+        cf = rolling_distance_closed_form(centre_descent(p), R, 0.156, 0.276)
+        assert r["rolling_distance_mm"].value == pytest.approx(1e3 * cf["distance"], rel=0.01), p["release_reading"]
+
+
+def test_chosen_reading_is_the_lowest_point_height():
+    """The reading the scene uses by default (module docstring: the evidence): the lowest point of the granule
+    100 mm above the horizontal plate, at the study's rig (small)."""
+    p = SCENE.resolve({}, (), "small")
+    assert p["release_reading"] == "lowest_point" and p["release_height_mm"] == 100.0
+    with pytest.raises(ParameterError, match="release_height_mm"):
+        SCENE.build([SCENE.resolve({"release_reading": "centre", "release_height_mm": 1.0}, (), "tiny")], [0], "cpu")
+
+
+def test_pla_table2_is_below_every_distance_of_a_sphere():
+    """PLA (μs 0.173 < the 0.276 a 30° roll needs): the sphere slides down; once μr ≥ μs it slides to rest at
+    μs g without spinning, so the distance stops falling at ~247 mm (100 mm release) and no μr gives Table 2's
+    230.36 mm."""
+    d = [1e3 * rolling_distance_closed_form(0.1, R, mu, 0.173)["distance"] for mu in np.linspace(0.0, 1.0, 201)[1:]]
+    assert min(d) > measured_rolling_distances()["PLA"] + 10.0
+    assert d[-1] == pytest.approx(min(d), rel=1e-3)

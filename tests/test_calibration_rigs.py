@@ -1,0 +1,104 @@
+"""The rig report (warpdem.calibration.rigs, `warpdem calibrate rigs`) at the tiny preset.
+
+Physics checked: the drop rig returns the input restitution within 1 % on every plate material (eq. 7); the
+incline rig's simulated distances equal the closed form of the standard rolling model, and its μr sweep stops
+falling with μr on PLA (μr > μs = 0.173: the granule slides without spinning), which is why the study's
+inversion has no solution there. The report states the study's number, ours with its seed spread and the
+relative error; the repose variants run in batches of one stiffness and rolling law.
+"""
+
+import json
+import math
+
+import pytest
+import warp as wp
+
+from warpdem.calibration.rigs import (REPOSE_VARIANTS, VERIFICATION_POINT, doe_stiffness_scale, drop_rig,
+                                      incline_readings, incline_rig, plan_repose_batches, report_markdown)
+from warpdem.cli import main
+from warpdem.errors import ParameterError
+
+wp.config.quiet = True
+
+
+def test_drop_rig_returns_the_input_restitution():
+    d = drop_rig("tiny", "cpu", seeds=(0, 1, 2))
+    assert [r["material"] for r in d["rows"]] == ["fertilizer", "PA", "PC", "PLA"]
+    for r in d["rows"]:
+        assert r["sim"]["n"] == 3
+        assert abs(r["relative_error"]) < 0.01 and r["within_target"], r
+        assert r["sim"]["sd"] == pytest.approx(0.0, abs=1e-9)  # one sphere on a plane: deterministic
+
+
+def test_incline_rig_matches_closed_form_and_pla_has_no_solution():
+    d = incline_rig("tiny", "cpu", seeds=(0, 1, 2), readings=("lowest_point",))
+    rows = {r["material"]: r for r in d["rows"]}
+    closed = {(c["reading"], c["mu_s_choice"], c["material"]): c for c in d["closed_form"]}
+    for m, r in rows.items():
+        assert r["sim_mm"]["mean"] == pytest.approx(closed[("lowest_point", "table13", m)]["distance_mm"], rel=0.01)
+        assert r["relative_error"] == pytest.approx(r["sim_mm"]["mean"] / r["study_mm"] - 1.0)
+    assert rows["PA"]["inversion"]["monotonic"] and rows["PC"]["inversion"]["monotonic"]
+    assert not rows["PLA"]["inversion"]["monotonic"]
+    pla = [s["distance_mm"] for s in rows["PLA"]["sweep"] if s["mu_r"] >= 0.18]
+    assert max(pla) - min(pla) < 0.01 * min(pla)  # slides to rest at mu_s g: no longer depends on mu_r
+    text = report_markdown({"preset": "tiny", "device": "cpu", "seeds": [0, 1, 2], "wall_time_s": 1.0,
+                            "rigs": {"incline": d}})
+    assert "| lowest_point | PLA | 230.36 |" in text and "not monotonic: no solution" in text
+
+
+def test_no_release_height_gives_table2_for_all_three_materials():
+    """The study's own numbers decide against every reading: at Table 5's μr the heights that reproduce Table 2
+    differ between materials by far more than 5 %, whether the granule slides (Table 13's μs) or rolls."""
+    rows = incline_readings("small")
+    for reading in ("lowest_point", "centre", "along_incline"):
+        for choice in ("table13", "rolls"):
+            h = [r["height_for_table2_mm"] for r in rows if r["reading"] == reading and r["mu_s_choice"] == choice]
+            assert len(h) == 3 and all(math.isfinite(x) for x in h)
+            assert max(h) / min(h) > 1.10, (reading, choice, h)
+
+
+def test_repose_batches_and_variants():
+    worlds, batches = plan_repose_batches(["table13", "verification", "table13_stiffness_1", "standard_rolling",
+                                           "half_fill"], "tiny")
+    assert batches == [((0.002, "epsd"), ["table13", "verification"]), ((1.0, "epsd"), ["table13_stiffness_1"]),
+                       ((0.002, "standard"), ["standard_rolling"]), ((0.002, "epsd"), ["half_fill"])]
+    assert worlds["half_fill"]["fill_mass_g"] == pytest.approx(0.5 * worlds["table13"]["fill_mass_g"])
+    v = worlds["verification"]
+    for key, value in VERIFICATION_POINT.items():
+        a, b, prop = key.split(".")[1:]
+        assert v.pair(a, b, prop, None) == value
+    # G 5.5 MPa at nu 0.3 is E 14.3 MPa, 0.146 of Table 13's 98 MPa
+    assert doe_stiffness_scale() == pytest.approx(14.3e6 / 9.8e7, rel=1e-9)
+    assert plan_repose_batches(["verification_doe_stiffness"], "small")[1][0][0][0] == pytest.approx(0.1459, abs=1e-4)
+    with pytest.raises(ParameterError, match="variant"):
+        plan_repose_batches(["table_13"], "tiny")
+    with pytest.raises(ParameterError, match="variants"):
+        plan_repose_batches(["table13", "table13"], "tiny")
+    assert set(REPOSE_VARIANTS) >= {"paper_cylinder", "lift_8mm_per_s", "lift_50mm_per_s"}
+
+
+def test_report_of_a_repose_result_names_study_and_error():
+    row = dict(variant="table13", description="Table 13", stiffness_scale=0.01, rolling_model="epsd",
+               angle_deg={"mean": 30.0, "sd": 1.0, "n": 3, "values": [29.0, 30.0, 31.0]},
+               cone_angle_deg={"mean": 25.0, "sd": 0.5, "n": 3, "values": [24.5, 25.0, 25.5]},
+               error_deg=30.0 - 22.57, within_target=False)
+    result = {"preset": "small", "device": "cpu", "seeds": [0, 1, 2], "wall_time_s": 1.0,
+              "rigs": {"repose": {"rows": [row], "target_deg": 22.57, "tolerance_deg": 1.5,
+                                  "edem_verification_deg": [22.10, 22.34, 22.77]}}}
+    text = report_markdown(result)
+    assert "30.00 ± 1.00" in text and "+7.43" in text and "| no |" in text
+    assert "vs EDEM 22.40 ± 0.34" in text and "+7.60" in text
+
+
+def test_cli_writes_report_json_and_plot(tmp_path):
+    out = tmp_path / "rigs"
+    assert main(["calibrate", "rigs", "--rigs", "drop", "--preset", "tiny", "--seeds", "1", "--device", "cpu",
+                 "--out", str(out)]) == 0
+    result = json.loads((out / "rigs.json").read_text())
+    assert result["preset"] == "tiny" and result["device"] == "cpu"
+    assert len(result["rigs"]["drop"]["rows"]) == 4
+    assert "Drop test" in (out / "rigs.md").read_text()
+    assert (out / "drop.png").stat().st_size > 1000
+    assert main(["calibrate", "rigs", "--rigs", "dorp", "--preset", "tiny", "--out", str(out)]) == 2
+    assert main(["calibrate", "rigs", "--seeds", "0", "--preset", "tiny", "--out", str(out)]) == 2
+    assert main(["calibrate", "rigs", "--variants", "nope", "--preset", "tiny", "--out", str(out)]) == 2

@@ -103,13 +103,14 @@ def drop_rig(preset: str = "small", device=None, seeds=(0, 1, 2)) -> dict:
 # --- incline ---------------------------------------------------------------------------------------------------
 
 
-def _release_height_for(measured_mm: float, mu_r: float, mu_s: float, radius: float, descent_of) -> float:
+def _release_height_for(measured_mm: float, mu_r: float, mu_s: float, radius: float, incline_deg: float,
+                        descent_of) -> float:
     """Release height [mm] (as read by ``descent_of(h_mm)`` -> centre descent [m]) whose closed-form distance
     equals ``measured_mm``, by bisection on 5–1000 mm (distance grows with the height); NaN if none."""
     from warpdem.scenes.incline import rolling_distance_closed_form
 
     def excess(h_mm):
-        d = rolling_distance_closed_form(descent_of(h_mm), radius, mu_r, mu_s)["distance"]
+        d = rolling_distance_closed_form(descent_of(h_mm), radius, mu_r, mu_s, incline_deg)["distance"]
         return 1e3 * d - measured_mm
 
     lo, hi = 5.0, 1000.0
@@ -153,7 +154,7 @@ def incline_readings(preset: str = "small") -> list[dict]:
                                  study_mm=measured[m], relative_error=1e3 * cf["distance"] / measured[m] - 1.0,
                                  slides_on_incline=bool(cf["slides"]),
                                  height_for_table2_mm=_release_height_for(measured[m], PAPER_TABLE5[m], mu_s, r,
-                                                                          descent_of)))
+                                                                          p["incline_deg"], descent_of)))
     return rows
 
 
@@ -212,6 +213,8 @@ REPOSE_VARIANTS = {
     "table13_doe_stiffness": ("Table 13, fertilizer E at the DOE's G 5.5 MPa", {"stiffness_scale": "doe"}),
     "verification_doe_stiffness": ("verification point at the DOE's G 5.5 MPa (as the study ran it)",
                                    {**VERIFICATION_POINT, "stiffness_scale": "doe"}),
+    "verification_edem": ("verification point at the DOE's G 5.5 MPa with EDEM's standard rolling law",
+                          {**VERIFICATION_POINT, "stiffness_scale": "doe", "rolling_model": "standard"}),
     "table13_stiffness_1": ("Table 13 at Table 13's stiffness (98 MPa)", {"stiffness_scale": 1.0}),
     "standard_rolling": ("Table 13, EDEM's standard rolling law instead of EPSD", {"rolling_model": "standard"}),
     "lift_8mm_per_s": ("Table 13, lift at 500 mm/min (half the study's)", {"lift_speed_mm_per_s": 500.0 / 60.0}),

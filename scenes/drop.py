@@ -4,6 +4,16 @@
 
 e = sqrt(l₂ / l₁) with l₁ the drop height and l₂ the rebound height of the particle's lowest point above the
 plate. The plate is an analytic plane of the chosen material; one particle per world.
+
+Rig quantities and their source (paper, "Coefficient of restitution of the fertilizer", eq. 7, Fig. 8): a granule
+falls freely onto an impact plate in front of a ruler and background plate; the rebound height is read from the
+recording, 5 repeats; plates of PA, PC and PLA, and fertilizer against fertilizer (Table 13: 0.421, 0.422,
+0.436, 0.426). Not given, our choices: the drop height (``drop_height_mm`` 200 mm; ``tiny`` 20 mm), what "height"
+refers to (the granule's lowest point, for both l₁ and l₂), the plate for fertilizer–fertilizer (a plate of
+fertilizer, ``material=fertilizer``), and a sphere for the granule (an irregular granule turns part of the
+impact into spin and reads lower). Reading: the first rebound apex (:func:`first_rebound_peak`). At ``small``
+(``warpdem calibrate rigs --preset small``, CPU) e = 0.4202 / 0.4212 / 0.4352 / 0.4252 on fertilizer / PA / PC /
+PLA, −0.2 % of the input each (the explicit step's first-order loss at 100 steps per impact).
 """
 
 from __future__ import annotations

@@ -14,10 +14,44 @@ fill, ``settle_s`` of rest; then the cylinder rises at ``lift_speed_mm_per_s`` (
 After ``final_settle_s`` the run goes on, in :meth:`ReposeScene.measure`, until every world's RMS particle
 speed is below ``settle_speed_mm_per_s`` (at most ``settle_max_s`` more).
 
+Rig quantities and their source (paper, "Cylinder-lifting test for the angle of repose", Fig. 10, and the
+text after Fig. 11):
+
+- a bottomless PA cylinder, inner diameter 100 mm, height 200 mm, held in a CNC chuck (text); wall thickness and
+  facets are ours (``wall_thickness_mm`` 3, ``cylinder_segments``);
+- filled to "approximately 60 %", in EDEM "about 1000 g" generated at 2000 g/s by a particle factory (text);
+  where the factory sits and how fast the granules enter are not given (ours: the bore above the estimated fill,
+  ``pour_speed_m_per_s`` 1);
+- "placed in close contact with the bottom plate" (text): no gap under the rim; the plate's material is not
+  named — the angle is "of the fertilizer granules on PA", so ``material`` PA;
+- lifted vertically at 1000 mm/min (text) "until a stable pile was formed": how far is not given (ours: auto,
+  1.3 × fill height + 10 mm);
+- the angle read by hand with AutoCAD's angle tool on a photograph (test) or a screenshot (EDEM), 5 tests; ours
+  is automatic (below), and :mod:`warpdem.calibration.rigs` also reports the cone reading atan(height / base
+  radius), nearer to a line drawn from toe to apex;
+- the study's EDEM verification runs (22.10, 22.34, 22.77°) used Table 12's PA row (ff μs 0.402, f–PA μs 0.276,
+  ff μr 0.177) with the Plackett–Burman centre values for the rest: fertilizer G 5.5 MPa and ν 0.3 (E 14.3 MPa,
+  ``stiffness_scale`` 0.146 of Table 13's 98 MPa), e 0.4 and 0.4, f–PA μr 0.3 — not Table 13's values
+  (:data:`warpdem.calibration.rigs.VERIFICATION_POINT`);
+- the granule: a 3-D scan in EDEM; here spheres of the study's 15 / 80 / 5 % size classes.
+
 Measured automatically: ``repose_angle_deg`` — :func:`warpdem.scenes.measure.repose_angle` about the cylinder
 axis on ``sector_count`` azimuthal sectors (free-surface profile and robust flank fit per sector), the mean of
 the sectors, with their SD ``repose_angle_sd_deg``; also the pile height and base radius, the particles left
 inside the lifted cylinder (should be 0), the final RMS speed, the mass and the particle balance.
+
+What moves the angle (``warpdem calibrate rigs --preset tiny --device cpu --seeds 3 --variants
+table13,verification,standard_rolling,table13_doe_stiffness,verification_doe_stiffness``, CPU, seeds 0–2; tiny is
+a 35 mm cylinder and a pile ~4 granules high, so these are trends, not the study's value): Table 13 at
+stiffness_scale 0.002, EPSD 11.6 ± 0.9°; the study's verification point (Table 12 PA row, e 0.4 / 0.4,
+fertilizer–PA μr 0.3) 16.9 ± 1.7°; Table 13 at the DOE stiffness (0.146) 14.7 ± 1.7°, the verification point
+there 16.8 ± 1.5°; EDEM's standard rolling law 27.6 ± 3.9°. Every one of them raises the angle: a stiffer granule
+mobilises EPSD's rolling torque sooner (its rolling spring is 2.25 k_n μr² R², so the rotation that reaches the
+cap μr R F_n grows with the overlap, i.e. with softening), and the standard law applies the full torque at once.
+None closes the gap of ``small`` (30.3 ± 1.4° at Table 13, stiffness 0.01, issue 14) to 22.57° in the direction
+needed; the cone reading atan(height / base radius) is 0.3–1.5° below the flank fit. The ``small`` preset at
+stiffness 1, the DOE stiffness and with the study's cylinder and fill is the GPU command of
+:mod:`warpdem.calibration.rigs`.
 
 Rolling friction: EPSD (type C) by default, the law for piles at rest (DESIGN §5); ``rolling_model=standard``
 gives EDEM's default law.

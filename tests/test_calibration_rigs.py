@@ -102,3 +102,19 @@ def test_cli_writes_report_json_and_plot(tmp_path):
     assert main(["calibrate", "rigs", "--rigs", "dorp", "--preset", "tiny", "--out", str(out)]) == 2
     assert main(["calibrate", "rigs", "--seeds", "0", "--preset", "tiny", "--out", str(out)]) == 2
     assert main(["calibrate", "rigs", "--variants", "nope", "--preset", "tiny", "--out", str(out)]) == 2
+
+
+@pytest.mark.slow
+def test_repose_factor_study_runs_batch_by_batch(tmp_path):
+    """Two variants of different rolling laws run as two batches of 3 seeds; the JSON holds both, each angle a
+    finite mean with a seed spread and the cylinder empty."""
+    from warpdem.calibration.rigs import repose_factors
+
+    path = tmp_path / "factors.json"
+    out = repose_factors(("table13", "standard_rolling"), "tiny", "cpu", seeds=(0, 1, 2), json_path=path, log=None)
+    assert json.loads(path.read_text())["rows"] == json.loads(json.dumps(out["rows"]))
+    assert [r["rolling_model"] for r in out["rows"]] == ["epsd", "standard"]
+    for r in out["rows"]:
+        assert r["angle_deg"]["n"] == 3 and 3.0 < r["angle_deg"]["mean"] < 60.0 and r["angle_deg"]["sd"] > 0.0
+        assert r["error_deg"] == pytest.approx(r["angle_deg"]["mean"] - 22.57)
+        assert r["particles_in_cylinder"] == 0

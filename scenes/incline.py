@@ -29,7 +29,7 @@ from the foot along the incline (a 50 mm height). The study's own numbers decide
 gives μr 0.189 / 0.179 / none (PLA) with ``lowest_point``. No reading reproduces Table 2 for all three materials,
 and no release height does either: the heights that would give Table 2 at Table 5's μr are 62.9 / 73.8 / 88.7 mm
 (lowest-point reading, Table 13's μs) or 62.8 / 70.9 / 68.9 mm (a μs at which the granule rolls) — they differ
-by 13–40 % between materials. The reason is in the study's tables themselves: Table 5's μr agree within 2 %
+by 13–41 % between materials. The reason is in the study's tables themselves: Table 5's μr agree within 2 %
 while Table 2's distances differ by 15 % (PC / PA 1.151), and a rolling sphere's distance depends on μr, the
 release and (weakly) e alone (PC / PA 1.02 at any height). With Table 13's μs the materials differ by how much
 they slide (all three slide down: a 30° roll needs μs ≥ (2/7) tan 30° + (5/7) μr = 0.276), in the opposite

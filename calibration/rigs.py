@@ -226,7 +226,7 @@ REPOSE_VARIANTS = {
 }
 """The repose variants that :func:`repose_factors` can measure; ``fill_mass_fraction`` scales the preset's
 fill mass, ``stiffness_scale`` "doe" is :func:`doe_stiffness_scale`."""
-RIG_VARIANTS = ("table13", "verification", "verification_doe_stiffness")
+RIG_VARIANTS = ("table13", "verification", "verification_doe_stiffness", "verification_edem")
 """The repose variants of the rig report (``warpdem calibrate rigs``)."""
 
 

@@ -55,6 +55,12 @@ def test_no_release_height_gives_table2_for_all_three_materials():
             h = [r["height_for_table2_mm"] for r in rows if r["reading"] == reading and r["mu_s_choice"] == choice]
             assert len(h) == 3 and all(math.isfinite(x) for x in h)
             assert max(h) / min(h) > 1.10, (reading, choice, h)
+    # the height found reproduces Table 2 in the closed form (lowest-point reading: centre descent = height)
+    from warpdem.scenes.incline import rolling_distance_closed_form
+
+    pa = next(r for r in rows if (r["reading"], r["mu_s_choice"], r["material"]) == ("lowest_point", "table13", "PA"))
+    d = rolling_distance_closed_form(1e-3 * pa["height_for_table2_mm"], 2.145e-3, 0.156, 0.276)["distance"]
+    assert 1e3 * d == pytest.approx(212.09, rel=1e-6)
 
 
 def test_repose_batches_and_variants():

@@ -45,9 +45,12 @@ table13,verification,standard_rolling,table13_doe_stiffness,verification_doe_sti
 a 35 mm cylinder and a pile ~4 granules high, so these are trends, not the study's value): Table 13 at
 stiffness_scale 0.002, EPSD 11.6 ± 0.9°; the study's verification point (Table 12 PA row, e 0.4 / 0.4,
 fertilizer–PA μr 0.3) 16.9 ± 1.7°; Table 13 at the DOE stiffness (0.146) 14.7 ± 1.7°, the verification point
-there 16.8 ± 1.5°; EDEM's standard rolling law 27.6 ± 3.9°. Every one of them raises the angle: a stiffer granule
-mobilises EPSD's rolling torque sooner (its rolling spring is 2.25 k_n μr² R², so the rotation that reaches the
-cap μr R F_n grows with the overlap, i.e. with softening), and the standard law applies the full torque at once.
+there 16.8 ± 1.5°; EDEM's standard rolling law 27.6 ± 3.9°; the verification point as the study ran it (DOE
+stiffness, standard law; ``--variants verification_edem``) 29.3 ± 2.1° against its EDEM 22.1–22.8°; lifting at
+50 instead of tiny's 100 mm/s 15.8 ± 1.1°. Every one of them raises the angle: a stiffer granule mobilises
+EPSD's rolling torque sooner (its rolling spring is 2.25 k_n μr² R², so the rotation that reaches the cap
+μr R F_n grows with the overlap, i.e. with softening), the standard law applies the full torque at once, and a
+slower lift lets the column slump less (the study's 16.7 mm/s is slower still).
 None closes the gap of ``small`` (30.3 ± 1.4° at Table 13, stiffness 0.01, issue 14) to 22.57° in the direction
 needed; the cone reading atan(height / base radius) is 0.3–1.5° below the flank fit. The ``small`` preset at
 stiffness 1, the DOE stiffness and with the study's cylinder and fill is the GPU command of

@@ -211,7 +211,7 @@ REPOSE_VARIANTS = {
     "table13": ("Table 13 parameters, the preset's rig", {}),
     "verification": ("the study's verification point (Table 12 PA row + Table 6 centre values)", VERIFICATION_POINT),
     "table13_doe_stiffness": ("Table 13, fertilizer E at the DOE's G 5.5 MPa", {"stiffness_scale": "doe"}),
-    "verification_doe_stiffness": ("verification point at the DOE's G 5.5 MPa (as the study ran it)",
+    "verification_doe_stiffness": ("verification point at the DOE's G 5.5 MPa, EPSD rolling law",
                                    {**VERIFICATION_POINT, "stiffness_scale": "doe"}),
     "verification_edem": ("verification point at the DOE's G 5.5 MPa with EDEM's standard rolling law",
                           {**VERIFICATION_POINT, "stiffness_scale": "doe", "rolling_model": "standard"}),

@@ -9,13 +9,18 @@ from warpdem.calibration.campaign_cli import add_batch_options
 
 
 def register(parser) -> None:
-    parser.add_argument("target", choices=tuple(TARGETS), help="'paper' = the fluted-wheel EDEM study")
+    parser.add_argument("target", choices=tuple(TARGETS), help="'paper' = the fluted-wheel EDEM study; 'rigs' = its "
+                        "three calibration rigs at its parameters (warpdem.calibration.rigs)")
     parser.add_argument("--preset", default="small", help="tiny | small | paper (default small)")
     parser.add_argument("--device", default=None, help="cpu or cuda:N (default: CUDA if present, else CPU)")
     parser.add_argument("--out", default="calibration_run", help="output folder (report.md, pipeline.json, plots/, pipeline.sqlite)")
     parser.add_argument("--stages", default="rolling,repose,metering",
                         help="comma-separated stages to run (default all: rolling,repose,metering)")
     add_batch_options(parser)
+    parser.add_argument("--seeds", type=int, default=3, help="rigs: seeds per rig and variant (default 3)")
+    parser.add_argument("--rigs", default="drop,incline,repose", help="rigs: which rigs (default all)")
+    parser.add_argument("--variants", default=None,
+                        help="rigs: run the repose factor study on these variants ('all' or comma-separated) instead")
 
 
 def run(args) -> int:
@@ -50,5 +55,12 @@ def run_paper(args) -> int:
     return 0
 
 
-TARGETS = {"paper": run_paper}
+def run_rigs(args) -> int:
+    """``calibrate rigs``: the drop, incline and repose rigs at the study's parameters."""
+    from warpdem.calibration.rigs import run_cli
+
+    return run_cli(args)
+
+
+TARGETS = {"paper": run_paper, "rigs": run_rigs}
 """``calibrate TARGET`` -> the function (args -> exit code) that runs it; a new target is one more entry."""

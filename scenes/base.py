@@ -52,6 +52,33 @@ def _jsonable(v):
 
 
 @dataclass
+class SceneOutputs:
+    """What a built scene publishes for its hooks, its ``measure``, sensors, effects and tools — typed fields
+    in place of string keys. A scene with more to record subclasses it in its own module (a dataclass).
+
+    Checkpoints carry it (:mod:`warpdem.checkpoint`), and the particle accounting finds the factories in it."""
+
+    factories: list = field(default_factory=list)
+    """The factories (:class:`warpdem.particles.Factory`) filling the worlds, any number per world."""
+    feeder: Any = None
+    """The :class:`warpdem.insertion.FactoryFeeder` that runs them (a hook of the simulation), or None."""
+    mesh_stage: Any = None
+    """The scene's :class:`warpdem.bodies.MeshBodiesStage` (its walls, wheels, cylinders), or None."""
+    rotating_bodies: tuple[str, ...] = ()
+    """Names of the mesh bodies the scene turns about an axis (the same in every world)."""
+    outlets: list | None = None
+    """Per world, the outlet opening granules leave the device through (``center`` [3] m, ``size``), or None."""
+    ground_height: list[float] | None = None
+    """Per world, the height z [m] of the ground the granules land on, or None."""
+    advice: Any = None
+    """The :class:`warpdem.timestep.TimeStepAdvice` the time step was chosen from, or None (the solver's)."""
+    effects: list | None = None
+    """Per world, the gap effects it was built with (``build_with_effects``), or None."""
+    accounting: Any = None
+    """The particle ledger of :func:`warpdem.accounting.start_accounting` (None before it starts)."""
+
+
+@dataclass
 class Simulation:
     """A built scene: model, state, solver and whatever the scene needs to drive and measure it."""
 
@@ -62,13 +89,70 @@ class Simulation:
     seeds: list[int]
     duration: float
     """Simulated time to run [s]."""
-    data: dict = field(default_factory=dict)
-    """Scene-specific objects (sensors, factories, bodies, ids of tracked particles)."""
+    outputs: SceneOutputs = field(default_factory=SceneOutputs)
+    """What the scene publishes (factories, sensors, bodies, its records), typed."""
     hooks: list[Callable] = field(default_factory=list)
     """Called as hook(sim) every ``hook_interval`` of simulated time (factories, sensors, kinematics on host)."""
     hook_interval: float = 1e-3
     bodies: Callable | None = None
     """Returns the list of io.BodyMesh of the current pose for frames (None: no bodies)."""
+
+
+def world_granules(model, state) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per world, the mass-weighted centre [W, 3] m, velocity [W, 3] m/s and angular velocity [W, 3] rad/s of
+    its moving granules — active free spheres and clumps (whatever an effect replaced a scene's spheres with;
+    the members of a clump turn with it) — and the count [W] of them (NaN rows where a world has none)."""
+    from warpdem.clump_stage import ClumpStage
+
+    W = model.world_count
+    free = (state.particle_active.numpy() != 0) & (model.particle_body.numpy() < 0)
+    omega = state.particle_omega.numpy().astype(np.float64)
+    parts = [(model.particle_world.numpy()[free], model.particle_mass.numpy()[free].astype(np.float64),
+              state.particle_q.numpy()[free], state.particle_qd.numpy()[free], omega[free])]
+    for clumps in (e for e in model.extensions if isinstance(e, ClumpStage)):
+        on = clumps.clump_active.numpy() != 0
+        first = clumps.clump_member_first.numpy()[on]
+        parts.append((clumps.clump_world.numpy()[on], clumps.clump_mass[on], clumps.clump_position.numpy()[on],
+                      clumps.clump_velocity.numpy()[on], omega[first]))
+    world, mass, q, v, om = (np.concatenate([p[k] for p in parts]) for k in range(5))
+    total = np.bincount(world, weights=mass, minlength=W)
+
+    def mean(x):
+        x = np.asarray(x, np.float64).reshape(-1, 3)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return np.stack([np.bincount(world, weights=mass * x[:, k], minlength=W) for k in range(3)], 1) / total[:, None]
+
+    return mean(q), mean(v), mean(om), np.bincount(world, minlength=W)
+
+
+def world_lowest_point(model, state) -> np.ndarray:
+    """Per world, the lowest point z [W] m of its active particles (clump members included; NaN if none)."""
+    active = state.particle_active.numpy() != 0
+    z = (state.particle_q.numpy()[:, 2] - model.particle_radius.numpy()).astype(np.float64)
+    out = np.full(model.world_count, np.inf)
+    np.minimum.at(out, model.particle_world.numpy()[active], z[active])
+    out[~np.isfinite(out)] = np.nan
+    return out
+
+
+def check_shared(worlds, keys) -> None:
+    """Every world of a batch has one value of each parameter in ``keys`` (one material table, one time step,
+    one rolling law): else a ParameterError naming the parameter and the values met."""
+    for key in keys:
+        values = {w[key] for w in worlds}
+        if len(values) > 1:
+            raise ParameterError(key, sorted(values, key=str), "one value for every world of a batch")
+
+
+def softened_fertilizer(stiffness_scale: float):
+    """The study's fertilizer (Table 13) with its Young's modulus times ``stiffness_scale`` (the shear modulus
+    follows from E and ν): the scenes' one way of running a softer, faster material."""
+    from dataclasses import replace
+
+    from warpdem.scenes.materials import FERTILIZER, MATERIALS
+
+    base = MATERIALS[FERTILIZER]
+    return replace(base, youngs_modulus=base.E * stiffness_scale, shear_modulus=None)
 
 
 class Scene:

@@ -60,8 +60,8 @@ def tracked_particle(sim) -> int:
     first generated)."""
     import numpy as np
 
-    landing = sim.data["landing"]
-    born = sim.data["feeder"].activation_time
+    landing = sim.outputs.landing
+    born = sim.outputs.feeder.activation_time
     pool = np.flatnonzero(landing.landed) if landing.landed.any() else np.flatnonzero(np.isfinite(born))
     return int(pool[np.argmin(born[pool])])
 

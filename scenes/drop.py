@@ -9,12 +9,13 @@ plate. The plate is an analytic plane of the chosen material; one particle per w
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from warpdem.builder import ModelBuilder
 from warpdem.params import ParamSet, ParamSpec, contact_specs, register_params, time_step_spec
-from warpdem.scenes.base import Measurement, Scene, Simulation
+from warpdem.scenes.base import Measurement, Scene, SceneOutputs, Simulation, world_lowest_point
 from warpdem.scenes.materials import EQUIVALENT_DIAMETER, FERTILIZER, MATERIAL_NAMES, add_paper_materials, pair_defaults
 from warpdem.solver import Solver
 
@@ -27,6 +28,15 @@ PARAMS = register_params(ParamSet("drop", (
     ParamSpec("particle_diameter_mm", EQUIVALENT_DIAMETER * 1e3, "mm", lo=0.1, hi=100.0, help="particle diameter"),
     time_step_spec(),
 ), MATERIAL_NAMES))
+
+
+@dataclass
+class DropOutputs(SceneOutputs):
+    """The drop test's records: ``drop_height`` [W] m, ``lowest_point`` one [W] array of the lowest point of each
+    world's granule above the plate [m] per hook sample, and the plate height (``ground_height``)."""
+
+    drop_height: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    lowest_point: list = field(default_factory=list)
 
 
 class DropScene(Scene):
@@ -62,16 +72,15 @@ class DropScene(Scene):
         fall = math.sqrt(2 * max(heights) / G)
         sim = Simulation(model, state, solver, list(worlds), list(seeds), duration=fall * (1.0 + 1.1 * max(e_max, 0.05)) + 0.01,
                          hook_interval=2e-4)
-        radius = model.particle_radius.numpy()
-        sim.data.update(heights=np.array(heights), lowest_point=[])
-        sim.hooks.append(lambda s: s.data["lowest_point"].append(s.state.particle_q.numpy()[:, 2] - radius))
+        sim.outputs = DropOutputs(drop_height=np.array(heights), ground_height=[0.0] * len(worlds))
+        sim.hooks.append(lambda s: s.outputs.lowest_point.append(world_lowest_point(s.model, s.state)))
         return sim
 
     def measure(self, sim):
         out = []
-        z = np.array(sim.data["lowest_point"])  # [samples, worlds]
+        z = np.array(sim.outputs.lowest_point)  # [samples, worlds]
         for w in range(len(sim.worlds)):
-            h1 = sim.data["heights"][w]
+            h1 = sim.outputs.drop_height[w]
             h2 = max(first_rebound_peak(z[:, w]), 0.0)
             out.append({"restitution": Measurement(math.sqrt(h2 / h1)), "rebound_height_mm": Measurement(1e3 * h2, "mm"),
                         "drop_height_mm": Measurement(1e3 * h1, "mm")})

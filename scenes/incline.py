@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import math
+from dataclasses import dataclass, field
 from importlib import resources
 
 import numpy as np
@@ -32,7 +33,7 @@ import numpy as np
 from warpdem.builder import ModelBuilder
 from warpdem.errors import ParameterError
 from warpdem.params import ParamSet, ParamSpec, contact_specs, register_params, time_step_spec
-from warpdem.scenes.base import Measurement, Scene, Simulation
+from warpdem.scenes.base import Measurement, Scene, SceneOutputs, Simulation, world_granules
 from warpdem.scenes.materials import (EQUIVALENT_DIAMETER, FERTILIZER, MACHINE_MATERIALS, MATERIAL_NAMES,
                                       add_paper_materials, pair_defaults)
 from warpdem.scenes.measure import rolling_distance
@@ -125,6 +126,20 @@ def _main_pair(p, prop: str) -> float:
     return p.pair(FERTILIZER, p["material"], prop, value)
 
 
+@dataclass
+class InclineOutputs(SceneOutputs):
+    """The incline test's records, one entry per hook sample: ``time`` [s], and per world the centre of its
+    granule ``position`` [W, 3] m, ``velocity`` [W, 3] m/s, ``angular_velocity`` [W, 3] rad/s (:func:`warpdem.scenes.base.world_granules`: the
+    sphere, or the clump an effect replaced it with); ``closed_form`` per world
+    (:func:`rolling_distance_closed_form`)."""
+
+    closed_form: list = field(default_factory=list)
+    time: list = field(default_factory=list)
+    position: list = field(default_factory=list)
+    velocity: list = field(default_factory=list)
+    angular_velocity: list = field(default_factory=list)
+
+
 class InclineScene(Scene):
     name = "incline"
     description = "inclined-plane rolling test: rolling distance on the horizontal plate"
@@ -168,28 +183,29 @@ class InclineScene(Scene):
                                      "form (rolling_friction 0 or rolling_model none)")
             duration = 1.25 * stop + 0.1
         sim = Simulation(model, state, solver, list(worlds), list(seeds), duration=duration, hook_interval=1e-3)
-        sim.data.update(closed_form=geometry, time=[], position=[], velocity=[], angular_velocity=[])
+        sim.outputs = InclineOutputs(closed_form=geometry, ground_height=[0.0] * len(worlds))
 
         def record(s):
-            s.data["time"].append(s.state.time)
-            s.data["position"].append(s.state.particle_q.numpy().astype(np.float64))
-            s.data["velocity"].append(s.state.particle_qd.numpy().astype(np.float64))
-            s.data["angular_velocity"].append(s.state.particle_omega.numpy().astype(np.float64))
+            centre, velocity, spin, _ = world_granules(s.model, s.state)
+            s.outputs.time.append(s.state.time)
+            s.outputs.position.append(centre)
+            s.outputs.velocity.append(velocity)
+            s.outputs.angular_velocity.append(spin)
 
         sim.hooks.append(record)
         return sim
 
     def measure(self, sim):
-        t = np.array(sim.data["time"])
-        x = np.array(sim.data["position"])  # [samples, worlds, 3]
-        v = np.array(sim.data["velocity"])
+        t = np.array(sim.outputs.time)
+        x = np.array(sim.outputs.position)  # [samples, worlds, 3]
+        v = np.array(sim.outputs.velocity)
         out = []
         for w, p in enumerate(sim.worlds):
             res = rolling_distance(t, x[:, w], (0.0, 0.0, 0.0), (1.0, 0.0, 0.0), velocity=v[:, w],
                                    speed_threshold=1e-3 * p["stop_speed_mm_per_s"])
             past = np.flatnonzero(x[:, w, 0] >= 0.0)
             foot_speed = float(np.linalg.norm(v[past[0], w])) if past.size else math.nan
-            cf = sim.data["closed_form"][w]
+            cf = sim.outputs.closed_form[w]
             out.append({
                 "rolling_distance_mm": Measurement(1e3 * res.distance, "mm"),
                 "stopped": Measurement(res.stopped),

@@ -54,7 +54,7 @@ the watchdog's 25 % overlap limit); ``paper`` keeps Table 13. Every preset keeps
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -65,7 +65,7 @@ from warpdem.geometry import mesh_parts, metering_device_geometry
 from warpdem.insertion import FactoryFeeder, slot_capacity
 from warpdem.params import ParamSet, ParamSpec, contact_specs, register_params, time_step_spec
 from warpdem.particles import BoxRegion, Factory, paper_size_distribution
-from warpdem.scenes.base import Measurement, Scene, Simulation
+from warpdem.scenes.base import Measurement, Scene, SceneOutputs, Simulation, check_shared, softened_fertilizer
 from warpdem.scenes.materials import (
     FERTILIZER,
     GROUND,
@@ -268,6 +268,18 @@ class LandingRecorder:
         self._prev_q, self._prev_t, self._prev_active = q, float(t), active
 
 
+@dataclass
+class MeteringOutputs(SceneOutputs):
+    """The device's sensors and geometry beside the shared outputs: ``landing`` (:class:`LandingRecorder`),
+    ``gate`` (the :class:`warpdem.sensors.PlaneGate` under the outlets at height ``gate_z`` [m]) and the
+    per-world ``geometries`` (:func:`warpdem.geometry.metering_device_geometry`)."""
+
+    landing: object = None
+    gate: object = None
+    geometries: list = field(default_factory=list)
+    gate_z: float = 0.0
+
+
 class MeteringScene(Scene):
     name = "metering"
     description = "fluted-wheel fertilizer metering device over a moving ground: cell masses, CVFU, flow, torque"
@@ -292,15 +304,11 @@ class MeteringScene(Scene):
     headline = ("cell_masses_g", "cvfu_pct", "mean_mass_flow_g_per_s", "shaft_torque_N_m")
 
     def build(self, worlds, seeds, device=None) -> Simulation:
-        for key in SHARED:
-            if len({w[key] for w in worlds}) > 1:
-                raise ParameterError(key, sorted({w[key] for w in worlds}, key=str),
-                                     "one value for every world of a batch")
+        check_shared(worlds, SHARED)
         p0 = worlds[0]
         W = len(worlds)
         sizes = paper_size_distribution()
-        fertilizer = MATERIALS[FERTILIZER]
-        fertilizer = replace(fertilizer, youngs_modulus=fertilizer.E * p0["stiffness_scale"], shear_modulus=None)
+        fertilizer = softened_fertilizer(p0["stiffness_scale"])
         b = ModelBuilder(W)
         b.gravity = (0.0, 0.0, -G)
         b.add_material(fertilizer)  # before add_paper_materials, which adds only the materials still missing
@@ -341,7 +349,7 @@ class MeteringScene(Scene):
                                  p["factory_span"])
             factories.append(Factory(region, sizes, fertilizer.density, rate=p["generation_rate_kg_per_s"],
                                      total_mass=total_mass, total_count=capacity, seed=int(seeds[w]), world=w))
-            slots.append(b.reserve(capacity, r_max, FERTILIZER, world=w))
+            slots.append(b.add_factory(factories[-1], capacity, r_max, FERTILIZER))
 
         lo = np.min([g["hopper"].mesh.bounds[0] for g in geometries], axis=0)
         hi = np.max([g["hopper"].mesh.bounds[1] for g in geometries], axis=0)
@@ -367,8 +375,9 @@ class MeteringScene(Scene):
 
         sim = Simulation(model, state, solver, list(worlds), list(seeds), duration=max(map(run_duration, worlds)),
                          hook_interval=HOOK_INTERVAL)
-        sim.data.update(factories=factories, feeder=feeder, landing=landing, gate=gate, stage=stage, outlets=outlets, ground_z=ground_z,
-                        advice=advice, geometries=geometries, gate_z=gate_z)
+        sim.outputs = MeteringOutputs(factories=factories, feeder=feeder, mesh_stage=stage, rotating_bodies=ROTATING,
+                                      outlets=outlets, ground_height=ground_z, advice=advice, landing=landing,
+                                      gate=gate, geometries=geometries, gate_z=gate_z)
 
         def sample_gate(s):
             gate.sample(s.state.time, s.state.particle_q, particle_mass=s.model.particle_mass,
@@ -380,7 +389,8 @@ class MeteringScene(Scene):
 
     def measure(self, sim):
         out = []
-        feeder, landing, gate, stage = (sim.data[k] for k in ("feeder", "landing", "gate", "stage"))
+        o = sim.outputs
+        feeder, landing, gate, stage = o.feeder, o.landing, o.gate, o.mesh_stage
         state, model = sim.state, sim.model
         active = state.particle_active.numpy().astype(bool)
         world = model.particle_world.numpy()
@@ -394,14 +404,14 @@ class MeteringScene(Scene):
             length = 1e-3 * p["cell_length_mm"]
             n_cells = int(p["cell_count"])
             t0 = p["sampling_start_s"]
-            s0 = float(sim.data["outlets"][w].center[1]) + v * t0
+            s0 = float(o.outlets[w].center[1]) + v * t0
             edges = s0 + length * np.arange(n_cells + 1)
             sel = mine & landing.landed
             cells, _ = np.histogram(landing.landing_s[sel], bins=edges, weights=landing.landing_mass[sel])
             cells_g = 1e3 * cells
             cv = cvfu(cells_g) if cells_g.mean() > 0 else math.nan
             # the strip samples what left the outlet one fall time before it landed
-            fall = math.sqrt(2.0 * (sim.data["gate_z"] - sim.data["ground_z"][w]) / G)
+            fall = math.sqrt(2.0 * (o.gate_z - o.ground_height[w]) / G)
             window = (t0 - fall, t0 - fall + n_cells * length / v)
             t_samples = np.array(gate.times)
             in_window = (np.array(gate.interval_start) >= window[0] - 1e-9) & (t_samples <= window[1] + 1e-9)

@@ -39,7 +39,7 @@ Time-scale tricks (the ``paper`` preset uses none):
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -50,7 +50,7 @@ from warpdem.geometry import tube
 from warpdem.insertion import FactoryFeeder, slot_capacity
 from warpdem.params import ParamSet, ParamSpec, contact_specs, register_params, time_step_spec
 from warpdem.particles import CylinderRegion, Factory, paper_size_distribution
-from warpdem.scenes.base import Measurement, Scene, Simulation
+from warpdem.scenes.base import Measurement, Scene, SceneOutputs, Simulation, check_shared, softened_fertilizer
 from warpdem.scenes.materials import FERTILIZER, MATERIAL_NAMES, MATERIALS, add_paper_materials
 from warpdem.scenes.measure import repose_angle
 from warpdem.solver import Solver
@@ -123,6 +123,15 @@ def lift_kinematics(lift_start: float, lift_height: float, speed: float) -> Kine
                                                                         (0.0, 0.0, 0.0)])
 
 
+@dataclass
+class ReposeOutputs(SceneOutputs):
+    """The repose test's records beside the shared outputs: per world its ``timeline`` (:func:`timeline`) and
+    ``fill_top``, the height [m] of the fill just before the lift (NaN until then)."""
+
+    timeline: list = field(default_factory=list)
+    fill_top: list = field(default_factory=list)
+
+
 class ReposeScene(Scene):
     name = "repose"
     description = "cylinder-lifting test: angle of repose of the pile"
@@ -144,15 +153,11 @@ class ReposeScene(Scene):
     headline = ("repose_angle_deg", "repose_angle_sd_deg")
 
     def build(self, worlds, seeds, device=None) -> Simulation:
-        for key in SHARED:
-            if len({w[key] for w in worlds}) > 1:
-                raise ParameterError(key, sorted({w[key] for w in worlds}, key=str),
-                                     "one value for every world of a batch")
+        check_shared(worlds, SHARED)
         p0 = worlds[0]
         sizes = paper_size_distribution()
         r_max, r_min = 0.5 * sizes.diameter_max, 0.5 * sizes.diameter_min
-        base = MATERIALS[FERTILIZER]
-        fertilizer = replace(base, youngs_modulus=base.E * p0["stiffness_scale"], shear_modulus=None)
+        fertilizer = softened_fertilizer(p0["stiffness_scale"])
         b = ModelBuilder(len(worlds))
         b.gravity = (0.0, 0.0, -G)
         b.add_material(fertilizer)  # before add_paper_materials, which adds only the materials still missing
@@ -183,7 +188,7 @@ class ReposeScene(Scene):
             factories.append(Factory(region, sizes, fertilizer.density, rate=1e-3 * p["fill_rate_g_per_s"],
                                      total_mass=mass, total_count=count, velocity=(0.0, 0.0, -p["pour_speed_m_per_s"]),
                                      seed=int(seeds[w]), world=w))
-            slots.append(b.reserve(count, r_max, FERTILIZER, world=w))
+            slots.append(b.add_factory(factories[-1], count, r_max, FERTILIZER))
             # a cone of the fill at 15° reaches this far: the domain holds every pile
             reach = max(reach, (3.0 * mass / (fertilizer.density * PACKING_FRACTION * math.pi
                                               * math.tan(math.radians(15.0)))) ** (1.0 / 3.0) + d)
@@ -206,16 +211,17 @@ class ReposeScene(Scene):
         feeder = FactoryFeeder(model, factories, slots, interval)
         sim = Simulation(model, state, solver, list(worlds), list(seeds), duration=max(l["end"] for l in lines),
                          hook_interval=interval)
-        sim.data.update(factories=factories, feeder=feeder, stage=stage, timeline=lines, advice=advice,
-                        fill_top=[math.nan] * len(worlds))
+        sim.outputs = ReposeOutputs(factories=factories, feeder=feeder, mesh_stage=stage, advice=advice,
+                                    ground_height=[0.0] * len(worlds), timeline=lines,
+                                    fill_top=[math.nan] * len(worlds))
 
         def record_fill(s):
             # height of the fill just before each world's lift
             for w, line in enumerate(lines):
-                if math.isnan(s.data["fill_top"][w]) and s.state.time >= line["lift_start"] - interval:
+                if math.isnan(s.outputs.fill_top[w]) and s.state.time >= line["lift_start"] - interval:
                     on = (state.particle_active.numpy() != 0) & (model.particle_world.numpy() == w)
                     z = state.particle_q.numpy()[on, 2] + model.particle_radius.numpy()[on]
-                    s.data["fill_top"][w] = float(z.max()) if z.size else 0.0
+                    s.outputs.fill_top[w] = float(z.max()) if z.size else 0.0
 
         sim.hooks += [feeder, record_fill]
         sim.bodies = lambda: _body_meshes(stage, meshes, state.time)
@@ -231,7 +237,7 @@ class ReposeScene(Scene):
         radius = model.particle_radius.numpy().astype(np.float64)
         mass = model.particle_mass.numpy().astype(np.float64)
         left = state.world_left_domain.numpy()
-        stage = sim.data["stage"]
+        stage = sim.outputs.mesh_stage
         out = []
         for w, p in enumerate(sim.worlds):
             on = active & (world == w)
@@ -246,7 +252,7 @@ class ReposeScene(Scene):
                 sectors = pile.sector_deg.tolist()
             except ParameterError:
                 angle, sd, base_radius, sectors = math.nan, math.nan, math.nan, []
-            factory = sim.data["factories"][w]
+            factory = sim.outputs.factories[w]
             rms = float(np.sqrt(np.mean(np.sum(qd[on] ** 2, axis=1)))) if on.any() else 0.0
             out.append({
                 "repose_angle_deg": Measurement(angle, "deg", sd=sd if math.isfinite(sd) else None),
@@ -254,7 +260,7 @@ class ReposeScene(Scene):
                 "sector_angles_deg": Measurement(sectors, "deg"),
                 "pile_height_mm": Measurement(1e3 * float((x[:, 2] + r).max()) if on.any() else 0.0, "mm"),
                 "pile_radius_mm": Measurement(1e3 * base_radius, "mm"),
-                "fill_height_mm": Measurement(1e3 * sim.data["fill_top"][w], "mm"),
+                "fill_height_mm": Measurement(1e3 * sim.outputs.fill_top[w], "mm"),
                 "particles_in_cylinder": Measurement(inside),
                 "generated_g": Measurement(1e3 * factory.delivered_mass, "g"),
                 "generated_count": Measurement(int(factory.delivered_count)),

@@ -65,10 +65,10 @@ def test_table_round_trip_and_bad_layout():
 def test_checkpoint_moves_between_layouts(tmp_path):
     model_a, state_a, solver_a = _bed("slot-major", True)
     solver_a.step(1000)
-    sim_a = types.SimpleNamespace(model=model_a, state=state_a, solver=solver_a, data={})
+    sim_a = types.SimpleNamespace(model=model_a, state=state_a, solver=solver_a, outputs=None)
     path = write_checkpoint(tmp_path / "ck.npz", snapshot(sim_a))
     model_b, state_b, solver_b = _bed("particle-major", True)
-    sim_b = types.SimpleNamespace(model=model_b, state=state_b, solver=solver_b, data={})
+    sim_b = types.SimpleNamespace(model=model_b, state=state_b, solver=solver_b, outputs=None)
     restore(sim_b, path)
     np.testing.assert_array_equal(model_a.contact_slot_table(state_a.contact_partner.numpy()),
                                   model_b.contact_slot_table(state_b.contact_partner.numpy()))

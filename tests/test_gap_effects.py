@@ -9,7 +9,7 @@ from warpdem.builder import ModelBuilder
 from warpdem.calibration.gap.effects import EFFECTS, build_with_effects
 from warpdem.calibration.gap.hook import builder_hook
 from warpdem.errors import ParameterError
-from warpdem.scenes.base import Simulation, advance, get_scene
+from warpdem.scenes.base import SceneOutputs, Simulation, advance, get_scene
 from warpdem.solver import Solver
 
 G = 9.81
@@ -31,10 +31,9 @@ def test_air_drag_matches_quadratic_drag_free_fall():
     r = 2.145e-3
     for w in range(2):
         b.add_particle((0, 0, 0), r, "g", world=w)
-    model, state = b.finalize("cpu", rolling_model="none")
-    sim = Simulation(model, state, Solver(model, state, dt=1e-4, force_dt=True), [None, None], [0, 1], duration=1.0)
-    EFFECTS["air_drag"].after_build(sim, {1: {"drag_coefficient": 1.0}})
-    sim.solver.run(1.0)
+    with builder_hook(lambda bb: EFFECTS["air_drag"].before_finalize(bb, 1, {"drag_coefficient": 1.0})):
+        model, state = b.finalize("cpu", rolling_model="none")
+    Solver(model, state, dt=1e-4, force_dt=True).run(1.0)
     v = -state.particle_qd.numpy()[:, 2]
     m = 1580.0 * 4 / 3 * math.pi * r**3
     vt = math.sqrt(2 * m * G / (1.2 * 1.0 * math.pi * r**2))
@@ -72,7 +71,7 @@ def _builder_with_spheres(world_count=2, n=20):
 
 def test_particle_shape_keeps_volume_and_turns_spheres_into_clumps():
     b = _builder_with_spheres()
-    r0 = np.concatenate(b._radius).copy()
+    r0 = np.concatenate([b.spheres(w).radius for w in range(2)])
     with builder_hook(lambda bb: EFFECTS["particle_shape"].before_finalize(bb, 1, {"aspect_ratio": 1.5})):
         model, state = b.finalize("cpu")
     active = state.particle_active.numpy()
@@ -85,13 +84,24 @@ def test_particle_shape_keeps_volume_and_turns_spheres_into_clumps():
     assert masses == pytest.approx(1580.0 * 4 / 3 * math.pi * r0[20:40] ** 3, rel=5e-3)
 
 
-def test_size_width_scales_the_spread_and_keeps_the_mass():
-    b = _builder_with_spheres(1, 200)
-    d0 = 2 * b._radius[0].copy()
-    EFFECTS["size_width"].before_finalize(b, 0, {"width_factor": 2.0})
-    d1 = 2 * b._radius[0]
-    assert (d1**3).sum() == pytest.approx((d0**3).sum(), rel=1e-9)
-    assert np.std(d1) == pytest.approx(2.0 * np.std(d0), rel=0.05)
+def test_size_width_widens_the_factory_fill_and_keeps_the_mean_particle_mass():
+    from warpdem.particles import BoxRegion, Factory, paper_size_distribution
+
+    base = paper_size_distribution()
+    b = _builder_with_spheres(2, 1)
+    for w in range(2):
+        f = Factory(BoxRegion((0, 0, 0), (0.05, 0.05, 0.05)), base, 1580.0, total_mass=0.01, world=w)
+        b.add_factory(f, 10, 0.5 * base.diameter_max, "fertilizer")
+    for w, s in ((0, 0.5), (1, 2.0)):
+        EFFECTS["size_width"].before_finalize(b, w, {"width_factor": s})
+    d0, _ = base.sample(40000, np.random.default_rng(3))
+    narrow, wide = (b.world_factories(w)[0].size_distribution.sample(40000, np.random.default_rng(3))[0]
+                    for w in range(2))
+    for d in (narrow, wide):  # the same mean particle volume: the slots the scene reserved still suffice
+        assert np.mean(d**3) == pytest.approx(np.mean(d0**3), rel=0.01)
+        assert d.max() <= base.diameter_max + 1e-12 and d.min() >= 0.7 * base.diameter_min - 1e-12
+    assert np.std(narrow) == pytest.approx(0.5 * np.std(d0), rel=0.1)
+    assert np.std(wide) > 1.3 * np.std(d0)
 
 
 def _rotating_body_builder():
@@ -114,7 +124,8 @@ def _rotating_body_builder():
 def test_shaft_ripple_modulates_the_speed_at_its_own_frequency():
     b = _rotating_body_builder()
     model, state = b.finalize("cpu")
-    sim = Simulation(model, state, Solver(model, state, dt=1e-4, force_dt=True), [None, None], [0, 1], duration=1.0)
+    sim = Simulation(model, state, Solver(model, state, dt=1e-4, force_dt=True), [None, None], [0, 1], duration=1.0,
+                     outputs=SceneOutputs(mesh_stage=model.extensions[0]))
     EFFECTS["shaft_ripple"].after_build(sim, {1: {"ripple_amplitude": 0.2, "ripple_order": 2.0}})
     stage = next(e for e in model.extensions if type(e).__name__ == "MeshBodiesStage")
     wheel = [stage.index("wheel", 0), stage.index("wheel", 1)]
@@ -136,11 +147,9 @@ def test_shaft_ripple_modulates_the_speed_at_its_own_frequency():
 
 
 def test_housing_vibration_shakes_only_fixed_bodies_of_its_world():
-    from warpdem.bodies import MeshBodies
-
     b = _rotating_body_builder()
     EFFECTS["housing_vibration"].before_finalize(b, 1, {"amplitude_m": 3e-4, "frequency_hz": 20.0})
-    bodies = next(s for s in b.stages if isinstance(s, MeshBodies)).bodies
+    bodies = b.mesh_bodies()
     shaken = [(x.name, x.world) for x in bodies if x.kinematics.oscillation_frequency == 20.0]
     assert shaken == [("housing", 1)]
     model, state = b.finalize("cpu")
@@ -156,5 +165,8 @@ def test_effects_refuse_bad_values_and_unsupported_scenes():
         EFFECTS["cohesion"].check({"cohesion_energy_density": -1.0})
     scene = get_scene("drop")
     w = [scene.resolve({}, preset="tiny")]
-    with pytest.raises(ParameterError, match="effect"):
+    with pytest.raises(ParameterError, match="effect 'shaft_ripple' on scene 'drop'.*supports the scenes: metering"):
         build_with_effects(scene, w, [0], "cpu", [{"shaft_ripple": {"ripple_amplitude": 0.1}}])
+    with pytest.raises(ParameterError, match="effect 'particle_shape' on scene 'repose'"):
+        build_with_effects(get_scene("repose"), [get_scene("repose").resolve({}, preset="tiny")], [0], "cpu",
+                           [{"particle_shape": {"aspect_ratio": 1.2}}])

@@ -53,7 +53,7 @@ def test_an_open_balance_fails_loudly():
     assert mass_balance(sim, check=False)["closed"] is False
     # and a factory that reports a particle it never activated
     sim = _run()
-    sim.data["factories"][0].delivered_count += 1
+    sim.outputs.factories[0].delivered_count += 1
     with pytest.raises(AccountingError, match=r"generated 27 \(initial 18 \+ inserted 9\)"):
         mass_balance(sim)
     with pytest.raises(AccountingError, match="start_accounting"):

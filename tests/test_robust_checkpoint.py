@@ -3,6 +3,7 @@
 
 import json
 from collections import namedtuple
+from dataclasses import dataclass
 import shutil
 
 import numpy as np
@@ -13,7 +14,7 @@ from warpdem.accounting import mass_balance, start_accounting
 from warpdem.checkpoint import (CheckpointError, Checkpointer, checkpoint_files, latest_checkpoint,
                                 load_checkpoint, save_checkpoint)
 from warpdem.cli import main
-from warpdem.scenes.base import advance
+from warpdem.scenes.base import SceneOutputs, advance
 from warpdem.watchdog import install_watchdog
 
 
@@ -35,11 +36,11 @@ def test_box_restart_equals_straight_run_bitwise(tmp_path):
     # contacts with history exist at the restart, between particles and with the walls
     assert middle.entries["state/contact_partner"].max() >= 0 and middle.entries["state/wall_key"].max() >= 0
     assert np.abs(middle.entries["state/contact_tangential_spring"]).max() > 0
-    assert 0 < a.data["factories"][0].delivered_count
+    assert 0 < a.outputs.factories[0].delivered_count
     b = _box()
     advance(b, control=Checkpointer(tmp_path / "b", every=0.005, keep=10, resume_from=middle))
     assert_same_state(state_of(a), state_of(b))
-    fa, fb = a.data["factories"][0], b.data["factories"][0]
+    fa, fb = a.outputs.factories[0], b.outputs.factories[0]
     assert (fa.delivered_count, fa.delivered_mass) == (fb.delivered_count, fb.delivered_mass) == (8, fa.delivered_mass)
     assert fa.rng.random() == fb.rng.random()
     assert mass_balance(b)["closed"] and mass_balance(b) == mass_balance(a)
@@ -135,21 +136,30 @@ def test_checkpoint_every_needs_out_and_a_positive_interval(capsys):
 Marker = namedtuple("Marker", "name center")
 
 
+@dataclass
+class HostOutputs(SceneOutputs):
+    """A scene's own outputs: a named tuple, a list a hook holds, an RNG."""
+
+    marker: Marker = None
+    history: list = None
+    rng: np.random.Generator = None
+
+
 def test_host_objects_come_back_with_their_types(tmp_path):
     # named tuples (e.g. the metering outlets), lists held by hooks, RNGs and objects made during the run
     a = _box(factory=False)
     history = []
-    a.data.update(marker=Marker("outlet", np.array([1.0, 2.0])), history=history, rng=np.random.default_rng(5))
-    a.data["rng"].random(3)
+    a.outputs = HostOutputs(marker=Marker("outlet", np.array([1.0, 2.0])), history=history, rng=np.random.default_rng(5))
+    a.outputs.rng.random(3)
     history.append(np.arange(3))
     path = save_checkpoint(a, tmp_path / "c.npz")
     b = _box(factory=False)
     kept = []
-    b.data.update(marker=Marker("x", np.zeros(2)), history=kept, rng=np.random.default_rng(0))
+    b.outputs = HostOutputs(marker=Marker("x", np.zeros(2)), history=kept, rng=np.random.default_rng(0))
     from warpdem.checkpoint import restore
 
     restore(b, path)
-    assert isinstance(b.data["marker"], Marker) and b.data["marker"].name == "outlet"
-    np.testing.assert_array_equal(b.data["marker"].center, [1.0, 2.0])
-    assert b.data["history"] is kept and len(kept) == 1  # the same list object, refilled
-    assert b.data["rng"].random() == a.data["rng"].random()
+    assert isinstance(b.outputs.marker, Marker) and b.outputs.marker.name == "outlet"
+    np.testing.assert_array_equal(b.outputs.marker.center, [1.0, 2.0])
+    assert b.outputs.history is kept and len(kept) == 1  # the same list object, refilled
+    assert b.outputs.rng.random() == a.outputs.rng.random()

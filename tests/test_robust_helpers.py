@@ -1,16 +1,25 @@
 """Shared rigs of the robustness tests (no tests here): a small box of spheres on planes, built with
 ModelBuilder directly, with a factory that activates reserved slots from a host hook."""
 
+from dataclasses import dataclass, field
+
 import numpy as np
 
 from warpdem.builder import ModelBuilder
 from warpdem.particles import BoxRegion, Factory, SizeClass, SizeDistribution
-from warpdem.scenes.base import Simulation
+from warpdem.scenes.base import SceneOutputs, Simulation
 from warpdem.solver import Solver
 
 RADIUS = 2.0e-3
 DENSITY = 1580.0
 RESERVED = 12
+
+
+@dataclass
+class BoxOutputs(SceneOutputs):
+    """The box's factories fill these slots, in order (the test's own insertion hook)."""
+
+    free_slots: list = field(default_factory=list)
 
 
 def box_sim(seed=0, materials=("f",), dt=8e-6, duration=0.02, factory=True, launch_one=False, force_dt=False,
@@ -43,10 +52,10 @@ def box_sim(seed=0, materials=("f",), dt=8e-6, duration=0.02, factory=True, laun
     sim = Simulation(model, state, solver, [], [], duration=duration, hook_interval=1e-3)
     if factory:
         sizes = SizeDistribution([SizeClass.uniform("u", 1.0, 3.0e-3, 4.0e-3)])
-        sim.data["factories"] = [
+        sim.outputs = BoxOutputs(free_slots=[list(r) for r in reserved])
+        sim.outputs.factories = [
             Factory(BoxRegion((0.003, 0.003, 0.03), (0.017, 0.017, 0.045)), sizes, DENSITY, rate=0.5e-3 / 0.01,
                     total_count=8, seed=seed + 100 * world_ids[w], world=w) for w in range(len(materials))]
-        sim.data["free_slots"] = [list(r) for r in reserved]
         sim.hooks.append(_insert)
     return sim
 
@@ -54,7 +63,7 @@ def box_sim(seed=0, materials=("f",), dt=8e-6, duration=0.02, factory=True, laun
 def _insert(sim):
     """Activate what each factory places: position, velocity, radius, mass and inertia of reserved slots."""
     m, s = sim.model, sim.state
-    for f, slots in zip(sim.data["factories"], sim.data["free_slots"]):
+    for f, slots in zip(sim.outputs.factories, sim.outputs.free_slots):
         k = f.due(s.time, sim.hook_interval)
         if k == 0:
             continue

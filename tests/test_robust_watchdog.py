@@ -159,11 +159,12 @@ def test_a_failed_run_keeps_its_last_checkpoint(tmp_path):
         def build(self, worlds, seeds, device=None):
             sim = super().build(worlds, seeds, device)
             youngs = sim.model.pair_youngs
+            stiff = []
 
             def stiffen(s):
-                if s.state.time > 3e-3 - 1e-9 and not s.data.get("stiff"):
+                if s.state.time > 3e-3 - 1e-9 and not stiff:
                     youngs.assign(youngs.numpy() * 1e5)
-                    s.data["stiff"] = True
+                    stiff.append(True)
 
             sim.hooks.append(stiffen)
             return sim

@@ -55,10 +55,10 @@ def test_plate_deceleration_and_incline_speed(sweep):
     """Rolling on the plate (v = R ω), dv/dt = −(5/7) μr g (1 %); sliding without spin, −μs g (1 %); at the foot
     the speed is √(2 a s) of the incline roll or slide (2 %)."""
     cases, sim, results = sweep
-    t = np.array(sim.data["time"])
-    x = np.array(sim.data["position"])
-    v = np.array(sim.data["velocity"])
-    omega = np.array(sim.data["angular_velocity"])
+    t = np.array(sim.outputs.time)
+    x = np.array(sim.outputs.position)
+    v = np.array(sim.outputs.velocity)
+    omega = np.array(sim.outputs.angular_velocity)
     for w, ((m, mu), r) in enumerate(zip(cases, results)):
         mu_s = 0.276 if m == "PA" else 0.173
         on_plate = (x[:, w, 0] > 0.01) & (v[:, w, 0] > 0.02)

@@ -79,14 +79,14 @@ def test_mass_balance_closes(tiny_run):
         assert parts == pytest.approx(_value(r, "generated_g"), rel=1e-6)
         # every particle that left the domain was counted by the engine; some had landed first
         assert _value(r, "left_domain_count") == left[w]
-    landing = sim.data["landing"]
+    landing = sim.outputs.landing
     active = sim.state.particle_active.numpy().astype(bool)
     assert not np.any(active & ~landing.ever_active)  # every active particle was seen by the recorder
 
 
 def test_faster_shaft_gives_more_flow(tiny_run):
     _, _, results, sim = tiny_run
-    gate = sim.data["gate"]
+    gate = sim.outputs.gate
     outflow = gate.mass_in.sum(axis=0) - gate.mass_out.sum(axis=0)  # [world] kg through the outlet
     assert outflow[0] > outflow[1] > 0.0
     assert _value(results[0], "on_ground_g") > _value(results[1], "on_ground_g")

@@ -8,8 +8,9 @@ and raises :class:`AccountingError` when it does not close: a particle lost or c
 
 A "particle" here is a unit that moves on its own: a free sphere, or a clump (its member spheres count once,
 as the solver counts a clump that leaves the domain). Generated = active at :func:`start_accounting` plus what
-the factories delivered since: every object in ``sim.data`` (directly, or inside a list, tuple or dict) with
-``delivered_count`` and ``world`` attributes (:class:`warpdem.particles.Factory`) is a source. Sensors or
+the factories delivered since: every object among the fields of ``sim.outputs`` (the scene's typed outputs,
+:class:`warpdem.scenes.base.SceneOutputs`: directly, or inside a list, tuple or dict) with ``delivered_count``
+and ``world`` attributes (:class:`warpdem.particles.Factory`) is a source. Sensors or
 sinks that take particles out call :func:`remove_particles`, which deactivates and counts them.
 """
 
@@ -21,16 +22,13 @@ import numpy as np
 
 from warpdem.errors import ParameterError, WarpDEMError
 
-LEDGER_KEY = "accounting"
-
-
 class AccountingError(WarpDEMError):
     """The particle balance of a world does not close."""
 
 
 @dataclass
 class ParticleLedger:
-    """Baseline and purposeful removals of the accounting (kept in ``sim.data['accounting']``, so checkpoints
+    """Baseline and purposeful removals of the accounting (kept in ``sim.outputs.accounting``, so checkpoints
     carry it). Shapes [world_count], int64."""
 
     initial_active: np.ndarray
@@ -79,9 +77,10 @@ def _factories(data) -> list:
 
 
 def factory_counts(sim) -> np.ndarray:
-    """Particles delivered by the factories of ``sim.data``, per world [world_count] int64."""
+    """Particles delivered by the factories of ``sim.outputs``, per world [world_count] int64."""
     out = np.zeros(sim.model.world_count, np.int64)
-    for f in _factories(getattr(sim, "data", {})):
+    outputs = getattr(sim, "outputs", None)
+    for f in _factories(list(vars(outputs).values()) if hasattr(outputs, "__dict__") else []):
         w = int(f.world)
         if not 0 <= w < out.size:
             raise ParameterError("factory.world", w, f"an integer in [0, {out.size - 1}]")
@@ -90,7 +89,7 @@ def factory_counts(sim) -> np.ndarray:
 
 
 def start_accounting(sim) -> ParticleLedger:
-    """Record the baseline (now) in ``sim.data['accounting']``; returns the ledger."""
+    """Record the baseline (now) in ``sim.outputs.accounting``; returns the ledger."""
     count, mass = active_counts(sim.model, sim.state)
     W = sim.model.world_count
     left = sim.state.world_left_domain.numpy().astype(np.int64)
@@ -98,12 +97,12 @@ def start_accounting(sim) -> ParticleLedger:
         # particles that left before the start were generated too
         count = count + left
     ledger = ParticleLedger(count, factory_counts(sim), np.zeros(W, np.int64), mass)
-    sim.data[LEDGER_KEY] = ledger
+    sim.outputs.accounting = ledger
     return ledger
 
 
 def _ledger(sim) -> ParticleLedger:
-    ledger = getattr(sim, "data", {}).get(LEDGER_KEY)
+    ledger = getattr(getattr(sim, "outputs", None), "accounting", None)
     if ledger is None:
         raise AccountingError("no particle accounting for this simulation: call "
                               "warpdem.accounting.start_accounting(sim) before the run")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextvars
 import math
 from contextlib import contextmanager
+from dataclasses import replace
 
 import numpy as np
 import warp as wp
@@ -77,6 +78,7 @@ class ModelBuilder:
         self._active: list[np.ndarray] = []
         self._body: list[np.ndarray] = []
         self.planes: list[dict] = []
+        self._factories: list = []
         self.stages: list = []
         """Builders of extra stages (mesh bodies, clumps, effects): objects with ``finalize(model, state)``
         returning the stage object that the solver calls (see :class:`warpdem.solver.Stage`)."""
@@ -166,6 +168,21 @@ class ModelBuilder:
             raise ParameterError("reserve.count", count, "an integer ≥ 0")
         return self.add_particles(np.zeros((count, 3)), radius, material, world=world, active=False)
 
+    def add_factory(self, factory, count: int, radius: float, material) -> np.ndarray:
+        """Reserve ``count`` inactive slots of ``radius`` [m] (the largest the factory draws) and ``material``
+        in the world of ``factory`` (a :class:`warpdem.particles.Factory`, which fills them during the run, see
+        :class:`warpdem.insertion.FactoryFeeder`). The factory is listed (:meth:`world_factories`), so that an
+        effect sees the fill a scene asks for. Returns the slot indices."""
+        slots = self.reserve(count, radius, material, world=self._check_world(factory.world))
+        self._factories.append(factory)
+        return slots
+
+    def world_factories(self, world: int) -> list:
+        """The factories :meth:`add_factory` registered in ``world`` (edit their size distribution, not their
+        slots)."""
+        w = self._check_world(world)
+        return [f for f in self._factories if int(f.world) == w]
+
     @property
     def particle_count(self) -> int:
         return int(sum(len(r) for r in self._radius))
@@ -211,6 +228,125 @@ class ModelBuilder:
         if lo.shape != (3,) or hi.shape != (3,) or np.any(hi <= lo):
             raise ParameterError("domain", (tuple(lo.tolist()), tuple(hi.tolist())), "lower < upper, 3 coordinates each")
         self.domain_lower, self.domain_upper = tuple(lo), tuple(hi)
+
+    # -- editing what a scene added (the public API of effects and tools) ----------------------------------------
+    def _locate(self, index) -> tuple[int, int]:
+        """(block, row) of particle ``index`` in the host lists."""
+        i = int(index)
+        if not 0 <= i < self.particle_count:
+            raise ParameterError("particle index", index, f"an integer in [0, {self.particle_count - 1}]")
+        for k, r in enumerate(self._radius):
+            if i < len(r):
+                return k, i
+            i -= len(r)
+        raise AssertionError("unreachable")
+
+    def spheres(self, world: int, active: bool = True) -> "SphereView":
+        """The free spheres (not clump members) of ``world``: the active ones (``active=True``: what a scene
+        placed), or the reserved inactive slots of its factories (``active=False``). A view: writing its
+        ``radius`` writes the builder."""
+        w = self._check_world(world)
+        index = [np.flatnonzero((wd == w) & ((a == 1) == active) & (b < 0)) + start
+                 for wd, a, b, start in zip(self._world, self._active, self._body, self._block_starts())]
+        return SphereView(self, np.concatenate(index) if index else np.zeros(0, int))
+
+    def _block_starts(self) -> list[int]:
+        return list(np.cumsum([0] + [len(r) for r in self._radius])[:-1])
+
+    def particle_material_names(self, world: int | None = None) -> list[str]:
+        """Names of the materials of the particles (every slot, reserved ones too) of ``world`` (None: all)."""
+        if not self._material:
+            return []
+        mat = np.concatenate(self._material)
+        if world is not None:
+            mat = mat[np.concatenate(self._world) == self._check_world(world)]
+        return [self.materials.materials[int(i)].name for i in np.unique(mat)]
+
+    def pair(self, a, b, world: int) -> PairProperties:
+        """Contact properties of materials ``a`` and ``b`` in ``world`` (ParameterError when not set)."""
+        return self.materials.pair(self.materials.index(a), self.materials.index(b), self._check_world(world))
+
+    def world_planes(self, world: int) -> list["PlaneView"]:
+        """The analytic planes of ``world``, in the order they were added."""
+        w = self._check_world(world)
+        return [PlaneView(self, i) for i, p in enumerate(self.planes) if p["world"] == w]
+
+    def set_plane_material(self, plane: int, material) -> None:
+        """Give plane ``plane`` (an index from :meth:`add_plane` or :attr:`PlaneView.index`) another material."""
+        if not isinstance(plane, (int, np.integer)) or not 0 <= int(plane) < len(self.planes):
+            raise ParameterError("plane", plane, f"a plane index in [0, {len(self.planes) - 1}]")
+        self.planes[int(plane)]["material"] = self.materials.index(material)
+
+    def sphere_support(self, index) -> tuple["PlaneView", float] | None:
+        """The plane a free sphere rests on or near (its world's plane with the smallest gap, if that gap is
+        below one radius) and the gap [m] between the sphere and it (≥ 0 resting, < 0 overlapping); None if no
+        plane is that close."""
+        k, i = self._locate(index)
+        q, r = self._q[k][i], float(self._radius[k][i])
+        best = None
+        for plane in self.world_planes(int(self._world[k][i])):
+            gap = float(np.dot(q - plane.point, plane.normal)) - r
+            if gap < r and (best is None or gap < best[1]):
+                best = (plane, gap)
+        return best
+
+    def replace_sphere_with_clump(self, index, clump, orientation=None) -> int:
+        """Replace the free sphere ``index`` by ``clump`` (a :class:`warpdem.clumps.Clump` of the sphere's
+        material density) with its centre of mass where the sphere's centre was, the sphere's velocity and
+        angular velocity, and ``orientation`` (x, y, z, w; None = as defined). Seated like the sphere: if the
+        sphere rests on a plane (:meth:`sphere_support`), the clump is moved along that plane's normal so that
+        its lowest member has the sphere's gap to it (neither overlapping the support nor hovering above it).
+        The sphere's slot stays, inactive (indices the scene keeps stay valid). Returns the clump id."""
+        from warpdem.clump_stage import add_clump
+        from warpdem.io import quaternion_to_matrix
+
+        k, i = self._locate(index)
+        if self._body[k][i] >= 0 or not self._active[k][i]:
+            raise ParameterError("particle index", index, "an active free sphere (not a clump member, not reserved)")
+        position = np.array(self._q[k][i], float)
+        support = self.sphere_support(index)
+        if support is not None:
+            plane, gap = support
+            turn = np.eye(3) if orientation is None else quaternion_to_matrix(orientation)
+            lever = clump.body_offsets @ (turn @ quaternion_to_matrix(clump.orientation)).T
+            member_gap = (position + lever - plane.point) @ plane.normal - clump.sphere_radii
+            position = position + (gap - float(member_gap.min())) * plane.normal
+        material = self.materials.materials[int(self._material[k][i])].name
+        cid = add_clump(self, clump, position, orientation=orientation, velocity=self._qd[k][i],
+                        angular_velocity=self._omega[k][i], material=material, world=int(self._world[k][i]))
+        self._active[k][i] = 0
+        return cid
+
+    def mesh_bodies(self, world: int | None = None) -> list:
+        """The mesh bodies (:class:`warpdem.bodies.MeshBody`, read-only: edit with :meth:`set_mesh_kinematics`)
+        that ``world`` sees (None: every body as added)."""
+        from warpdem.bodies import MeshBodies
+
+        stage = next((s for s in self.stages if isinstance(s, MeshBodies)), None)
+        bodies = [] if stage is None else list(stage.bodies)
+        if world is None:
+            return bodies
+        w = self._check_world(world)
+        return [b for b in bodies if b.world is None or b.world == w]
+
+    def set_mesh_kinematics(self, name: str, world: int, kinematics) -> None:
+        """Give mesh body ``name`` other kinematics in ``world`` only: a body of every world is split into one
+        per world first, so the other worlds keep what they had."""
+        from warpdem.bodies import MeshBodies
+
+        w = self._check_world(world)
+        stage = next((s for s in self.stages if isinstance(s, MeshBodies)), None)
+        hit = [] if stage is None else [k for k, b in enumerate(stage.bodies)
+                                        if b.name == name and (b.world is None or b.world == w)]
+        if not hit:
+            names = sorted({b.name for b in self.mesh_bodies(w)})
+            raise ParameterError("mesh body", name, f"a body of world {w}: " + (", ".join(names) or "none"))
+        k = hit[0]
+        body = stage.bodies[k]
+        if body.world is None:
+            stage.bodies[k:k + 1] = [replace(body, world=v) for v in range(self.world_count)]
+            k += w
+        stage.bodies[k] = replace(stage.bodies[k], kinematics=kinematics)
 
     # -- finalize ----------------------------------------------------------------------------------------------
     def finalize(
@@ -360,4 +496,61 @@ class ModelBuilder:
         self.stages.append(stage_builder)
 
 
-__all__ = ["ModelBuilder", "resolve_device", "CapacityError"]
+class SphereView:
+    """Free spheres of one world of a :class:`ModelBuilder` (from :meth:`ModelBuilder.spheres`).
+
+    ``index`` [n] int: their particle indices. ``radius`` [n] m (settable, a copy when read), ``position``
+    [n, 3] m, ``velocity`` [n, 3] m/s, ``material`` [n] material names; ``len(view)`` is n."""
+
+    def __init__(self, builder: ModelBuilder, index: np.ndarray):
+        self.builder = builder
+        self.index = np.asarray(index, int)
+        self._rows = [builder._locate(i) for i in self.index]
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def _gather(self, lists) -> np.ndarray:
+        return np.array([lists[k][i] for k, i in self._rows])
+
+    @property
+    def radius(self) -> np.ndarray:
+        return self._gather(self.builder._radius).reshape(-1)
+
+    @radius.setter
+    def radius(self, values) -> None:
+        r = np.broadcast_to(np.asarray(values, float), (len(self),))
+        if len(self) and (not np.all(np.isfinite(r)) or r.min() <= 0.0):
+            raise ParameterError("particle.radius", float(np.min(r)), "a radius > 0 [m]")
+        for (k, i), v in zip(self._rows, r):
+            self.builder._radius[k][i] = v
+
+    @property
+    def position(self) -> np.ndarray:
+        return self._gather(self.builder._q).reshape(-1, 3)
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return self._gather(self.builder._qd).reshape(-1, 3)
+
+    @property
+    def material(self) -> list[str]:
+        names = [m.name for m in self.builder.materials.materials]
+        return [names[int(m)] for m in self._gather(self.builder._material)]
+
+
+class PlaneView:
+    """One analytic plane of a :class:`ModelBuilder` (from :meth:`ModelBuilder.world_planes`): ``index``,
+    ``point`` [3] m, unit ``normal`` [3], ``material`` name, ``world``. Read-only; change the material with
+    :meth:`ModelBuilder.set_plane_material`."""
+
+    def __init__(self, builder: ModelBuilder, index: int):
+        p = builder.planes[index]
+        self.index = int(index)
+        self.point = np.array(p["point"], float)
+        self.normal = np.array(p["normal"], float)
+        self.material = builder.materials.materials[int(p["material"])].name
+        self.world = int(p["world"])
+
+
+__all__ = ["ModelBuilder", "SphereView", "PlaneView", "resolve_device", "CapacityError"]

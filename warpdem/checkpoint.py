@@ -8,7 +8,7 @@ A checkpoint holds
 - ``stage<k>/<name>``: the Warp arrays of every extra stage (clump poses and momenta, mesh-body step counter,
   mesh contact history, reaction impulses, the watchdog's per-world flags);
 - ``solver/overflow``: the solver's overflow counter;
-- ``host``: a pickle of the host-side objects — ``sim.data`` (sensors' histories, factories' RNG, queues and
+- ``host``: a pickle of the host-side objects — ``sim.outputs`` (sensors' histories, factories' RNG, queues and
   counters, particle accounting), the stages' host attributes (mesh-body samples, clocks) and the run loop's
   position (start time, next frame time, frames written);
 - ``meta``: JSON (format, warpdem version, device, particle/world counts, dt, time, step, and the run's
@@ -97,7 +97,7 @@ def _capture(value, seen: set, skip_ids: set, path: str, arrays: dict):
     params = getattr(type(value), "__dataclass_params__", None)
     if params is not None and params.frozen:  # immutable: the rebuilt simulation has the same one
         return _SKIP
-    if hasattr(value, "__dict__") and type(value).__module__.startswith("warpdem"):
+    if hasattr(value, "__dict__") and (type(value).__module__.startswith("warpdem") or params is not None):
         attrs = {k: _capture(v, seen, skip_ids, f"{path}.{k}", arrays) for k, v in vars(value).items()}
         return ("obj", attrs, type(value).__module__, type(value).__qualname__)
     try:  # a plain picklable object of another library (restored by value)
@@ -176,7 +176,7 @@ def _state_arrays(state) -> dict[str, wp.array]:
 
 
 def snapshot(sim, run: dict | None = None, loop: dict | None = None) -> dict[str, np.ndarray]:
-    """Every entry of a checkpoint of ``sim`` (an object with ``model``, ``state``, ``solver`` and ``data``)
+    """Every entry of a checkpoint of ``sim`` (an object with ``model``, ``state``, ``solver`` and ``outputs``)
     as NumPy arrays, checksum excluded. ``run`` identifies the run (scene, params, seeds), ``loop`` is the run
     loop's position; both are stored and handed back by :func:`restore`."""
     model, state, solver = sim.model, sim.state, sim.solver
@@ -195,9 +195,9 @@ def snapshot(sim, run: dict | None = None, loop: dict | None = None) -> dict[str
     host_arrays: dict[str, np.ndarray] = {}
     seen: set = set()
     stages = [_capture(ext, seen, skip, f"stage{k}", host_arrays) for k, ext in enumerate(model.extensions)]
-    data = _capture(getattr(sim, "data", {}), seen, skip | {id(ext) for ext in model.extensions}, "data",
-                    host_arrays)
-    host = {"stages": stages, "data": data, "loop": loop or {}, "solver_since_check": solver._since_check}
+    outputs = _capture(getattr(sim, "outputs", None), seen, skip | {id(ext) for ext in model.extensions},
+                       "outputs", host_arrays)
+    host = {"stages": stages, "outputs": outputs, "loop": loop or {}, "solver_since_check": solver._since_check}
     out.update(host_arrays)
     out["host"] = np.frombuffer(pickle.dumps(host, protocol=pickle.HIGHEST_PROTOCOL), dtype=np.uint8)
     meta = {
@@ -344,8 +344,8 @@ def restore(sim, checkpoint: Checkpoint | str | Path, run: dict | None = None) -
     host = pickle.loads(bytes(e["host"]))
     for ext, node in zip(model.extensions, host["stages"]):
         _restore(ext, node, e, model.device)
-    if hasattr(sim, "data"):
-        _restore(sim.data, host["data"], e, model.device)
+    if getattr(sim, "outputs", None) is not None:
+        _restore(sim.outputs, host["outputs"], e, model.device)
     solver._since_check = int(host["solver_since_check"])
     return host["loop"]
 

@@ -1,0 +1,43 @@
+"""Effect: a delivery tube between the outlet and the ground (a mesh stage of its own, one tube per world)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from warpdem.calibration.gap.effects.base import Effect, EffectParam
+from warpdem.errors import ParameterError
+
+
+class DeliveryTube(Effect):
+    """A delivery tube between the outlet and the ground (the soil-bin rig has one; the simulation does not).
+
+    Physics: granules leaving the outlet fall through a vertical tube of inner diameter D_t (open surface,
+    material PC), hitting its wall; the wall contacts spread their arrival times and damp the groove-passing
+    pulsation before the ground. The tube hangs below the outlet opening that the scene publishes
+    (``sim.outputs.outlets`` and ``ground_height`` per world, as the metering scene does), down to 10 mm above
+    the ground. Prior D_t ∈ [20, 40] mm (the study's rig: a corrugated tube of ~25–35 mm). Moves: the flow
+    harmonics at Z n/60 (down), the cell-mass scatter (down), CVFU (down).
+    """
+
+    name = "delivery_tube"
+    title = "delivery tube"
+    order = 60
+    params = (EffectParam("tube_diameter_m", "m", 0.02, 0.04, "inner diameter of the tube"),)
+    scenes = ("metering",)
+    observables = ("flow_harmonics", "cvfu_pct")
+
+    def after_build(self, sim, values_by_world):
+        from warpdem.bodies import MeshBodies
+        from warpdem.geometry.primitives import tube
+
+        out = sim.outputs
+        if out.outlets is None or out.ground_height is None:
+            raise ParameterError("delivery_tube", "a scene without an outlet and a ground in its outputs",
+                                 "a scene whose outputs give outlets and ground_height per world")
+        bodies = MeshBodies()
+        for w, values in values_by_world.items():
+            top, bottom = np.asarray(out.outlets[w].center, float), float(out.ground_height[w]) + 0.01
+            mesh = tube(inner_diameter=values["tube_diameter_m"], height=top[2] - bottom, wall_thickness=0.0,
+                        segments=32, base_center=(top[0], top[1], bottom))
+            bodies.add(mesh, "PC", world=w, name="delivery_tube")
+        sim.model.extensions.append(bodies.finalize(sim.model, sim.state))

@@ -1,0 +1,69 @@
+"""Effect: the metering shaft's speed ripples, and the stage that modulates the rotating bodies (kernels/shaft_ripple.py)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import warp as wp
+
+from warpdem.calibration.gap.effects.base import Effect, EffectParam, rotating
+from warpdem.errors import ParameterError
+from warpdem.solver import Stage
+
+
+class ShaftRipple(Effect):
+    """The metering shaft does not turn at a constant speed: ω(t) = ω₀ (1 + ε cos 2π f t).
+
+    Physics: DC drive commutation, a chain or gear drive's polygon effect, or shaft eccentricity modulate the
+    speed once (or a few times) per revolution; ε is the relative ripple. Prior ε ∈ [0, 0.3], the ripple
+    frequency as a multiple of the shaft frequency, f = h n/60 with h ∈ [1, 3]. Applies to every rotating mesh
+    body of the scene's mesh stage (``sim.outputs.mesh_stage``; kernels/shaft_ripple.py). Moves: the outlet
+    mass-flow spectrum at f = h n/60 and its sidebands around the groove-passing frequency Z n/60; the cell
+    masses (uneven delivery along the strip), so CVFU.
+    """
+
+    name = "shaft_ripple"
+    title = "shaft-speed ripple"
+    order = 40
+    params = (EffectParam("ripple_amplitude", "-", 0.0, 0.3, "relative speed ripple ε"),
+              EffectParam("ripple_order", "-", 1.0, 3.0, "ripple frequency / shaft frequency"))
+    scenes = ("metering",)
+    observables = ("flow_harmonics", "cell_masses_g", "cvfu_pct")
+
+    def check(self, values):
+        return super().check({"ripple_order": 1.0, **values})
+
+    def after_build(self, sim, values_by_world):
+        bodies = sim.outputs.mesh_stage
+        if bodies is None:
+            raise ParameterError("shaft_ripple", "a scene without mesh bodies", "a scene with a rotating body")
+        amp = np.zeros(max(bodies.body_count, 1), np.float32)
+        freq = np.zeros_like(amp)
+        for b in range(bodies.body_count):
+            kin, w = bodies.kinematics[b], int(bodies.body_world[b])
+            if w in values_by_world and rotating(kin):
+                shaft_hz = abs(kin.angular_speed) / (2.0 * math.pi)
+                amp[b] = values_by_world[w]["ripple_amplitude"]
+                freq[b] = values_by_world[w]["ripple_order"] * shaft_hz
+        sim.model.extensions.append(RippleStage(bodies, amp, freq))
+
+
+class RippleStage(Stage):
+    """Applies the shaft ripple to the poses of the mesh stage (runs after it every step)."""
+
+    def __init__(self, bodies, amplitude: np.ndarray, frequency: np.ndarray):
+        self.bodies = bodies
+        self.amplitude = wp.array(amplitude, dtype=float, device=bodies.device)
+        self.frequency = wp.array(frequency, dtype=float, device=bodies.device)
+
+    def before_contacts(self, solver):
+        from warpdem.kernels.shaft_ripple import apply_shaft_ripple
+
+        b = self.bodies
+        if b.body_count == 0:
+            return
+        wp.launch(apply_shaft_ripple, b.body_count,
+                  inputs=[wp.float64(solver.dt), b.body_axis_direction, b.body_angular_speed, self.amplitude,
+                          self.frequency, b.step_counter, b.body_center, b.body_transform, b.body_angular_velocity],
+                  device=solver.device)

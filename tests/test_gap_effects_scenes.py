@@ -1,0 +1,157 @@
+"""Every (scene, effect) pair the effect library lists runs at the ``tiny`` preset and gives a finite, sensible
+measurement: one batch per scene, world 0 without effects, one world per effect at the middle of its prior (the
+incline: particle_shape over its prior grid), so each scene costs one run."""
+
+import math
+
+import numpy as np
+import pytest
+
+from warpdem.calibration.gap.effects import EFFECTS, build_with_effects, effects_for_scene
+from warpdem.scenes.base import SCENES, advance, get_scene
+
+G = 9.81
+
+PAIRS = {
+    "drop": ["cohesion", "ground_bounce", "air_drag"],
+    "incline": ["particle_shape", "cohesion", "air_drag"],
+    "repose": ["cohesion", "size_width", "air_drag"],
+    "metering": ["cohesion", "size_width", "shaft_ripple", "housing_vibration", "delivery_tube", "ground_bounce",
+                 "air_drag"],
+}
+
+
+def _middle(name):
+    return {p.name: 0.5 * (p.lo + p.hi) for p in EFFECTS[name].params}
+
+
+def test_the_library_lists_exactly_the_pairs_run_here():
+    # a new (scene, effect) pair must come with its case below
+    assert {s: sorted(effects_for_scene(s)) for s in SCENES} == {s: sorted(e) for s, e in PAIRS.items()}
+
+
+def _run(scene_name, settings, values=None):
+    scene = get_scene(scene_name)
+    worlds = [scene.resolve(values or {}, preset="tiny") for _ in settings]
+    sim = build_with_effects(scene, worlds, list(range(len(settings))), "cpu", settings)
+    advance(sim)
+    return sim, scene.measure(sim)
+
+
+@pytest.fixture(scope="module")
+def drop():
+    return _run("drop", [None] + [{e: _middle(e)} for e in PAIRS["drop"]])
+
+
+def test_drop_with_each_effect(drop):
+    _, results = drop
+    e = {name: r["restitution"].value for name, r in zip(["none"] + PAIRS["drop"], results)}
+    assert all(0.0 < v < 1.0 for v in e.values()), e
+    assert e["none"] == pytest.approx(0.422, abs=0.02)  # Table 13 fertilizer-PA
+    assert e["ground_bounce"] == pytest.approx(0.25, abs=0.03)  # the soil's restitution, middle of its prior
+    assert e["cohesion"] <= e["none"] + 1e-3 and e["air_drag"] <= e["none"] + 1e-3
+
+
+SHAPE_GRID = EFFECTS["particle_shape"].prior_grid(4)
+INCLINE = [None, {"cohesion": _middle("cohesion")}, {"air_drag": _middle("air_drag")}] + [
+    {"particle_shape": g} for g in SHAPE_GRID]
+
+
+def test_clumps_start_seated_on_the_incline_like_the_sphere():
+    """The clump that replaces the sphere touches the incline (gap 0 to 1 µm, as the sphere does) with its long
+    axis in the plate, neither overlapping it (the issue: up to 0.35 mm) nor hovering."""
+    from warpdem.clump_stage import clump_stage
+
+    scene = get_scene("incline")
+    worlds = [scene.resolve({}, preset="tiny") for _ in INCLINE]
+    sim = build_with_effects(scene, worlds, list(range(len(INCLINE))), "cpu", INCLINE)
+    m, s = sim.model, sim.state
+    q, r = s.particle_q.numpy().astype(np.float64), m.particle_radius.numpy()
+    world, body, active = m.particle_world.numpy(), m.particle_body.numpy(), s.particle_active.numpy() != 0
+    point, normal = m.plane_point.numpy(), m.plane_normal.numpy()
+    start = m.world_plane_start.numpy()
+    for w in range(len(INCLINE)):
+        planes = range(start[w], start[w + 1])
+        incline = next(k for k in planes if normal[k][2] < 0.99)
+        on = active & (world == w)
+        gap = (q[on] - point[incline]) @ normal[incline] - r[on]
+        assert gap.min() == pytest.approx(0.0, abs=1e-6), (w, gap)
+        floor = next(k for k in planes if normal[k][2] >= 0.99)
+        assert ((q[on] - point[floor]) @ normal[floor] - r[on]).min() > 5e-3  # 10 mm release: far above the plate
+        if "particle_shape" in (INCLINE[w] or {}):
+            assert (body[on] >= 0).all() and on.sum() == 2
+            assert gap.max() == pytest.approx(0.0, abs=1e-6)  # both members on the plate: lying, not standing
+    assert clump_stage(m).clump_count == len(SHAPE_GRID)
+
+
+@pytest.fixture(scope="module")
+def incline():
+    return _run("incline", INCLINE)
+
+
+def test_incline_with_each_effect_is_measured_per_world(incline):
+    """Every world gives a finite distance of its own granule (sphere or clump) that stopped; the clumps of the
+    prior grid stay within physical bounds: a foot speed below free fall from the release height and a mean
+    distance no longer than the sphere's (the shape adds resistance to rolling; the issue saw means of
+    28 / 517 / 472 / 3233 mm and 10 m/s at the foot)."""
+    sim, results = incline
+    p = sim.worlds[0]
+    h, radius = 1e-3 * p["release_height_mm"], 0.5e-3 * p["particle_diameter_mm"]
+    d = np.array([r["rolling_distance_mm"].value for r in results])
+    assert np.isfinite(d).all() and all(r["stopped"].value for r in results), d
+    sphere = results[0]["closed_form_distance_mm"].value
+    assert d[0] == pytest.approx(sphere, rel=0.02)
+    assert d[1] <= d[0] + 0.5 and d[2] <= d[0] + 0.5  # cohesion and drag only take energy
+    shapes = d[3:]
+    foot = np.array([r["foot_speed_m_per_s"].value for r in results[3:]])
+    assert (foot <= math.sqrt(2 * G * (h + radius))).all(), foot
+    assert (shapes >= -1e3 * radius).all() and shapes.mean() <= 1.05 * d[0], shapes
+
+
+def _short(scene_name, duration):
+    """The scene's batch with every effect it offers, run ``duration`` [s]: the CI case of the slow scenes."""
+    scene = get_scene(scene_name)
+    settings = [None] + [{e: _middle(e)} for e in PAIRS[scene_name]]
+    worlds = [scene.resolve({}, preset="tiny") for _ in settings]
+    sim = build_with_effects(scene, worlds, list(range(len(settings))), "cpu", settings)
+    advance(sim, duration=duration)
+    m, s = sim.model, sim.state
+    on = s.particle_active.numpy() != 0
+    counts = np.bincount(m.particle_world.numpy()[on], minlength=len(settings))
+    assert np.isfinite(s.particle_q.numpy()[on]).all() and np.isfinite(s.particle_qd.numpy()[on]).all()
+    assert (counts > 0).all(), counts  # every world's factory is filling it
+    return sim
+
+
+@pytest.mark.parametrize("scene_name, duration", [("repose", 0.05), ("metering", 0.05)])
+def test_factory_scenes_start_with_every_effect(scene_name, duration):
+    _short(scene_name, duration)
+
+
+@pytest.fixture(scope="module")
+def repose():
+    return _run("repose", [None] + [{e: _middle(e)} for e in PAIRS["repose"]])
+
+
+@pytest.mark.slow
+def test_repose_with_each_effect(repose):
+    sim, results = repose
+    for name, r in zip(["none"] + PAIRS["repose"], results):
+        assert 5.0 < r["repose_angle_deg"].value < 60.0, (name, r["repose_angle_deg"].value)
+        assert r["pile_mass_g"].value == pytest.approx(r["generated_g"].value, rel=0.02)
+        assert r["particles_in_cylinder"].value == 0
+
+
+@pytest.fixture(scope="module")
+def metering():
+    return _run("metering", [None] + [{e: _middle(e)} for e in PAIRS["metering"]])
+
+
+@pytest.mark.slow
+def test_metering_with_each_effect(metering):
+    sim, results = metering
+    for name, r in zip(["none"] + PAIRS["metering"], results):
+        cells = np.array(r["cell_masses_g"].value)
+        assert np.isfinite(cells).all() and cells.sum() > 0.0, name
+        assert math.isfinite(r["cvfu_pct"].value) and r["mean_mass_flow_g_per_s"].value > 0.0, name
+        assert r["generated_g"].value == pytest.approx(25.0, rel=0.05), name

@@ -170,3 +170,14 @@ def test_effects_refuse_bad_values_and_unsupported_scenes():
     with pytest.raises(ParameterError, match="effect 'particle_shape' on scene 'repose'"):
         build_with_effects(get_scene("repose"), [get_scene("repose").resolve({}, preset="tiny")], [0], "cpu",
                            [{"particle_shape": {"aspect_ratio": 1.2}}])
+
+
+def test_gap_effects_lists_the_scenes_each_effect_supports(capsys):
+    from warpdem.cli import main
+
+    assert main(["gap", "effects"]) == 0
+    lines = {line.split()[0]: line for line in capsys.readouterr().out.splitlines() if line and not line[0].isspace()}
+    assert set(lines) == set(EFFECTS)
+    for name, effect in EFFECTS.items():
+        assert lines[name].endswith("scenes: " + ", ".join(effect.scenes))
+    assert lines["particle_shape"].endswith("scenes: incline")

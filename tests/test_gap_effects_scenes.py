@@ -92,8 +92,8 @@ def incline():
 def test_incline_with_each_effect_is_measured_per_world(incline):
     """Every world gives a finite distance of its own granule (sphere or clump) that stopped; the clumps of the
     prior grid stay within physical bounds: a foot speed below free fall from the release height and a mean
-    distance no longer than the sphere's (the shape adds resistance to rolling; the issue saw means of
-    28 / 517 / 472 / 3233 mm and 10 m/s at the foot)."""
+    distance no longer than the sphere's and a mean below it (the shape adds resistance to rolling; the issue saw
+    means of 28 / 517 / 472 / 3233 mm and 10 m/s at the foot)."""
     sim, results = incline
     p = sim.worlds[0]
     h, radius = 1e-3 * p["release_height_mm"], 0.5e-3 * p["particle_diameter_mm"]
@@ -105,7 +105,8 @@ def test_incline_with_each_effect_is_measured_per_world(incline):
     shapes = d[3:]
     foot = np.array([r["foot_speed_m_per_s"].value for r in results[3:]])
     assert (foot <= math.sqrt(2 * G * (h + radius))).all(), foot
-    assert (shapes >= -1e3 * radius).all() and shapes.mean() <= 1.05 * d[0], shapes
+    assert (shapes >= -1e3 * radius).all() and shapes.max() <= 1.05 * d[0], shapes
+    assert shapes.mean() < d[0]  # its observable: shape resists rolling (tiny, CPU: 34.2 mm -> 21 mm on average)
 
 
 def _short(scene_name, duration):

@@ -59,13 +59,14 @@ def test_table20_is_one_metering_condition_with_the_compared_observables():
 def test_every_metering_effect_attaches_to_the_device():
     scene = get_scene("metering")
     assert set(effects_for_scene("metering")) == {"cohesion", "shaft_ripple", "housing_vibration",
-                                                  "delivery_tube", "ground_bounce", "air_drag"}
+                                                  "delivery_tube", "ground_bounce", "air_drag", "size_width"}
     settings = [None, {"cohesion": {"cohesion_energy_density": 5000.0}},
                 {"shaft_ripple": {"ripple_amplitude": 0.2, "ripple_order": 1.0}},
                 {"housing_vibration": {"amplitude_m": 3e-4, "frequency_hz": 20.0}},
                 {"delivery_tube": {"tube_diameter_m": 0.03}},
                 {"ground_bounce": {"soil_restitution": 0.2, "soil_friction": 0.6}},
-                {"air_drag": {"drag_coefficient": 0.8}}]
+                {"air_drag": {"drag_coefficient": 0.8}},
+                {"size_width": {"width_factor": 1.5}}]
     worlds = [scene.resolve({}, preset="tiny") for _ in settings]
     sim = build_with_effects(scene, worlds, list(range(len(settings))), "cpu", settings)
     m = sim.model
@@ -79,6 +80,8 @@ def test_every_metering_effect_attaches_to_the_device():
     shaken = {int(bodies.body_world[b]) for b in range(bodies.body_count)
               if bodies.kinematics[b].oscillation_frequency == 20.0}
     assert shaken == {3}
+    widened = [type(f.size_distribution).__name__ == "WidenedSizes" for f in sim.outputs.factories]
+    assert widened == [False] * 7 + [True]  # only world 7's fill draws the wider law
     advance(sim, duration=0.01)  # the stages run on the device scene
     assert np.isfinite(sim.state.particle_q.numpy()).all()
 

@@ -9,7 +9,7 @@ from warpdem.builder import ModelBuilder
 from warpdem.calibration.gap.effects import EFFECTS, build_with_effects
 from warpdem.calibration.gap.hook import builder_hook
 from warpdem.errors import ParameterError
-from warpdem.scenes.base import SceneOutputs, Simulation, advance, get_scene
+from warpdem.scenes.base import advance, get_scene
 from warpdem.solver import Solver
 
 G = 9.81
@@ -123,15 +123,15 @@ def _rotating_body_builder():
 
 def test_shaft_ripple_modulates_the_speed_at_its_own_frequency():
     b = _rotating_body_builder()
-    model, state = b.finalize("cpu")
-    sim = Simulation(model, state, Solver(model, state, dt=1e-4, force_dt=True), [None, None], [0, 1], duration=1.0,
-                     outputs=SceneOutputs(mesh_stage=model.extensions[0]))
-    EFFECTS["shaft_ripple"].after_build(sim, {1: {"ripple_amplitude": 0.2, "ripple_order": 2.0}})
+    with builder_hook(lambda bb: EFFECTS["shaft_ripple"].before_finalize(bb, 1, {"ripple_amplitude": 0.2,
+                                                                               "ripple_order": 2.0})):
+        model, state = b.finalize("cpu")
+    solver = Solver(model, state, dt=1e-4, force_dt=True)
     stage = next(e for e in model.extensions if type(e).__name__ == "MeshBodiesStage")
     wheel = [stage.index("wheel", 0), stage.index("wheel", 1)]
     times, omega = [], []
     for _ in range(300):
-        sim.solver.step(40)
+        solver.step(40)
         times.append((stage.step_count - 1) * 1e-4)
         omega.append(stage.body_angular_velocity.numpy()[wheel, 2])
     omega = np.array(omega)

@@ -322,7 +322,7 @@ class ModelBuilder:
         that ``world`` sees (None: every body as added)."""
         from warpdem.bodies import MeshBodies
 
-        stage = next((s for s in self.stages if isinstance(s, MeshBodies)), None)
+        stage = self.find_stage(MeshBodies)
         bodies = [] if stage is None else list(stage.bodies)
         if world is None:
             return bodies
@@ -335,7 +335,7 @@ class ModelBuilder:
         from warpdem.bodies import MeshBodies
 
         w = self._check_world(world)
-        stage = next((s for s in self.stages if isinstance(s, MeshBodies)), None)
+        stage = self.find_stage(MeshBodies)
         hit = [] if stage is None else [k for k, b in enumerate(stage.bodies)
                                         if b.name == name and (b.world is None or b.world == w)]
         if not hit:
@@ -492,8 +492,13 @@ class ModelBuilder:
         return model, state
 
     def add_stage(self, stage_builder) -> None:
-        """Register a stage builder (meshes, clumps, effects) to be finalized with the model."""
+        """Register a stage builder (meshes, clumps, effects) to be finalized with the model, after those
+        registered before it (so its ``finalize`` finds their stages in ``model.extensions``)."""
         self.stages.append(stage_builder)
+
+    def find_stage(self, cls):
+        """The first registered stage builder of type ``cls``, or None."""
+        return next((s for s in self.stages if isinstance(s, cls)), None)
 
 
 class SphereView:

@@ -27,7 +27,7 @@ class AirDrag(Effect):
     AIR_DENSITY = 1.2
 
     def before_finalize(self, builder, world, values):
-        drag = next((s for s in builder.stages if isinstance(s, DragStageBuilder)), None)
+        drag = builder.find_stage(DragStageBuilder)
         if drag is None:
             drag = DragStageBuilder(builder.world_count, self.AIR_DENSITY)
             builder.add_stage(drag)

@@ -18,7 +18,7 @@ class ShaftRipple(Effect):
     Physics: DC drive commutation, a chain or gear drive's polygon effect, or shaft eccentricity modulate the
     speed once (or a few times) per revolution; ε is the relative ripple. Prior ε ∈ [0, 0.3], the ripple
     frequency as a multiple of the shaft frequency, f = h n/60 with h ∈ [1, 3]. Applies to every rotating mesh
-    body of the scene's mesh stage (``sim.outputs.mesh_stage``; kernels/shaft_ripple.py). Moves: the outlet
+    body of the world (kernels/shaft_ripple.py). Moves: the outlet
     mass-flow spectrum at f = h n/60 and its sidebands around the groove-passing frequency Z n/60; the cell
     masses (uneven delivery along the strip), so CVFU.
     """
@@ -34,19 +34,37 @@ class ShaftRipple(Effect):
     def check(self, values):
         return super().check({"ripple_order": 1.0, **values})
 
-    def after_build(self, sim, values_by_world):
-        bodies = sim.outputs.mesh_stage
-        if bodies is None:
-            raise ParameterError("shaft_ripple", "a scene without mesh bodies", "a scene with a rotating body")
+    def before_finalize(self, builder, world, values):
+        if not any(rotating(b.kinematics) for b in builder.mesh_bodies(world)):
+            raise ParameterError("shaft_ripple", f"world {world} without a rotating mesh body",
+                                 "a scene with a rotating body (a shaft)")
+        ripple = builder.find_stage(RippleStageBuilder)
+        if ripple is None:
+            ripple = RippleStageBuilder()
+            builder.add_stage(ripple)
+        ripple.values_by_world[world] = values
+
+
+class RippleStageBuilder:
+    """Per-world ripple values collected before ``finalize``; makes the :class:`RippleStage` on the model's
+    mesh stage (registered after it, so it is built)."""
+
+    def __init__(self):
+        self.values_by_world: dict[int, dict] = {}
+
+    def finalize(self, model, state) -> "RippleStage":
+        from warpdem.bodies import MeshBodiesStage
+
+        bodies = next(e for e in model.extensions if isinstance(e, MeshBodiesStage))
         amp = np.zeros(max(bodies.body_count, 1), np.float32)
         freq = np.zeros_like(amp)
         for b in range(bodies.body_count):
             kin, w = bodies.kinematics[b], int(bodies.body_world[b])
-            if w in values_by_world and rotating(kin):
+            if w in self.values_by_world and rotating(kin):
                 shaft_hz = abs(kin.angular_speed) / (2.0 * math.pi)
-                amp[b] = values_by_world[w]["ripple_amplitude"]
-                freq[b] = values_by_world[w]["ripple_order"] * shaft_hz
-        sim.model.extensions.append(RippleStage(bodies, amp, freq))
+                amp[b] = self.values_by_world[w]["ripple_amplitude"]
+                freq[b] = self.values_by_world[w]["ripple_order"] * shaft_hz
+        return RippleStage(bodies, amp, freq)
 
 
 class RippleStage(Stage):

@@ -14,7 +14,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
@@ -98,10 +98,23 @@ class Simulation:
     """Returns the list of io.BodyMesh of the current pose for frames (None: no bodies)."""
 
 
-def world_granules(model, state) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Per world, the mass-weighted centre [W, 3] m, velocity [W, 3] m/s and angular velocity [W, 3] rad/s of
-    its moving granules — active free spheres and clumps (whatever an effect replaced a scene's spheres with;
-    the members of a clump turn with it) — and the count [W] of them (NaN rows where a world has none)."""
+class Granules(NamedTuple):
+    """Per world (rows [W]), its moving granules — active free spheres and clumps — from :func:`world_granules`."""
+
+    centre: np.ndarray
+    """Mass-weighted centre [W, 3] m (NaN where a world has none)."""
+    velocity: np.ndarray
+    """Mass-weighted velocity [W, 3] m/s."""
+    angular_velocity: np.ndarray
+    """Mass-weighted angular velocity [W, 3] rad/s (the members of a clump turn with it)."""
+    count: np.ndarray
+    """Number of granules [W] (a clump counts once)."""
+    mass: np.ndarray
+    """Their total mass [W] kg (a clump's once, not once per member)."""
+
+
+def world_granules(model, state) -> Granules:
+    """The granules of every world, whatever an effect replaced a scene's spheres with (:class:`Granules`)."""
     from warpdem.clump_stage import ClumpStage
 
     W = model.world_count
@@ -122,7 +135,7 @@ def world_granules(model, state) -> tuple[np.ndarray, np.ndarray, np.ndarray, np
         with np.errstate(invalid="ignore", divide="ignore"):
             return np.stack([np.bincount(world, weights=mass * x[:, k], minlength=W) for k in range(3)], 1) / total[:, None]
 
-    return mean(q), mean(v), mean(om), np.bincount(world, minlength=W)
+    return Granules(mean(q), mean(v), mean(om), np.bincount(world, minlength=W), total)
 
 
 def world_lowest_point(model, state) -> np.ndarray:

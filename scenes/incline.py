@@ -186,11 +186,11 @@ class InclineScene(Scene):
         sim.outputs = InclineOutputs(closed_form=geometry, ground_height=[0.0] * len(worlds))
 
         def record(s):
-            centre, velocity, spin, _ = world_granules(s.model, s.state)
+            granules = world_granules(s.model, s.state)
             s.outputs.time.append(s.state.time)
-            s.outputs.position.append(centre)
-            s.outputs.velocity.append(velocity)
-            s.outputs.angular_velocity.append(spin)
+            s.outputs.position.append(granules.centre)
+            s.outputs.velocity.append(granules.velocity)
+            s.outputs.angular_velocity.append(granules.angular_velocity)
 
         sim.hooks.append(record)
         return sim

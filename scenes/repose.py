@@ -50,7 +50,8 @@ from warpdem.geometry import tube
 from warpdem.insertion import FactoryFeeder, slot_capacity
 from warpdem.params import ParamSet, ParamSpec, contact_specs, register_params, time_step_spec
 from warpdem.particles import CylinderRegion, Factory, paper_size_distribution
-from warpdem.scenes.base import Measurement, Scene, SceneOutputs, Simulation, check_shared, softened_fertilizer
+from warpdem.scenes.base import (Measurement, Scene, SceneOutputs, Simulation, check_shared, softened_fertilizer,
+                                 world_granules)
 from warpdem.scenes.materials import FERTILIZER, MATERIAL_NAMES, MATERIALS, add_paper_materials
 from warpdem.scenes.measure import repose_angle
 from warpdem.solver import Solver
@@ -235,7 +236,7 @@ class ReposeScene(Scene):
         q = state.particle_q.numpy().astype(np.float64)
         qd = state.particle_qd.numpy().astype(np.float64)
         radius = model.particle_radius.numpy().astype(np.float64)
-        mass = model.particle_mass.numpy().astype(np.float64)
+        granules = world_granules(model, state)  # spheres or clumps: a clump's mass counts once
         left = state.world_left_domain.numpy()
         stage = sim.outputs.mesh_stage
         out = []
@@ -264,9 +265,9 @@ class ReposeScene(Scene):
                 "particles_in_cylinder": Measurement(inside),
                 "generated_g": Measurement(1e3 * factory.delivered_mass, "g"),
                 "generated_count": Measurement(int(factory.delivered_count)),
-                "active_count": Measurement(int(on.sum())),
+                "active_count": Measurement(int(granules.count[w])),
                 "left_domain_count": Measurement(int(left[w])),
-                "pile_mass_g": Measurement(1e3 * float(mass[on].sum()), "g"),
+                "pile_mass_g": Measurement(1e3 * float(granules.mass[w]), "g"),
                 "rms_speed_mm_per_s": Measurement(1e3 * rms, "mm/s"),
                 "settled": Measurement(bool(1e3 * rms < p["settle_speed_mm_per_s"])),
                 "extra_settle_s": Measurement(settle_time, "s"),

@@ -167,9 +167,8 @@ def test_effects_refuse_bad_values_and_unsupported_scenes():
     w = [scene.resolve({}, preset="tiny")]
     with pytest.raises(ParameterError, match="effect 'shaft_ripple' on scene 'drop'.*supports the scenes: metering"):
         build_with_effects(scene, w, [0], "cpu", [{"shaft_ripple": {"ripple_amplitude": 0.1}}])
-    with pytest.raises(ParameterError, match="effect 'particle_shape' on scene 'repose'"):
-        build_with_effects(get_scene("repose"), [get_scene("repose").resolve({}, preset="tiny")], [0], "cpu",
-                           [{"particle_shape": {"aspect_ratio": 1.2}}])
+    with pytest.raises(ParameterError, match="effect 'particle_shape' on scene 'drop'.*incline, repose"):
+        build_with_effects(scene, w, [0], "cpu", [{"particle_shape": {"aspect_ratio": 1.2}}])
 
 
 def test_gap_effects_lists_the_scenes_each_effect_supports(capsys):
@@ -180,4 +179,4 @@ def test_gap_effects_lists_the_scenes_each_effect_supports(capsys):
     assert set(lines) == set(EFFECTS)
     for name, effect in EFFECTS.items():
         assert lines[name].endswith("scenes: " + ", ".join(effect.scenes))
-    assert lines["particle_shape"].endswith("scenes: incline")
+    assert lines["particle_shape"].endswith("scenes: incline, repose")

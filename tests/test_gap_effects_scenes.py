@@ -15,7 +15,7 @@ G = 9.81
 PAIRS = {
     "drop": ["cohesion", "ground_bounce", "air_drag"],
     "incline": ["particle_shape", "cohesion", "air_drag"],
-    "repose": ["cohesion", "size_width", "air_drag"],
+    "repose": ["particle_shape", "cohesion", "size_width", "air_drag"],
     "metering": ["cohesion", "size_width", "shaft_ripple", "housing_vibration", "delivery_tube", "ground_bounce",
                  "air_drag"],
 }
@@ -126,7 +126,17 @@ def _short(scene_name, duration):
 
 @pytest.mark.parametrize("scene_name, duration", [("repose", 0.05), ("metering", 0.05)])
 def test_factory_scenes_start_with_every_effect(scene_name, duration):
-    _short(scene_name, duration)
+    sim = _short(scene_name, duration)
+    if "particle_shape" in PAIRS[scene_name]:  # the fill is clumps: no free sphere left, one clump per granule
+        from warpdem.clump_stage import clump_stage
+
+        w = 1 + PAIRS[scene_name].index("particle_shape")
+        m, s = sim.model, sim.state
+        free = (s.particle_active.numpy() != 0) & (m.particle_body.numpy() < 0) & (m.particle_world.numpy() == w)
+        clumps = clump_stage(m)
+        on = (clumps.clump_active.numpy() != 0) & (clumps.clump_world.numpy() == w)
+        assert free.sum() == 0 and on.sum() == sim.outputs.factories[w].delivered_count > 0
+        assert clumps.clump_mass[on].sum() == pytest.approx(sim.outputs.factories[w].delivered_mass, rel=0.01)
 
 
 @pytest.fixture(scope="module")
@@ -141,6 +151,9 @@ def test_repose_with_each_effect(repose):
         assert 5.0 < r["repose_angle_deg"].value < 60.0, (name, r["repose_angle_deg"].value)
         assert r["pile_mass_g"].value == pytest.approx(r["generated_g"].value, rel=0.02)
         assert r["particles_in_cylinder"].value == 0
+    angle = {name: r["repose_angle_deg"].value for name, r in zip(["none"] + PAIRS["repose"], results)}
+    # its observable: clumps interlock (tiny, CPU: 10.6 deg for spheres, 16.2 / 18.9 deg at aspect 1.3 / 1.6)
+    assert angle["particle_shape"] > angle["none"] + 2.0, angle
 
 
 @pytest.fixture(scope="module")

@@ -60,6 +60,7 @@ class _ClumpSetBuilder:
         self.orientation: list[np.ndarray] = []
         self.velocity: list[np.ndarray] = []
         self.momentum: list[np.ndarray] = []
+        self.active: list[int] = []
 
     @property
     def clump_count(self) -> int:
@@ -119,7 +120,7 @@ class ClumpStage(Stage):
                                           dtype=wp.quat, device=device)
         self.clump_velocity = vec(built.velocity)
         self.clump_angular_momentum = vec(built.momentum)
-        self.clump_active = i32(np.ones(self.clump_count))
+        self.clump_active = i32(built.active)
 
     # -- the step ----------------------------------------------------------------------------------------------
     def after_integrate(self, solver) -> None:
@@ -179,13 +180,15 @@ def add_clump(
     *,
     material,
     world: int = 0,
+    active: bool = True,
 ) -> int:
     """Add a rigid clump to a :class:`warpdem.builder.ModelBuilder`; returns its clump id.
 
     ``position`` [3] m: where its centre of mass goes. ``orientation`` (x, y, z, w): rotation applied to the
     clump as it was defined (its input frame), None = as defined. ``velocity`` [3] m/s of the centre of mass,
     ``angular_velocity`` [3] rad/s in the world frame. ``material``: a material of the builder whose density
-    equals the clump's. The first call registers the one :class:`ClumpStage` of the builder.
+    equals the clump's. ``active=False`` reserves the clump (its members inactive slots) for a host hook that
+    places it during the run. The first call registers the one :class:`ClumpStage` of the builder.
     """
     if not isinstance(clump, Clump):
         raise ParameterError("clump", type(clump).__name__, "a warpdem.clumps.Clump")
@@ -204,7 +207,7 @@ def add_clump(
     lever = clump.body_offsets @ rot.T
     members = builder.add_particles(x + lever, clump.sphere_radii, material,
                                     velocities=v + np.cross(w, lever), angular_velocities=w,
-                                    world=world, body=_next_clump_id(builder))
+                                    world=world, active=active, body=_next_clump_id(builder))
     built = _clump_set(builder)
     built.member_first.append(int(members[0]))
     built.member_offsets.append(np.array(clump.body_offsets))
@@ -215,6 +218,7 @@ def add_clump(
     built.orientation.append(q)
     built.velocity.append(v)
     built.momentum.append(clump.principal_moments * (rot.T @ w))
+    built.active.append(1 if active else 0)
     return built.clump_count - 1
 
 

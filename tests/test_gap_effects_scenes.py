@@ -169,3 +169,24 @@ def test_metering_with_each_effect(metering):
         assert np.isfinite(cells).all() and cells.sum() > 0.0, name
         assert math.isfinite(r["cvfu_pct"].value) and r["mean_mass_flow_g_per_s"].value > 0.0, name
         assert r["generated_g"].value == pytest.approx(25.0, rel=0.05), name
+
+
+def test_a_clump_fill_resumes_from_a_checkpoint_as_if_never_stopped(tmp_path):
+    from warpdem.checkpoint import restore, save_checkpoint
+
+    scene = get_scene("repose")
+
+    def build():
+        return build_with_effects(scene, [scene.resolve({}, preset="tiny")], [0], "cpu",
+                                  [{"particle_shape": {"aspect_ratio": 1.4}}])
+
+    a = build()
+    advance(a, duration=0.04)
+    path = save_checkpoint(a, tmp_path / "fill.npz")
+    b = build()
+    restore(b, path)
+    for sim in (a, b):
+        advance(sim, duration=0.02)
+    np.testing.assert_array_equal(a.state.particle_q.numpy(), b.state.particle_q.numpy())
+    fill = [next(e for e in s.model.extensions if type(e).__name__ == "ClumpFill") for s in (a, b)]
+    assert fill[0].converted.sum() == fill[1].converted.sum() > 0

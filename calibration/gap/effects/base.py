@@ -5,10 +5,11 @@ hooks, both per world so a prior sweep is one batched simulation:
 
 - ``before_finalize(builder, world, values)`` — edits the scene's :class:`warpdem.builder.ModelBuilder` just
   before ``finalize``, only through the builder's public editing API (``spheres``, ``replace_sphere_with_clump``,
-  ``world_planes`` / ``set_plane_material``, ``set_pair``, ``mesh_bodies`` / ``set_mesh_kinematics``,
-  ``add_stage``);
-- ``after_build(sim, values_by_world)`` — adds a solver stage that needs what the built scene publishes in its
-  typed outputs (:class:`warpdem.scenes.base.SceneOutputs`: outlets, ground heights, the mesh stage).
+  ``world_planes`` / ``set_plane_material``, ``pair`` / ``set_pair``, ``mesh_bodies`` / ``set_mesh_kinematics``,
+  ``world_factories``, ``find_stage`` / ``add_stage``);
+- ``after_build(sim, values_by_world)`` — what needs the built scene: a stage placed by what the scene publishes
+  in its typed outputs (:class:`warpdem.scenes.base.SceneOutputs`: outlets, ground heights, the mesh stage), or
+  a host hook of the run (the clump fill of a factory).
 """
 
 from __future__ import annotations

@@ -76,7 +76,7 @@ Time-scale tricks (the ``paper`` preset uses none):
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -87,7 +87,8 @@ from warpdem.geometry import tube
 from warpdem.insertion import FactoryFeeder, slot_capacity
 from warpdem.params import ParamSet, ParamSpec, contact_specs, register_params, time_step_spec
 from warpdem.particles import CylinderRegion, Factory, paper_size_distribution
-from warpdem.scenes.base import Measurement, Scene, Simulation
+from warpdem.scenes.base import (Measurement, Scene, SceneOutputs, Simulation, check_shared, softened_fertilizer,
+                                 world_granules)
 from warpdem.scenes.materials import FERTILIZER, MATERIAL_NAMES, MATERIALS, add_paper_materials
 from warpdem.scenes.measure import repose_angle
 from warpdem.solver import Solver
@@ -159,6 +160,15 @@ def lift_kinematics(lift_start: float, lift_height: float, speed: float) -> Kine
                                                                         (0.0, 0.0, 0.0)])
 
 
+@dataclass
+class ReposeOutputs(SceneOutputs):
+    """The repose test's records beside the shared outputs: per world its ``timeline`` (:func:`timeline`) and
+    ``fill_top``, the height [m] of the fill just before the lift (NaN until then)."""
+
+    timeline: list = field(default_factory=list)
+    fill_top: list = field(default_factory=list)
+
+
 class ReposeScene(Scene):
     name = "repose"
     description = "cylinder-lifting test: angle of repose of the pile"
@@ -180,15 +190,11 @@ class ReposeScene(Scene):
     headline = ("repose_angle_deg", "repose_angle_sd_deg")
 
     def build(self, worlds, seeds, device=None) -> Simulation:
-        for key in SHARED:
-            if len({w[key] for w in worlds}) > 1:
-                raise ParameterError(key, sorted({w[key] for w in worlds}, key=str),
-                                     "one value for every world of a batch")
+        check_shared(worlds, SHARED)
         p0 = worlds[0]
         sizes = paper_size_distribution()
         r_max, r_min = 0.5 * sizes.diameter_max, 0.5 * sizes.diameter_min
-        base = MATERIALS[FERTILIZER]
-        fertilizer = replace(base, youngs_modulus=base.E * p0["stiffness_scale"], shear_modulus=None)
+        fertilizer = softened_fertilizer(p0["stiffness_scale"])
         b = ModelBuilder(len(worlds))
         b.gravity = (0.0, 0.0, -G)
         b.add_material(fertilizer)  # before add_paper_materials, which adds only the materials still missing
@@ -219,7 +225,7 @@ class ReposeScene(Scene):
             factories.append(Factory(region, sizes, fertilizer.density, rate=1e-3 * p["fill_rate_g_per_s"],
                                      total_mass=mass, total_count=count, velocity=(0.0, 0.0, -p["pour_speed_m_per_s"]),
                                      seed=int(seeds[w]), world=w))
-            slots.append(b.reserve(count, r_max, FERTILIZER, world=w))
+            slots.append(b.add_factory(factories[-1], count, r_max, FERTILIZER))
             # a cone of the fill at 15° reaches this far: the domain holds every pile
             reach = max(reach, (3.0 * mass / (fertilizer.density * PACKING_FRACTION * math.pi
                                               * math.tan(math.radians(15.0)))) ** (1.0 / 3.0) + d)
@@ -239,16 +245,17 @@ class ReposeScene(Scene):
         feeder = FactoryFeeder(model, factories, slots, interval)
         sim = Simulation(model, state, solver, list(worlds), list(seeds), duration=max(l["end"] for l in lines),
                          hook_interval=interval)
-        sim.data.update(factories=factories, feeder=feeder, stage=stage, timeline=lines, advice=advice,
-                        fill_top=[math.nan] * len(worlds))
+        sim.outputs = ReposeOutputs(factories=factories, feeder=feeder, mesh_stage=stage, advice=advice,
+                                    ground_height=[0.0] * len(worlds), timeline=lines,
+                                    fill_top=[math.nan] * len(worlds))
 
         def record_fill(s):
             # height of the fill just before each world's lift
             for w, line in enumerate(lines):
-                if math.isnan(s.data["fill_top"][w]) and s.state.time >= line["lift_start"] - interval:
+                if math.isnan(s.outputs.fill_top[w]) and s.state.time >= line["lift_start"] - interval:
                     on = (state.particle_active.numpy() != 0) & (model.particle_world.numpy() == w)
                     z = state.particle_q.numpy()[on, 2] + model.particle_radius.numpy()[on]
-                    s.data["fill_top"][w] = float(z.max()) if z.size else 0.0
+                    s.outputs.fill_top[w] = float(z.max()) if z.size else 0.0
 
         sim.hooks += [feeder, record_fill]
         sim.bodies = lambda: _body_meshes(stage, meshes, state.time)
@@ -262,9 +269,9 @@ class ReposeScene(Scene):
         q = state.particle_q.numpy().astype(np.float64)
         qd = state.particle_qd.numpy().astype(np.float64)
         radius = model.particle_radius.numpy().astype(np.float64)
-        mass = model.particle_mass.numpy().astype(np.float64)
+        granules = world_granules(model, state)  # spheres or clumps: a clump's mass counts once
         left = state.world_left_domain.numpy()
-        stage = sim.data["stage"]
+        stage = sim.outputs.mesh_stage
         out = []
         for w, p in enumerate(sim.worlds):
             on = active & (world == w)
@@ -279,7 +286,7 @@ class ReposeScene(Scene):
                 sectors = pile.sector_deg.tolist()
             except ParameterError:
                 angle, sd, base_radius, sectors = math.nan, math.nan, math.nan, []
-            factory = sim.data["factories"][w]
+            factory = sim.outputs.factories[w]
             rms = float(np.sqrt(np.mean(np.sum(qd[on] ** 2, axis=1)))) if on.any() else 0.0
             out.append({
                 "repose_angle_deg": Measurement(angle, "deg", sd=sd if math.isfinite(sd) else None),
@@ -287,13 +294,13 @@ class ReposeScene(Scene):
                 "sector_angles_deg": Measurement(sectors, "deg"),
                 "pile_height_mm": Measurement(1e3 * float((x[:, 2] + r).max()) if on.any() else 0.0, "mm"),
                 "pile_radius_mm": Measurement(1e3 * base_radius, "mm"),
-                "fill_height_mm": Measurement(1e3 * sim.data["fill_top"][w], "mm"),
+                "fill_height_mm": Measurement(1e3 * sim.outputs.fill_top[w], "mm"),
                 "particles_in_cylinder": Measurement(inside),
                 "generated_g": Measurement(1e3 * factory.delivered_mass, "g"),
                 "generated_count": Measurement(int(factory.delivered_count)),
-                "active_count": Measurement(int(on.sum())),
+                "active_count": Measurement(int(granules.count[w])),
                 "left_domain_count": Measurement(int(left[w])),
-                "pile_mass_g": Measurement(1e3 * float(mass[on].sum()), "g"),
+                "pile_mass_g": Measurement(1e3 * float(granules.mass[w]), "g"),
                 "rms_speed_mm_per_s": Measurement(1e3 * rms, "mm/s"),
                 "settled": Measurement(bool(1e3 * rms < p["settle_speed_mm_per_s"])),
                 "extra_settle_s": Measurement(settle_time, "s"),

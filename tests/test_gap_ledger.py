@@ -1,11 +1,10 @@
-"""Real-data loader, ledger statistics, localisation, aliases and the ranking on synthetic surrogates."""
+"""Real-data loader, ledger rows and localisation (the ranking on closed forms: test_gap_stats.py)."""
 
 import math
 
 import numpy as np
 import pytest
 
-from warpdem.calibration.gap.attribution import Rows, alias_groups, diagnose
 from warpdem.calibration.gap.data import parse_real_data, study_data, to_csv
 from warpdem.calibration.gap.ledger import SimStats, entry, flatten_results
 from warpdem.calibration.gap.locate import band_of, localise, stage_of
@@ -86,15 +85,17 @@ def test_study_data_ships_tables_2_20_and_the_repose_angle():
     assert rep.stats() == (22.57, None, 5)
 
 
-def test_ledger_standardised_gap_and_the_both_noises_rule():
+def test_ledger_row_is_a_welch_test_with_its_degrees_of_freedom():
     sim = SimStats(np.array([1.0, 1.2, 0.8, 1.1, 0.9]))  # mean 1, sd 0.158
     e = entry("c", "x", sim, 0.5, 0.1, 4)
-    se = math.sqrt(sim.sd**2 / 5 + 0.1**2 / 4)
-    assert e.z == pytest.approx(0.5 / se) and e.significant
+    a, b = sim.sd**2 / 5, 0.1**2 / 4
+    assert e.se == pytest.approx(math.sqrt(a + b)) and e.z == pytest.approx(0.5 / e.se)
+    assert e.dof == pytest.approx((a + b) ** 2 / (a**2 / 4 + b**2 / 3))  # Welch–Satterthwaite
+    assert e.p < 0.01 and e.significant
     assert not entry("c", "x", sim, 0.9, 0.1, 4).significant
-    # an exact simulation against a noisy measurement: significant only beyond the measurement noise
-    exact = SimStats(np.full(5, 1.0))
-    assert not entry("c", "x", exact, 0.95, 0.1, 4).significant
+    # an exact simulation against a noisy measurement: the replicates' one-sample t (ν = 3)
+    exact = entry("c", "x", SimStats(np.full(5, 1.0)), 0.95, 0.1, 4)
+    assert exact.dof == pytest.approx(3.0) and not exact.significant and "one-sample" in exact.note
     assert flatten_results({"c": Measurement([1.0, 2.0], "g"), "s": Measurement(True)}) == {"c[1]": (1.0, "g"),
                                                                                           "c[2]": (2.0, "g")}
 
@@ -104,42 +105,3 @@ def test_localisation_shares_and_stages():
     assert where["condition"][0] == {"group": "a", "share": 1.0, "rms_z": pytest.approx(math.sqrt(12.5)), "rows": 2}
     assert stage_of("cvfu_pct") == "ground" and stage_of("flow_harmonic[1]") == "outlet"
     assert band_of("flow_harmonic[2]") == "2 x Z n/60" and band_of("cvfu_pct") is None
-
-
-def _rows(n, train):
-    return Rows([(i, "y") for i in range(n)], np.zeros(n), np.full(n, 0.1), np.full(n, 5), [None] * n,
-                np.array(train), ["-"] * n)
-
-
-def test_diagnose_finds_the_effect_that_closes_a_linear_gap_and_reports_aliases():
-    # rows = conditions x_c; truth: real = 0; unmodified sim = 1 + x_c; effect "cohesion" shifts by −k (k in
-    # its prior, coded), effect "air_drag" does nothing: cohesion must close the held-out gap, air_drag not
-    rng = np.random.default_rng(0)
-    x = np.array([0.0, 0.5, 1.0, 0.25])
-    rows = _rows(4, [True, True, True, False])
-    rows.real_mean = np.zeros(4)
-    base = (0.5 + 0.0 * x)[:, None] + 0.01 * rng.standard_normal((4, 5))
-    grid_c = [{"cohesion_energy_density": v} for v in np.linspace(0, 12000, 4)]
-    arr_c = [base - v / 12000.0 * 0.8 for v in np.linspace(0, 12000, 4)]
-    grid_d = [{"drag_coefficient": v} for v in np.linspace(0.4, 1.2, 4)]
-    arr_d = [base + 0.0 for _ in grid_d]
-    d = diagnose(rows, base, {"cohesion": (grid_c, arr_c), "air_drag": (grid_d, arr_d)}, bootstrap=20)
-    assert d.best == "cohesion" and d.verdict == "explained by cohesion"
-    top = d.candidates[0]
-    assert top.best["cohesion_energy_density"] == pytest.approx(0.5 / 0.8 * 12000, rel=0.02)
-    assert top.shrink > 0.9 and top.interval[0] > 0.5
-    # the same change twice is one alias group
-    sig = np.array([1.0, 2.0, 3.0])
-    from types import SimpleNamespace
-
-    cands = [SimpleNamespace(effect="a", signature=sig), SimpleNamespace(effect="b", signature=2 * sig),
-             SimpleNamespace(effect="c", signature=-sig)]
-    assert alias_groups(cands) == [["a", "b"]]  # "c" is like no other: in no group
-
-
-def test_diagnose_says_no_gap_within_noise():
-    rows = _rows(3, [True, True, False])
-    base = 0.01 * np.random.default_rng(1).standard_normal((3, 5))
-    grid = [{"drag_coefficient": v} for v in np.linspace(0.4, 1.2, 4)]
-    d = diagnose(rows, base, {"air_drag": (grid, [base + 0.05 * k for k in range(4)])}, bootstrap=10)
-    assert d.verdict == "no significant gap" and d.best is None

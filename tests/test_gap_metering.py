@@ -118,7 +118,10 @@ def test_diagnose_cli_on_table20_reports_in_sample_shrink_and_the_optimum(tmp_pa
     # measured CVFU 8.68 %: the stand-in's tube closes it at D = 0.02 + (12 − 8.68) / 200 ≈ 0.0366 m
     assert content["best"] == "delivery_tube" and content["in_sample"] is True
     assert content["ranking"][0]["recalibrated"]["tube_diameter_m"] == pytest.approx(0.0366, abs=0.002)
-    assert content["ranking"][0]["heldout_shrink"] > 0.7
+    # R over every row: the cell rows, which the tube does not move, keep their (within-noise) part of the gap
+    assert content["ranking"][0]["heldout_shrink"] > 0.5
+    assert content["ranking"][0]["interval_90"][0] <= content["ranking"][0]["heldout_shrink"] \
+        <= content["ranking"][0]["interval_90"][1]
     names = [q["name"] for q in content["prediction"]["quantities"]]
     assert names == [f"cell_masses_g[{k}]" for k in range(1, 6)] + ["cvfu_pct", "mean_cell_mass_g"]
     assert "working_length_mm=31.0" in content["prediction"]["condition"]

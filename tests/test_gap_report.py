@@ -95,7 +95,7 @@ def test_condition_numbers_are_file_order_in_the_report_and_for_heldout(tmp_path
     assert content["condition_parameters"][1] == {"drop_height_mm": 20, "material": "PA"}
     # held out: the report says so, and the JSON carries what a script needs to read it
     assert content["in_sample"] is False and "held-out conditions: 2." in text and "rms z (held-out rows)" in text
-    assert content["thresholds"]["z"] == 3.0 and content["thresholds"]["min_shrink"] == 0.3
+    assert content["thresholds"]["alpha"] == 0.05 and content["thresholds"]["min_shrink"] == 0.3
     assert content["ranking"][0]["recalibrated_units"] == {"drag_coefficient": "-"}
     assert content["command"].startswith("warpdem gap diagnose --real ") and "--heldout 2" in content["command"]
 
@@ -136,7 +136,7 @@ def test_rerender_of_an_older_report_json_puts_the_scale_first_with_cause_and_re
     (tmp_path / "report.json").write_text(json.dumps(old))
     text = rerender(tmp_path, command="warpdem gap diagnose --study --scene metering --preset tiny").read_text()
     scale = text.index("**First, the scale: the simulation gives 0.0045 × the measured values**")
-    assert scale < text.index("candidate effects tried") < text.index("## How to read this")
+    assert scale < text.index("ranks first") < text.index("## How to read this")
     assert "`cell_length_mm` = 40.0 (scene default 200.0) and `fertilizer_mass_g` = 15.0" in text
     assert "rerun with `--preset paper` or give the measured test setup (`cell_length_mm`" in text
     assert "Made with: `warpdem gap diagnose --study --scene metering --preset tiny`" in text

@@ -1,48 +1,101 @@
-"""Which effect explains the gap, and how far it shrinks: batched prior sweeps, surrogates, held-out shrink.
+"""Which candidate explains the gap, and how far it shrinks: coarse-to-fine prior search, re-run at the
+recalibrated value, held-out judgement, simplicity and aliases.
 
-1. :func:`simulate` runs a scene for every (variant, condition, seed): a variant is None (the model as it is)
-   or {effect: {parameter: value}}; the worlds of one condition are one batched simulation.
-2. For each candidate effect, its prior grid is simulated once; per (condition, observable) a quadratic
-   surrogate in the coded effect parameters (x ∈ [−1, 1]) is fitted to the seed means.
-3. Recalibration: the effect's value θ* minimises Σ z(θ)² over the **training** conditions' ledger rows
-   (dense search of the coded box on the surrogate).
-4. Held-out shrink: R = 1 − rms z_with / rms z_without over the **held-out** rows, z_with from the surrogate at
-   θ*, z_without from the unmodified model. A 90 % interval comes from a bootstrap over seeds and replicates
-   (the whole fit redone each time). Acceptance and the verdicts: :data:`MIN_SHRINK`, :data:`VERDICTS`.
-5. Aliases: two candidates whose predicted signatures (change from the unmodified model over every row, in
-   standard errors) correlate above 0.95, or differ by less than one standard error in rms, are one alias
-   group: the observables cannot tell them apart, and the report says so instead of choosing.
+Candidates are the unmodelled effects (:mod:`warpdem.calibration.gap.effects`) and the model's own calibrated
+parameters (:mod:`warpdem.calibration.gap.parameters`); both are swept over a prior the same way.
+
+1. :class:`Runner` simulates a scene for every (variant, condition, seed) and caches the results: a variant
+   is None (the model as it is) or {candidate: {parameter: value}}. All the worlds of one call are one
+   batched build per value of the scene's batch-wide parameters (:func:`batch_keys`), across conditions and
+   candidates; every variant uses the **same seeds** (common random numbers), so differences between
+   candidates are not seed noise. The simulations do not depend on the measured data: noise redraws of a
+   synthetic case re-use them and only the statistics are recomputed.
+2. **Coarse**: each candidate's prior grid is simulated once; per row a quadratic surrogate in the coded
+   parameters (x ∈ [−1, 1]) is fitted to the seed means and its minimum of Σ t² over the **training** rows
+   (t with the unmodified model's standard errors as fixed weights) gives a first θ.
+3. **Fine**: θ is snapped to a lattice of step :data:`LATTICE` (coded), simulated with the same seeds, the
+   surrogate refitted with that run and searched again (:data:`FINE_ROUNDS` rounds); of the runs made, the one
+   with the least Σ t² on the training rows — t from the runs themselves, with **their own seed spread** — is
+   the recalibrated value θ*. Nothing is ever judged with a spread pooled over the prior.
+4. **Judged rows**: the held-out conditions' rows (the training rows themselves when none is held out:
+   in-sample, the report says so). At θ* the ledger is tested again (Welch t, Holm; :mod:`.ledger`).
+5. **Shrink** R = 1 − rms z_with / rms z_without over the judged rows. R and its 90 % interval come from one
+   bootstrap (:data:`BOOTSTRAP` resamples of the seeds — the same columns for every run — and of the measured
+   replicates; each redoes the recalibration on the surrogate and corrects the θ* run to the new θ): R is the
+   median, the interval the 5th–95th percentile, so R lies inside its interval by construction. Rows whose z
+   is not finite (not testable) are left out of every rms.
+6. **Accepted** (:func:`accepted`): some judged row differed beyond noise before, no judged row does at θ*,
+   R ≥ :data:`MIN_SHRINK` and the interval's lower end > 0. Nothing differs beyond noise: nothing is
+   explained. Among accepted candidates the simplest (:func:`warpdem.calibration.gap.parameters.complexity`)
+   whose R reaches the best one's interval wins: a re-fit before new physics, fewer parameters before more.
+7. **Aliases**: accepted candidates whose predicted changes (θ* run − unmodified, over every row, in
+   standard errors) correlate above :data:`ALIAS_CORRELATION` or differ by < 1 SE rms are one alias group; the
+   report names the measurement that would separate them (:func:`separation`).
 """
 
 from __future__ import annotations
 
 import itertools
+import json
 import math
+import sys
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from warpdem.calibration.gap.data import RealData, condition_key
 from warpdem.calibration.gap.effects import EFFECTS, build_with_effects
-from warpdem.calibration.gap.ledger import Z_THRESHOLD, flatten_results
+from warpdem.calibration.gap.ledger import ALPHA, flatten_results, holm, welch_tests
+from warpdem.calibration.gap.parameters import complexity, is_parameter
 from warpdem.errors import ParameterError
 
 ALIAS_CORRELATION = 0.95
 """Signatures correlating above this make two candidates aliases."""
 MIN_SHRINK = 0.3
-"""A candidate explains the gap when its shrink R is at least this and its 90 % interval lies above 0."""
+"""An accepted candidate shrinks the judged rows' rms z by at least this share (see :func:`accepted`)."""
 BOOTSTRAP = 100
-"""Bootstrap resamples of the interval of R."""
+"""Bootstrap resamples of R and its interval."""
+LATTICE = 0.1
+"""Step (coded units, prior = [−1, 1]) of the lattice the fine stage runs θ on: redraws landing on the same
+point re-use its run."""
+FINE_ROUNDS = 2
+"""Rounds of the fine stage (run θ, refit the surrogate with that run, search again)."""
 VERDICTS = {
-    "no significant gap": "No compared quantity differs from its measurement beyond noise; nothing to explain.",
-    "explained by <effect>": "One candidate passes the acceptance rule and no other accepted candidate is an "
-                             "alias of it.",
-    "explained by one of <effects>": "The best candidate passes the rule, but the observables cannot tell it "
-                                     "from the others named (an alias group).",
+    "no significant gap": "No compared quantity differs from its measurement beyond noise (Holm over the "
+                          "ledger); nothing to explain.",
+    "no gap on the held-out conditions": "The training conditions differ beyond noise but the held-out ones do "
+                                         "not, so no candidate can be judged blind: hold out a condition that "
+                                         "differs.",
+    "re-fit <parameter>": "A calibrated parameter of the model, re-fitted, explains the gap as well as any "
+                          "candidate, and it is the simplest explanation: re-calibrate it before adding "
+                          "physics.",
+    "explained by <effect>": "One unmodelled effect passes the acceptance rule, no simpler candidate explains "
+                             "as well, and no other accepted candidate is an alias of it.",
+    "explained by one of <candidates>": "The best candidate passes the rule, but the observables cannot tell it "
+                                        "from the others named (an alias group; the report names the "
+                                        "measurement that would).",
     "unexplained": "There is a gap beyond noise and no candidate passes the rule: its cause is not in the "
                    "candidates tried (or lies in the run settings).",
 }
 """The verdicts of :func:`diagnose`, each with its meaning."""
+
+
+def batch_keys(scene) -> tuple[str, ...]:
+    """Parameters a scene needs equal in every world of one build (its module's ``SHARED``, the rolling model
+    and the time step): worlds differing in them are built separately."""
+    shared = getattr(sys.modules.get(type(scene).__module__), "SHARED", ())
+    return tuple(dict.fromkeys((*shared, "rolling_model", "dt")))
+
+
+def split_variant(variant) -> tuple[dict, dict]:
+    """A variant as (effect settings {effect: values}, scene parameters {key: value} of parameter candidates)."""
+    effects, sets = {}, {}
+    for name, values in (variant or {}).items():
+        if name in EFFECTS:
+            effects[name] = values
+        else:
+            sets.update(values)
+    return effects, sets
 
 
 def simulate(scene, preset: str, conditions: list[dict], seeds: list[int], variants: list, device=None,
@@ -51,29 +104,63 @@ def simulate(scene, preset: str, conditions: list[dict], seeds: list[int], varia
     the derived ones (:mod:`warpdem.calibration.gap.observables`), restricted to the observables the diagnosis
     compares for the scene.
 
-    ``overrides``: scene parameters applied to every world (e.g. a time step). One batched simulation per
-    condition holds every variant × seed as worlds."""
+    ``overrides``: scene parameters applied to every world (e.g. a time step); a parameter candidate's value
+    goes over them. Every (variant, condition, seed) is one world; worlds that agree in :func:`batch_keys` are
+    one batched build."""
     from warpdem.calibration.gap.observables import derived, selected
     from warpdem.scenes.base import advance
 
-    out = [[None] * len(conditions) for _ in variants]
-    for c, cond in enumerate(conditions):
-        params = scene.resolve({**cond, **(overrides or {})}, preset=preset)
-        worlds, wseeds, settings = [], [], []
-        for v in variants:
-            for s in seeds:
-                worlds.append(params)
-                wseeds.append(int(s))
-                settings.append(v)
-        sim = build_with_effects(scene, worlds, wseeds, device, settings)
+    jobs = []
+    for vi, variant in enumerate(variants):
+        effects, sets = split_variant(variant)
+        for c, cond in enumerate(conditions):
+            params = scene.resolve({**cond, **(overrides or {}), **sets}, preset=preset)
+            jobs += [(vi, c, si, int(s), params, effects or None) for si, s in enumerate(seeds)]
+    keys = batch_keys(scene)
+    groups: dict[tuple, list] = {}
+    for job in jobs:
+        groups.setdefault(tuple(str(job[4].values.get(k)) for k in keys), []).append(job)
+    out = [[[None] * len(seeds) for _ in conditions] for _ in variants]
+    for group in groups.values():
+        sim = build_with_effects(scene, [j[4] for j in group], [j[3] for j in group], device, [j[5] for j in group])
         advance(sim)
-        results = scene.measure(sim)
-        k = 0
-        for vi in range(len(variants)):
-            out[vi][c] = [selected(scene.name, flatten_results({**r, **derived(scene.name, params, r)}))
-                          for r in results[k:k + len(seeds)]]
-            k += len(seeds)
+        for (vi, c, si, _, params, _), r in zip(group, scene.measure(sim)):
+            out[vi][c][si] = selected(scene.name, flatten_results({**r, **derived(scene.name, params, r)}))
     return out
+
+
+def variant_key(variant) -> str:
+    """Canonical text of a variant (the cache key)."""
+    return json.dumps(variant, sort_keys=True)
+
+
+class Runner:
+    """The simulations of a diagnosis, run on demand and cached by variant (all conditions, the same seeds).
+
+    ``results(variants)`` simulates the variants not yet cached in one call of :func:`simulate` (so one batch),
+    then returns [variant][condition][seed] flat results. ``runs`` counts the worlds simulated."""
+
+    def __init__(self, scene, preset: str, conditions: list[dict], seeds: list[int], device=None,
+                 overrides: dict | None = None):
+        self.scene, self.preset, self.conditions, self.seeds = scene, preset, list(conditions), list(seeds)
+        self.device, self.overrides = device, overrides
+        self.cache: dict[str, list] = {}
+        self.runs = 0
+
+    def results(self, variants: list) -> list:
+        missing = list({variant_key(v): v for v in variants if variant_key(v) not in self.cache}.values())
+        if missing:
+            # looked up at call time, so a test may stand in for the simulation
+            res = sys.modules[__name__].simulate(self.scene, self.preset, self.conditions, self.seeds, missing,
+                                                 self.device, self.overrides)
+            for v, r in zip(missing, res):
+                self.cache[variant_key(v)] = r
+            self.runs += len(missing) * len(self.conditions) * len(self.seeds)
+        return [self.cache[variant_key(v)] for v in variants]
+
+    def matrices(self, variants: list, rows) -> list[np.ndarray]:
+        """[row, seed] arrays of ``variants`` for ``rows``."""
+        return [sim_matrix(r, rows) for r in self.results(variants)]
 
 
 @dataclass
@@ -120,14 +207,6 @@ def sim_matrix(results_cs: list[list[dict]], rows: Rows) -> np.ndarray:
     return out
 
 
-def _coded(effect, values: dict) -> np.ndarray:
-    return np.array([2.0 * (values[p.name] - p.lo) / (p.hi - p.lo) - 1.0 for p in effect.params])
-
-
-def _decode(effect, x: np.ndarray) -> dict:
-    return {p.name: float(p.lo + (xi + 1.0) / 2.0 * (p.hi - p.lo)) for p, xi in zip(effect.params, x)}
-
-
 def _basis(x: np.ndarray) -> np.ndarray:
     """Quadratic basis in coded x [points, d]: 1, x_i, x_i x_j (i ≤ j)."""
     x = np.atleast_2d(x)
@@ -143,161 +222,302 @@ def _search_points(dim: int) -> np.ndarray:
     return np.array(list(itertools.product(g, repeat=dim)))
 
 
+def _snap(x: np.ndarray) -> np.ndarray:
+    """Coded point on the fine lattice (step LATTICE, inside [−1, 1])."""
+    return np.clip(np.round(np.asarray(x, float) / LATTICE) * LATTICE, -1.0, 1.0)
+
+
+@dataclass
+class Tests:
+    """The ledger's tests of one simulated variant against the measurement, per row."""
+
+    mean: np.ndarray
+    sd: np.ndarray
+    se: np.ndarray
+    z: np.ndarray
+    dof: np.ndarray
+    p: np.ndarray
+    p_holm: np.ndarray
+    significant: np.ndarray
+    note: np.ndarray
+
+
+def _sd(sim: np.ndarray) -> np.ndarray:
+    if sim.shape[1] < 2:
+        return np.zeros(len(sim))
+    return np.nanstd(sim, axis=1, ddof=1)
+
+
+def row_tests(sim: np.ndarray, rows: Rows, real_mean=None, alpha: float = ALPHA, mean=None) -> Tests:
+    """Welch tests of a [row, seed] simulation against the rows (Holm over all rows). ``mean`` replaces the
+    simulated mean (a surrogate-corrected prediction), ``real_mean`` the measured one (a bootstrap draw)."""
+    m = np.nanmean(sim, axis=1) if mean is None else mean
+    sd = _sd(sim)
+    n = np.sum(np.isfinite(sim), axis=1)
+    rm = rows.real_mean if real_mean is None else real_mean
+    se, z, dof, p, note = welch_tests(m, sd, n, rm, rows.real_sd, rows.real_n)
+    rejected, adjusted = holm(p, alpha)
+    return Tests(m, sd, se, z, dof, p, adjusted, rejected, note)
+
+
+def _rms(z: np.ndarray) -> float:
+    z = z[np.isfinite(z)]
+    return float(np.sqrt(np.mean(z**2))) if z.size else math.nan
+
+
+def _shrink(z_with: np.ndarray, z_without: np.ndarray, judged: np.ndarray) -> float:
+    ok = judged & np.isfinite(z_with) & np.isfinite(z_without)
+    before = _rms(z_without[ok])
+    return 1.0 - _rms(z_with[ok]) / before if before > 0 else math.nan
+
+
+class Surrogate:
+    """Quadratic response surface per row in a candidate's coded parameters, fitted to seed means."""
+
+    def __init__(self, x: np.ndarray, means: np.ndarray):
+        self.coef, *_ = np.linalg.lstsq(_basis(x), means, rcond=None)  # [terms, rows]
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        return _basis(np.atleast_2d(x)) @ self.coef
+
+    def minimum(self, real_mean: np.ndarray, weight_se: np.ndarray, train: np.ndarray) -> np.ndarray:
+        """Coded point minimising Σ ((S(x) − real) / se)² over the training rows (dense search of the box)."""
+        pts = _search_points(_dim(self.coef.shape[0]))
+        pred = self(pts)
+        cost = np.nansum(((pred[:, train] - real_mean[train]) / weight_se[train]) ** 2, axis=1)
+        return pts[int(np.argmin(cost))]
+
+
+def _dim(terms: int) -> int:
+    """Dimension of a quadratic basis with ``terms`` terms (1 + d + d(d + 1)/2)."""
+    return {3: 1, 6: 2}[terms]
+
+
 @dataclass
 class Candidate:
-    effect: str
+    name: str
+    """Effect name or parameter key."""
+    kind: str
+    """'effect' or 'parameter'."""
+    title: str
+    complexity: int
     best: dict
-    """Recalibrated parameter values θ*."""
+    """Recalibrated values θ* (a run of the fine lattice)."""
     shrink: float
-    """Held-out R = 1 − rms z_with / rms z_without."""
+    """R over the judged rows: the median of its bootstrap."""
     interval: tuple = (math.nan, math.nan)
-    """90 % bootstrap interval of R."""
+    """90 % bootstrap interval of R (5th–95th percentile of the same resamples)."""
+    shrink_full: float = math.nan
+    """R of the full data (not resampled), for reference."""
     train_rms_z: float = math.nan
     heldout_rms_z: float = math.nan
+    """rms z of the judged rows at θ*."""
+    judged_significant_after: int = 0
+    """Judged rows still beyond noise at θ* (Holm over the ledger at θ*)."""
+    accepted: bool = False
     predicted: np.ndarray = field(default=None, repr=False)
-    """Predicted sim mean of every row at θ*."""
+    """Simulated mean of every row at θ* (its own run)."""
+    predicted_sd: np.ndarray = field(default=None, repr=False)
     signature: np.ndarray = field(default=None, repr=False)
-    """(predicted − unmodified) / se of every row."""
-    surrogate: tuple = field(default=None, repr=False)
-    """(coefficients [rows, terms], effect) to predict any θ."""
+    """(θ* mean − unmodified mean) / SE of every row."""
+    runs: int = 0
+    """Fine-stage points simulated for it."""
 
-    def predict(self, values: dict) -> np.ndarray:
-        coef, effect = self.surrogate
-        return _basis(_coded(effect, values)[None, :]) @ coef.T
+    # the report's older name for the candidate
+    @property
+    def effect(self) -> str:
+        return self.name
 
 
 @dataclass
 class Diagnosis:
     rows: Rows
-    baseline: np.ndarray
-    """Unmodified sim mean of every row."""
-    baseline_sd: np.ndarray
-    se: np.ndarray
-    z: np.ndarray
-    significant: np.ndarray
+    before: Tests
+    """The ledger of the unmodified model (its ``significant``: rows beyond noise, Holm-adjusted p < alpha)."""
+    judged: np.ndarray
+    """Rows R and acceptance are judged on (held-out, or all when in-sample)."""
     candidates: list
-    """Candidates sorted by held-out shrink, best first."""
+    """Accepted candidates first (the chosen one first), then the others by R."""
     alias_groups: list
-    """Groups of two or more candidates the observables cannot tell apart (:func:`alias_groups`)."""
+    """Groups of two or more accepted candidates the observables cannot tell apart."""
+    separations: list
+    """Per alias group, the measurements that would separate its members."""
     verdict: str
-    """One of :data:`VERDICTS`."""
     best: str | None
-    """Name of the top candidate (None when there is no gap or none explains it)."""
+    """Name of the chosen candidate (None when there is no gap or none explains it)."""
     in_sample: bool = False
-    """True when no condition is held out: R is then judged on the training rows themselves (in-sample)."""
-    z_threshold: float = Z_THRESHOLD
+    alpha: float = ALPHA
     min_shrink: float = MIN_SHRINK
     bootstrap: int = BOOTSTRAP
 
-
-def _stats(sim: np.ndarray):
-    mean = np.nanmean(sim, axis=1)
-    sd = np.nanstd(sim, axis=1, ddof=1) if sim.shape[1] > 1 else np.zeros(len(sim))
-    return mean, sd
-
-
-def _se(sim_sd, n_sim, rows: Rows, real_sd):
-    rs = np.nan_to_num(real_sd, nan=0.0)
-    se = np.sqrt(sim_sd**2 / n_sim + rs**2 / rows.real_n)
-    return np.maximum(se, 1e-9 * np.maximum(np.abs(rows.real_mean), 1e-30))
-
-
-def _fit_candidate(effect, grid_x, grid_means, grid_sd_pooled, n_seeds, rows: Rows, real_mean, real_sd,
-                   base_mean, base_sd):
-    A = _basis(grid_x)
-    coef, *_ = np.linalg.lstsq(A, grid_means, rcond=None)  # [terms, rows]
-    coef = coef.T
-    pts = _search_points(grid_x.shape[1])
-    pred_all = _basis(pts) @ coef.T  # [points, rows]
-    se = _se(grid_sd_pooled, n_seeds, rows, real_sd)
-    tr = rows.train
-    cost = (((pred_all[:, tr] - real_mean[tr]) / se[tr]) ** 2).sum(axis=1)
-    k = int(np.argmin(cost))
-    pred = pred_all[k]
-    ho = ~tr if (~tr).any() else tr  # no held-out condition: the shrink is in-sample (the report says so)
-    se0 = _se(base_sd, n_seeds, rows, real_sd)
-    z_with = (pred - real_mean) / se
-    z_without = (base_mean - real_mean) / se0
-    rms_with = float(np.sqrt(np.mean(z_with[ho] ** 2))) if ho.any() else math.nan
-    rms_without = float(np.sqrt(np.mean(z_without[ho] ** 2))) if ho.any() else math.nan
-    shrink = 1.0 - rms_with / rms_without if rms_without > 0 else math.nan
-    return pts[k], pred, coef, shrink, float(np.sqrt(np.mean(z_with[tr] ** 2))), rms_with, se
+    # the unmodified model's ledger, by the names the report and the selftest read
+    baseline = property(lambda self: self.before.mean)
+    baseline_sd = property(lambda self: self.before.sd)
+    se = property(lambda self: self.before.se)
+    z = property(lambda self: self.before.z)
+    dof = property(lambda self: self.before.dof)
+    p = property(lambda self: self.before.p)
+    p_holm = property(lambda self: self.before.p_holm)
+    significant = property(lambda self: self.before.significant)
+    notes = property(lambda self: self.before.note)
 
 
-def diagnose(rows: Rows, baseline_sim: np.ndarray, sweeps: dict, bootstrap: int = BOOTSTRAP, rng_seed: int = 0,
-             z_threshold: float = Z_THRESHOLD, min_shrink: float = MIN_SHRINK) -> Diagnosis:
-    """Rank the candidates of ``sweeps`` ({effect: (grid values list, [grid point] of [row, seed] arrays)}).
+def accepted(c: Candidate, gap_on_judged: bool, min_shrink: float = MIN_SHRINK) -> bool:
+    """The acceptance rule (module docstring, 6)."""
+    return bool(gap_on_judged and c.judged_significant_after == 0 and np.isfinite(c.shrink)
+                and c.shrink >= min_shrink and np.isfinite(c.interval[0]) and c.interval[0] > 0.0)
 
-    ``baseline_sim`` [row, seed]: the unmodified model. A candidate explains the gap when its held-out shrink
-    is at least ``min_shrink`` and the lower end of its interval is above 0."""
-    n_seeds = baseline_sim.shape[1]
-    base_mean, base_sd = _stats(baseline_sim)
-    se0 = _se(base_sd, n_seeds, rows, rows.real_sd)
-    z = (base_mean - rows.real_mean) / se0
-    se_sim = base_sd / math.sqrt(n_seeds)
-    se_real = np.nan_to_num(rows.real_sd, nan=0.0) / np.sqrt(rows.real_n)
-    gap = np.abs(base_mean - rows.real_mean)
-    significant = (np.abs(z) > z_threshold) & (gap > 2 * se_sim) & (gap > 2 * se_real)
 
-    def fit_all(real_mean, real_sd, sims_base, sims):
-        bm, bs = _stats(sims_base)
-        out = {}
-        for name, (grid, arrays) in sims.items():
-            effect = EFFECTS[name]
-            gx = np.array([_coded(effect, g) for g in grid])
-            means = np.array([_stats(a)[0] for a in arrays])
-            pooled = np.sqrt(np.mean([_stats(a)[1] ** 2 for a in arrays], axis=0))
-            out[name] = _fit_candidate(effect, gx, means, pooled, n_seeds, rows, real_mean, real_sd, bm, bs)
-        return out
+def _coded(candidate, values: dict) -> np.ndarray:
+    return np.array([2.0 * (values[p.name] - p.lo) / (p.hi - p.lo) - 1.0 for p in candidate.params])
 
-    fits = fit_all(rows.real_mean, rows.real_sd, baseline_sim, sweeps)
-    # bootstrap: seeds (columns of every sim array) and replicates resampled together
+
+def _decode(candidate, x: np.ndarray) -> dict:
+    return {p.name: float(p.lo + (xi + 1.0) / 2.0 * (p.hi - p.lo)) for p, xi in zip(candidate.params, x)}
+
+
+def _resampled_real(rows: Rows, rng) -> np.ndarray:
+    rm = rows.real_mean.copy()
+    for r, v in enumerate(rows.real_values):
+        if v is not None and len(v) > 1:
+            rm[r] = rng.choice(v, len(v)).mean()
+        elif np.isfinite(rows.real_sd[r]):
+            rm[r] = rows.real_mean[r] + rng.normal() * rows.real_sd[r] / math.sqrt(rows.real_n[r])
+    return rm
+
+
+def diagnose(rows: Rows, evaluate, catalogue: dict, grids: dict, bootstrap: int = BOOTSTRAP, rng_seed: int = 0,
+             alpha: float = ALPHA, min_shrink: float = MIN_SHRINK) -> Diagnosis:
+    """Rank the candidates of ``grids`` ({name: [grid values]}) against ``rows``.
+
+    ``evaluate(variants)`` returns a [row, seed] array per variant (None = the unmodified model), the same
+    seeds for all (a :class:`Runner`'s ``matrices``, or a closed form in tests); ``catalogue`` maps a name to
+    its effect or parameter candidate (priors, kind)."""
+    return drive([diagnosis_steps(rows, catalogue, grids, bootstrap, rng_seed, alpha, min_shrink)],
+                 lambda variants: evaluate(variants))[0]
+
+
+def drive(steps: list, evaluate) -> list:
+    """Run several :func:`diagnosis_steps` in lockstep: each round, the variants all of them ask for are
+    evaluated in one call (one batch of simulations for every case of a selftest). Returns their results."""
+    results = [None] * len(steps)
+    pending = {}
+    for i, g in enumerate(steps):
+        pending[i] = next(g)
+    while pending:
+        union = list({variant_key(v): v for req in pending.values() for v in req}.values())
+        arrays = dict(zip((variant_key(v) for v in union), evaluate(union))) if union else {}
+        nxt = {}
+        for i, req in pending.items():
+            try:
+                nxt[i] = steps[i].send([arrays[variant_key(v)] for v in req])
+            except StopIteration as done:
+                results[i] = done.value
+        pending = nxt
+    return results
+
+
+def diagnosis_steps(rows: Rows, catalogue: dict, grids: dict, bootstrap: int = BOOTSTRAP, rng_seed: int = 0,
+                    alpha: float = ALPHA, min_shrink: float = MIN_SHRINK):
+    """:func:`diagnose` as a generator: it yields the variants it needs and is sent their [row, seed] arrays;
+    it returns the Diagnosis (so :func:`drive` can batch the requests of many diagnoses)."""
+    base = (yield [None])[0]
+    t0 = row_tests(base, rows, alpha=alpha)
+    judged = ~rows.train if (~rows.train).any() else np.ones(len(rows.keys), bool)
+    gap_on_judged = bool((t0.significant & judged).any())
+    weight = np.maximum(t0.se, 1e-9 * np.maximum(np.abs(rows.real_mean), 1e-30))
+    names = list(grids)
+    coarse = yield [{n: g} for n in names for g in grids[n]]
+    data = {}  # name -> (coded points, arrays) of every run made for it
+    k = 0
+    for n in names:
+        cand = catalogue[n]
+        data[n] = ([_coded(cand, g) for g in grids[n]], coarse[k:k + len(grids[n])])
+        k += len(grids[n])
+
+    def cost_of_run(arr):
+        t = row_tests(arr, rows, alpha=alpha)
+        return float(np.nansum(np.where(np.isfinite(t.z[rows.train]), t.z[rows.train], 0.0) ** 2))
+
+    fine = {n: [] for n in names}  # indices into data[n] of the fine-stage runs
+    for _ in range(FINE_ROUNDS):
+        wanted = {}
+        for n in names:
+            xs, arrs = data[n]
+            s = Surrogate(np.array(xs), np.array([np.nanmean(a, axis=1) for a in arrs]))
+            x = _snap(s.minimum(rows.real_mean, weight, rows.train))
+            if not any(np.allclose(x, xs[i]) for i in fine[n]):
+                wanted[n] = x
+        if not wanted:
+            break
+        runs = yield [{n: _decode(catalogue[n], x)} for n, x in wanted.items()]
+        for (n, x), arr in zip(wanted.items(), runs):
+            data[n][0].append(x)
+            data[n][1].append(arr)
+            fine[n].append(len(data[n][0]) - 1)
+
     rng = np.random.default_rng(rng_seed)
-    boot = {name: [] for name in sweeps}
-    for _ in range(bootstrap):
-        cols = rng.integers(0, n_seeds, n_seeds)
-        rm = rows.real_mean.copy()
-        for r, v in enumerate(rows.real_values):
-            if v is not None and len(v) > 1:
-                rm[r] = rng.choice(v, len(v)).mean()
-            elif np.isfinite(rows.real_sd[r]):
-                rm[r] = rows.real_mean[r] + rng.normal() * rows.real_sd[r] / math.sqrt(rows.real_n[r])
-        sims = {n: (g, [a[:, cols] for a in arrs]) for n, (g, arrs) in sweeps.items()}
-        for name, f in fit_all(rm, rows.real_sd, baseline_sim[:, cols], sims).items():
-            boot[name].append(f[3])
-
+    n_seeds = base.shape[1]
+    draws = [(rng.integers(0, n_seeds, n_seeds), _resampled_real(rows, rng)) for _ in range(bootstrap)]
     candidates = []
-    for name, (x, pred, coef, shrink, tr_rms, ho_rms, se) in fits.items():
-        effect = EFFECTS[name]
-        b = np.array([v for v in boot[name] if np.isfinite(v)])
+    for n in names:
+        cand = catalogue[n]
+        xs, arrs = data[n]
+        star = min(fine[n], key=lambda i: cost_of_run(arrs[i]))
+        x_star, a_star = xs[star], arrs[star]
+        t1 = row_tests(a_star, rows, alpha=alpha)
+        shrink_full = _shrink(t1.z, t0.z, judged)
+        boot = []
+        for cols, rm in draws:
+            z0 = row_tests(base[:, cols], rows, rm, alpha).z
+            s = Surrogate(np.array(xs), np.array([np.nanmean(a[:, cols], axis=1) for a in arrs]))
+            xb = s.minimum(rm, weight, rows.train)
+            pred = np.nanmean(a_star[:, cols], axis=1) + (s(xb) - s(x_star))[0]
+            boot.append(_shrink(row_tests(a_star[:, cols], rows, rm, alpha, mean=pred).z, z0, judged))
+        b = np.array([v for v in boot if np.isfinite(v)])
+        shrink = float(np.median(b)) if b.size else shrink_full
         interval = (float(np.percentile(b, 5)), float(np.percentile(b, 95))) if b.size else (math.nan, math.nan)
-        candidates.append(Candidate(name, _decode(effect, x), shrink, interval, tr_rms, ho_rms, pred,
-                                    (pred - base_mean) / se, (coef, effect)))
-    candidates.sort(key=lambda c: -np.nan_to_num(c.shrink, nan=-np.inf))
-    # only candidates that also explain the held-out gap can be aliases of each other
-    explaining = [c for c in candidates if c.shrink >= min_shrink and c.interval[1] >= candidates[0].interval[0]]
-    groups = alias_groups(explaining)
+        c = Candidate(n, "parameter" if is_parameter(cand) else "effect", cand.title, complexity(cand),
+                      _decode(cand, x_star), shrink, interval, shrink_full, _rms(t1.z[rows.train]),
+                      _rms(t1.z[judged]), int((t1.significant & judged).sum()), predicted=t1.mean,
+                      predicted_sd=t1.sd, signature=(t1.mean - t0.mean) / weight, runs=len(fine[n]))
+        c.accepted = accepted(c, gap_on_judged, min_shrink)
+        candidates.append(c)
+    candidates.sort(key=lambda c: (not c.accepted, -np.nan_to_num(c.shrink, nan=-np.inf)))
+    ok = [c for c in candidates if c.accepted]
+    if ok:  # the simplest accepted candidate whose R reaches the best one's interval
+        top = ok[0]
+        tied = [c for c in ok if c.shrink >= top.interval[0]]
+        chosen = min(tied, key=lambda c: (c.complexity, -c.shrink))
+        candidates.remove(chosen)
+        candidates.insert(0, chosen)
+    groups = alias_groups(ok)
+    separations = [separation(g, catalogue, {o for _, o in rows.keys}) for g in groups]
 
-    if not significant.any():
+    if not t0.significant.any():
         verdict, best = "no significant gap", None
+    elif not gap_on_judged:
+        verdict, best = "no gap on the held-out conditions", None
+    elif not ok:
+        verdict, best = "unexplained", None
     else:
-        top = candidates[0] if candidates else None
-        if top is None or not (top.shrink >= min_shrink and top.interval[0] > 0.0):
-            verdict, best = "unexplained", None
+        best = candidates[0].name
+        group = next((g for g in groups if best in g), [best])
+        if len(group) > 1:
+            verdict = "explained by one of " + ", ".join(group)
+        elif candidates[0].kind == "parameter":
+            verdict = f"re-fit {best}"
         else:
-            group = next((g for g in groups if top.effect in g), [top.effect])
-            best = top.effect
-            verdict = f"explained by {best}" if len(group) == 1 else "explained by one of " + ", ".join(group)
-    return Diagnosis(rows, base_mean, base_sd, se0, z, significant, candidates, groups, verdict, best,
-                     in_sample=not bool((~rows.train).any()), z_threshold=z_threshold, min_shrink=min_shrink,
-                     bootstrap=bootstrap)
+            verdict = f"explained by {best}"
+    return Diagnosis(rows, t0, judged, candidates, groups, separations, verdict, best,
+                     in_sample=not bool((~rows.train).any()), alpha=alpha, min_shrink=min_shrink, bootstrap=bootstrap)
 
 
-def alias_groups(candidates: list[Candidate], threshold: float = ALIAS_CORRELATION) -> list[list[str]]:
+def alias_groups(candidates: list, threshold: float = ALIAS_CORRELATION) -> list[list[str]]:
     """Alias groups: the groups of two or more candidates whose signatures correlate above ``threshold`` or
     differ by < 1 SE (rms), linked transitively. A candidate like no other is in no group."""
-    names = [c.effect for c in candidates]
-    sig = {c.effect: c.signature for c in candidates}
+    names = [c.name for c in candidates]
+    sig = {c.name: np.nan_to_num(c.signature) for c in candidates}
     parent = {n: n for n in names}
 
     def find(n):
@@ -321,27 +541,45 @@ def alias_groups(candidates: list[Candidate], threshold: float = ALIAS_CORRELATI
     return [g for g in groups.values() if len(g) > 1]
 
 
+def separation(group: list[str], catalogue: dict, measured: set[str]) -> list[str]:
+    """Measurements that would tell the members of an alias group apart: an observable one member's physics
+    moves and another's does not (not measured yet, or measured at other conditions), and for a re-fit of a
+    fertilizer–material pair, a condition on another material (an effect acts whatever the material)."""
+    out = []
+    for a, b in itertools.combinations(group, 2):
+        ca, cb = catalogue[a], catalogue[b]
+        only = [(a, o) for o in ca.observables if o not in cb.observables] + \
+               [(b, o) for o in cb.observables if o not in ca.observables]
+        for who, o in only:
+            done = any(m.split("[")[0] == o for m in measured)
+            out.append(f"`{o}` ({'at other conditions; ' if done else ''}moved by {who}, not by "
+                       f"{b if who == a else a})")
+        for c, other in ((ca, b), (cb, a)):
+            material = getattr(c, "material", None)
+            if material:
+                out.append(f"a condition with another `material` than {material} (moves {other}, not {c.name})")
+    return list(dict.fromkeys(out))
+
+
 def run_diagnosis(scene, preset: str, conditions: list[dict], real: RealData, heldout: list[int],
                   effects: list[str], seeds: list[int], grid_points: int = 4, device=None,
-                  overrides: dict | None = None, bootstrap: int = BOOTSTRAP, observables=None):
-    """Simulate the unmodified model and every candidate's prior grid, then :func:`diagnose`.
+                  overrides: dict | None = None, bootstrap: int = BOOTSTRAP, observables=None,
+                  parameters: list[str] | None = None, runner: Runner | None = None):
+    """Simulate the unmodified model and every candidate's prior (coarse grid, then the fine stage), then
+    :func:`diagnose`. ``parameters``: parameter candidates by key (None: all the scene offers; [] none).
 
-    Returns (Diagnosis, raw) with raw = {'variants', 'results'} for reports and re-use."""
-    variants = [None]
-    grids = {}
-    for name in effects:
-        grid = EFFECTS[name].prior_grid(grid_points if len(EFFECTS[name].params) == 1 else max(grid_points, 7))
-        grids[name] = (len(variants), grid)
-        variants += [{name: g} for g in grid]
-    results = simulate(scene, preset, conditions, seeds, variants, device, overrides)
+    Returns (Diagnosis, raw) with raw = {'runner', 'catalogue', 'grids'} for reports and re-use."""
+    from warpdem.calibration.gap.parameters import catalogue as make_catalogue
+
+    cat = make_catalogue(scene, preset, conditions, effects, parameters, overrides)
+    grids = prior_grids(cat, grid_points)
+    runner = runner or Runner(scene, preset, conditions, seeds, device, overrides)
     rows = measured_rows(scene.name, conditions, real, heldout, observables)
-    return diagnose_results(rows, results, grids, bootstrap), {"variants": variants, "results": results,
-                                                                "grids": grids}
+    runner.results([None] + [{n: g} for n, grid in grids.items() for g in grid])  # the coarse stage: one batch
+    d = diagnose(rows, lambda variants: runner.matrices(variants, rows), cat, grids, bootstrap)
+    return d, {"runner": runner, "catalogue": cat, "grids": grids}
 
 
-def diagnose_results(rows: Rows, results, grids: dict, bootstrap: int = BOOTSTRAP) -> Diagnosis:
-    """:func:`diagnose` from :func:`simulate` output and the grid index {effect: (first variant, grid)}."""
-    baseline = sim_matrix(results[0], rows)
-    sweeps = {name: (grid, [sim_matrix(results[first + k], rows) for k in range(len(grid))])
-              for name, (first, grid) in grids.items()}
-    return diagnose(rows, baseline, sweeps, bootstrap)
+def prior_grids(catalogue: dict, grid_points: int) -> dict[str, list[dict]]:
+    """The coarse grid of every candidate: ``grid_points`` along one parameter, at least 7 over two."""
+    return {n: c.prior_grid(grid_points if len(c.params) == 1 else max(grid_points, 7)) for n, c in catalogue.items()}

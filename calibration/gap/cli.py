@@ -2,12 +2,13 @@
 
     warpdem gap diagnose --real DATA.csv --heldout 2 --effects cohesion,ground_bounce --preset small --out runs/gap
     warpdem gap diagnose --study --scene metering --preset paper --out runs/gap-table20  # the study's Table 20
-    warpdem gap selftest --preset tiny --json selftest.json
+    warpdem gap selftest --scene drop --preset tiny --json selftest.json    # or --scene all
     warpdem gap effects                                                     # the effect library and priors
     warpdem gap observables metering                                        # names and units for a CSV
 
 ``diagnose`` reads measurements (CSV format: warpdem.calibration.gap.data), simulates the scene of each
-condition over seeds, ranks the candidate effects by held-out shrink, and writes report.md / report.json /
+condition over seeds, ranks the candidates — unmodelled effects and re-fits of the model's own calibrated
+parameters (warpdem.calibration.gap.parameters) — by held-out shrink, and writes report.md / report.json /
 waterfall.png. ``--predict key=value ...`` adds a prediction (cell masses, CVFU or any result, mean and 90 %
 interval over seeds) at that condition with the best effect, e.g. the study's operating optimum.
 """
@@ -17,6 +18,7 @@ from __future__ import annotations
 import json
 import shlex
 import sys
+import time
 
 import numpy as np
 
@@ -31,9 +33,10 @@ STUDY_OPTIMUM = {"working_length_mm": 31.0, "shaft_speed_rpm": 28.0, "flap_angle
 DIAGNOSE_HELP = """Compare measured data with simulations of the scene that reproduces the test, locate
 the gap and rank candidate effects by how far each closes it.
 
-Every measured condition is simulated over --seeds seeds, unmodified and over each candidate
-effect's prior grid; each effect is recalibrated on the training conditions and judged on the
---heldout ones (in-sample when none is held out)."""
+Every measured condition is simulated over --seeds seeds, unmodified and over each candidate's
+prior (a coarse grid, then runs at the surrogate's minimum, all with the same seeds); each
+candidate — an effect, or a re-fit of one of the model's calibrated parameters — is recalibrated
+on the training conditions and judged on the --heldout ones (in-sample when none is held out)."""
 
 DIAGNOSE_OUTPUTS = """writes into --out:
   report.md      the report: verdict, definitions, ledger, where the gap is, ranking, prediction
@@ -63,6 +66,9 @@ def register(parser) -> None:
                         "the shrink is then in-sample)")
     d.add_argument("--effects", default="", metavar="NAME[,NAME...]",
                    help="candidate effects (default: all the scene offers; list: warpdem gap effects)")
+    d.add_argument("--parameters", default=None, metavar="KEY[,KEY...]",
+                   help="calibrated parameters to try as re-fits (default: all the scene offers at the data's "
+                        "conditions, e.g. pair.fertilizer.PA.restitution; 'none': effects only)")
     d.add_argument("--grid", type=int, default=4,
                    help="prior grid points per one-parameter effect (two-parameter: at least 7; default: %(default)s)")
     d.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -74,11 +80,12 @@ def register(parser) -> None:
     d.add_argument("--out", default="gap-report", metavar="DIR",
                    help="output folder for report.md, report.json, waterfall.png (default: %(default)s)")
     d.add_argument("--no-plot", action="store_true", help="do not draw waterfall.png (no matplotlib needed)")
-    s = sub.add_parser("selftest", help="withheld-effect check on synthetic data")
+    s = sub.add_parser("selftest", help="withheld-cause check on synthetic data (nulls, effects, parameter errors)")
+    s.add_argument("--scene", default="drop", help="drop | incline | repose | metering | all (default: %(default)s)")
     s.add_argument("--preset", default="tiny", help="tiny | small | paper (default: %(default)s)")
     s.add_argument("--json", required=True, help="output JSON path")
     s.add_argument("--device", default=None, help="Warp device, e.g. cpu or cuda:0 (default: Warp's default)")
-    s.add_argument("--seed", type=int, default=0, help="seed of the hidden magnitudes (default: %(default)s)")
+    s.add_argument("--seed", type=int, default=2026, help="seed of the hidden magnitudes (default: %(default)s)")
     sub.add_parser("effects", help="list the effect library: parameters, units and prior ranges")
     o = sub.add_parser("observables", help="the observables (names, units) a scene reports, for a real-data CSV")
     o.add_argument("scene", help="drop | incline | repose | metering")
@@ -140,14 +147,19 @@ def run(args) -> int:
         print("\n".join(lines))
         return 0
     if args.gap_command == "selftest":
-        from warpdem.calibration.gap.selftest import PRESETS, run_selftest, write_json
+        from warpdem.calibration.gap.selftest import CASES, run_selftest, write_json
 
-        if args.preset not in PRESETS:
-            raise ParameterError("--preset", args.preset, " | ".join(PRESETS))
-        result = run_selftest(args.preset, args.device, args.seed, progress=lambda m: print(m, file=sys.stderr))
-        write_json(result, args.json)
-        print(json.dumps({k: result[k] for k in ("top1_rate", "group_rate", "mean_shrink", "false_alarm_rate",
-                                                 "detectable_cases", "wall_time_s")}, indent=1))
+        scenes = list(CASES) if args.scene == "all" else [args.scene]
+        for name in scenes:
+            if name not in CASES:
+                raise ParameterError("--scene", name, " | ".join(CASES) + " | all", did_you_mean(name, CASES))
+        results = {name: run_selftest(name, args.preset, args.device, args.seed,
+                                      progress=lambda m: print(m, file=sys.stderr)) for name in scenes}
+        write_json(results if len(scenes) > 1 else results[scenes[0]], args.json)
+        keys = ("ledger_false_alarm_rate", "attribution_false_alarm_rate", "top1_rate", "group_rate",
+                "parameter_rate", "mean_shrink", "null_redraws", "detectable_effect_cases",
+                "detectable_parameter_cases", "wall_time_s")
+        print(json.dumps({name: {k: r[k] for k in keys} for name, r in results.items()}, indent=1))
         return 0
     return _diagnose(args)
 
@@ -157,7 +169,8 @@ def command_line(args) -> str:
     words = ["warpdem", "gap", "diagnose"] + (["--study"] if args.study else [])
     words += [w for path in args.real for w in ("--real", path)]
     for flag, value in (("--scene", args.scene), ("--preset", args.preset), ("--seeds", args.seeds),
-                        ("--heldout", args.heldout), ("--effects", args.effects), ("--grid", args.grid),
+                        ("--heldout", args.heldout), ("--effects", args.effects),
+                        ("--parameters", args.parameters), ("--grid", args.grid),
                         ("--device", args.device)):
         if value not in (None, ""):
             words += [flag, str(value)]
@@ -218,20 +231,30 @@ def _diagnose(args) -> int:
             raise ParameterError("--effects", e, f"effects of scene {scene_name!r}: " + ", ".join(offered),
                                  did_you_mean(e, offered))
     overrides = _parse_sets(args.set) or None
+    parameters = None
+    if args.parameters is not None:
+        parameters = [] if args.parameters.strip() == "none" else [p.strip() for p in args.parameters.split(",")
+                                                                   if p.strip()]
+    from warpdem.calibration.gap.parameters import catalogue
+
+    catalogue(scene, args.preset, conditions, effects, parameters, overrides)  # a bad key fails before the runs
     target = None
     if args.predict is not None:
         target = dict(STUDY_OPTIMUM) if args.predict in ([], ["optimum"]) else _parse_sets(args.predict)
         scene.resolve({**target, **(overrides or {})}, preset=args.preset)  # a bad key fails before the runs
+    t0 = time.perf_counter()
     diag, raw = run_diagnosis(scene, args.preset, conditions, real, heldout, effects, list(range(args.seeds)),
-                              args.grid, args.device, overrides)
+                              args.grid, args.device, overrides, parameters=parameters)
     prediction = None
     if target is not None:
-        best = next((c for c in diag.candidates if c.effect == diag.best), None)
-        setting = {best.effect: best.best} if best else None
+        best = next((c for c in diag.candidates if c.name == diag.best), None)
+        setting = {best.name: best.best} if best else None
         prediction = predict(scene, args.preset, target, list(range(args.seeds)), setting, args.device, overrides)
-    content = {**summary(diag, conditions, prediction), "command": command_line(args)}
+    content = {**summary(diag, conditions, prediction, raw["catalogue"]), "command": command_line(args)}
     content["settings"] = {**run_settings(scene, args.preset, overrides), "seeds": args.seeds, "grid": args.grid,
-                           "effects": effects, "heldout": [h + 1 for h in heldout]}
+                           "effects": effects, "parameters": [n for n in raw["catalogue"] if n not in effects],
+                           "heldout": [h + 1 for h in heldout], "worlds_simulated": raw["runner"].runs,
+                           "wall_time_s": time.perf_counter() - t0}
     path = write_report(content, args.out, scene_name, args.preset, real.source, plot=not args.no_plot)
     print(f"{diag.verdict}; report: {path}")
     return 0

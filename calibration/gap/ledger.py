@@ -1,14 +1,33 @@
 """The gap ledger: the same observables for simulation and measurement, per condition, with both noises.
 
-For every (condition, observable): simulated mean ± SD over seeds (one batch, seeds as worlds), measured
-mean ± SD over replicates, the gap Δ = sim − real and the standardised gap
+For every (condition, observable): simulated mean ± SD over s seeds (one batch, seeds as worlds), measured
+mean ± SD over r replicates, the gap Δ = sim − real, its standard error and a test that respects both counts:
 
-    z = Δ / sqrt(sd_sim² / n_sim + sd_real² / n_real).
+    SE = sqrt(a + b),  a = sd_sim² / s,  b = sd_real² / r
+    t = Δ / SE with Welch–Satterthwaite degrees of freedom  ν = (a + b)² / (a² / (s − 1) + b² / (r − 1))
 
-A gap **counts** where |z| > ``z_threshold`` (3) and |Δ| also exceeds twice each standard error on its own
-(so neither a noiseless simulation nor a noiseless measurement alone makes a gap significant). A
-measurement published without its SD (a ``mean`` row with empty ``sd``) is compared with the simulation's
-noise only, and the entry says so.
+(Welch 1947; Satterthwaite 1946), two-sided p = 2 P(T_ν > |t|). With 3 replicates and 5 seeds ν is 2–6, not
+∞: reading |t| > 3 as a normal z would reject ~10 % of null rows instead of 0.3 %. Measured on null rows
+(tests/test_gap_stats.py, 600 ledgers of 12 rows): per-row rate 4–6 % at α = 5 %, ledgers with any gap ≤ 6 %
+when the replicates are no noisier than the seeds; when the measured SD is 3–5 × the seed SD the approximation
+is liberal in the far tail (10–17 % of ledgers): an SD from 3 replicates is itself uncertain by a factor of
+~2, which no test of one row can undo — more replicates can. The edge cases:
+
+- a side with **zero spread** (a deterministic simulation, e.g. one particle dropped; identical replicates)
+  contributes no variance: it is an exact value and the test is the other side's one-sample t (ν its n − 1);
+- a side with **one sample** (one replicate, or a ``mean`` row without ``sd``) has no spread of its own: it
+  borrows the other side's SD (both are draws of the same test: a prediction-interval t, ν the other's n − 1),
+  and the row's note says so;
+- **both** without spread: Δ = 0 is no gap (p = 1); Δ ≠ 0 is an exact gap (p = 0) when both sides have ≥ 2
+  identical samples, and **not testable** (p = nan, never significant) when one side is a single sample —
+  an exact simulation against one measurement says nothing about noise.
+
+Multiplicity: the ledger is one family, its rows rejected by **Holm's step-down** at family-wise level
+:data:`ALPHA` (Holm 1979). Family-wise, not false-discovery, control because the ledger's decision is one
+claim — "this simulation differs from this measurement" — and Holm keeps the chance of any false row ≤ α under
+any dependence between rows (cell masses of one run are correlated), where Benjamini–Hochberg needs positive
+dependence and controls the share of false rows, not the chance of a false verdict. The standardised gap
+z = Δ / SE is kept for plots and the waterfall (rms z); decisions use the Holm-adjusted p-values.
 """
 
 from __future__ import annotations
@@ -20,8 +39,8 @@ import numpy as np
 
 from warpdem.calibration.gap.data import RealData, condition_key
 
-Z_THRESHOLD = 3.0
-
+ALPHA = 0.05
+"""Family-wise level of the ledger: the chance that a ledger of null rows shows any gap (Holm)."""
 
 def flatten_results(result: dict) -> dict[str, tuple[float, str]]:
     """A scene's result dict (name → Measurement) as scalar observables: name → (value, unit); a vector result
@@ -78,39 +97,106 @@ class LedgerEntry:
     se: float
     """Standard error of the gap."""
     z: float
-    significant: bool
+    """Δ / SE, for plots; decisions use ``p_holm``."""
+    dof: float
+    """Welch–Satterthwaite degrees of freedom of the row's t (inf: both sides exact)."""
+    p: float
+    """Two-sided p-value of the row on its own."""
+    p_holm: float = math.nan
+    """Holm-adjusted p-value over the ledger (set by :func:`build_ledger`)."""
+    significant: bool = False
+    """p_holm < ALPHA."""
     note: str = ""
     role: str = "train"
-    """'train' (used to recalibrate effects) or 'heldout' (only to judge them)."""
+    """'train' (used to recalibrate candidates) or 'heldout' (only to judge them)."""
 
     def as_dict(self) -> dict:
         return asdict(self)
 
 
-def standard_error(sim_sd: float, sim_n: int, real_sd: float | None, real_n: int) -> float:
-    """sqrt(sd_sim²/n_sim + sd_real²/n_real); an unknown real SD counts as 0 (flagged by the caller)."""
-    return math.sqrt(sim_sd**2 / max(sim_n, 1) + (real_sd or 0.0) ** 2 / max(real_n, 1))
+def welch_tests(sim_mean, sim_sd, sim_n, real_mean, real_sd, real_n):
+    """Per-row gap tests (module docstring): arrays → (se, z, dof, p, note codes).
+
+    ``real_sd`` nan where unknown (a ``mean`` row without ``sd``); ``sim_n`` / ``real_n`` counts. Note codes:
+    0 both spreads used, 1 sim exact, 2 real exact, 3 sim borrows the real SD, 4 real borrows the sim SD,
+    5 both exact, 6 not testable (p and z nan: no spread on either side and one of them a single sample)."""
+    from scipy.stats import t as student_t  # lazily: importing warpdem does not import scipy
+
+    gap = np.asarray(sim_mean, float) - np.asarray(real_mean, float)
+    s_sd, s_n = np.asarray(sim_sd, float) * np.ones_like(gap), np.asarray(sim_n, float) * np.ones_like(gap)
+    r_sd, r_n = np.asarray(real_sd, float) * np.ones_like(gap), np.asarray(real_n, float) * np.ones_like(gap)
+    s_one = (s_n < 2) | ~np.isfinite(s_sd)
+    r_one = (r_n < 2) | ~np.isfinite(r_sd)
+    s_sd, r_sd = np.where(s_one, 0.0, s_sd), np.where(r_one, 0.0, r_sd)
+    note = np.zeros(gap.shape, int)
+    # one sample: borrow the other side's SD (and its degrees of freedom)
+    borrow_s = s_one & ~r_one & (r_sd > 0)
+    borrow_r = r_one & ~s_one & (s_sd > 0)
+    s_sd = np.where(borrow_s, r_sd, s_sd)
+    r_sd = np.where(borrow_r, s_sd, r_sd)
+    note[borrow_s], note[borrow_r] = 3, 4
+    a, b = s_sd**2 / np.maximum(s_n, 1), r_sd**2 / np.maximum(r_n, 1)
+    se = np.sqrt(a + b)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        denom = np.where(a > 0, a**2 / np.maximum(s_n - 1, 1), 0.0) + np.where(b > 0, b**2 / np.maximum(r_n - 1, 1), 0.0)
+        dof = np.where(denom > 0, (a + b) ** 2 / denom, np.inf)
+        # a borrowed SD is the lender's one estimate: the t has the lender's degrees of freedom
+        dof = np.where(borrow_s, r_n - 1, np.where(borrow_r, s_n - 1, dof))
+        t = gap / se
+    note[(a == 0) & (b > 0) & (note == 0)] = 1
+    note[(b == 0) & (a > 0) & (note == 0)] = 2
+    exact = se == 0
+    # both sides measured at least twice without spread: truly exact; else one side's spread is unknown
+    untestable = exact & (s_one | r_one) & (gap != 0)
+    note[exact] = 5
+    note[untestable] = 6
+    with np.errstate(invalid="ignore"):
+        p = np.where(exact, np.where(gap == 0, 1.0, 0.0), 2.0 * student_t.sf(np.abs(np.where(exact, 0.0, t)), dof))
+        z = np.where(exact, np.where(gap == 0, 0.0, np.sign(gap) * np.inf), t)
+    p = np.where(untestable, np.nan, p)
+    z = np.where(untestable, np.nan, z)
+    return se, z, dof, p, note
+
+
+NOTES = {
+    0: "",
+    1: "simulation exact (no seed spread): one-sample t on the replicates",
+    2: "measurement exact (no replicate spread): one-sample t on the seeds",
+    3: "one seed: the simulation borrows the measured SD",
+    4: "measured SD unknown (one replicate or no sd): it borrows the simulation's SD",
+    5: "no spread on either side: the gap is exact",
+    6: "no spread known on either side (an exact simulation against one measurement): not testable",
+}
+"""The text of each note code of :func:`welch_tests`."""
+
+
+def holm(p, alpha: float = ALPHA):
+    """Holm's step-down over the family ``p``: (rejected [bool], adjusted p-values), same order as ``p``."""
+    p = np.nan_to_num(np.asarray(p, float), nan=1.0)  # an untestable row is never rejected
+    m = p.size
+    if m == 0:
+        return np.zeros(0, bool), np.zeros(0)
+    order = np.argsort(p, kind="stable")
+    adjusted_sorted = np.minimum(1.0, np.maximum.accumulate((m - np.arange(m)) * p[order]))
+    adjusted = np.empty(m)
+    adjusted[order] = adjusted_sorted
+    return adjusted < alpha, adjusted
 
 
 def entry(cond: str, observable: str, sim: SimStats, real_mean: float, real_sd: float | None, real_n: int,
-          unit: str = "", role: str = "train", z_threshold: float = Z_THRESHOLD) -> LedgerEntry:
-    """One ledger row (see the module docstring for the significance rule)."""
-    gap = sim.mean - real_mean
-    se_sim = sim.sd / math.sqrt(max(sim.n, 1))
-    se_real = (real_sd or 0.0) / math.sqrt(max(real_n, 1))
-    se = math.hypot(se_sim, se_real)
-    # a floor so an exactly reproducible simulation against an exact number does not divide by zero
-    floor = 1e-9 * max(abs(real_mean), abs(sim.mean), 1e-30)
-    z = gap / max(se, floor)
-    significant = abs(z) > z_threshold and abs(gap) > 2.0 * se_sim and abs(gap) > 2.0 * se_real
-    note = "measured SD not published: simulation noise only" if real_sd is None else ""
+          unit: str = "", role: str = "train") -> LedgerEntry:
+    """One ledger row with its own test (:func:`welch_tests`); ``p_holm`` and ``significant`` are the row
+    alone (a family of one) until :func:`build_ledger` adjusts them over the ledger."""
+    se, z, dof, p, note = (float(x[0]) for x in welch_tests([sim.mean], [sim.sd], [sim.n], [real_mean],
+                                                           [math.nan if real_sd is None else real_sd], [real_n]))
     return LedgerEntry(cond, observable, unit or sim.unit, sim.mean, sim.sd, sim.n, real_mean, real_sd, real_n,
-                       gap, se, z, bool(significant), note, role)
+                       sim.mean - real_mean, se, z, dof, p, p, p < ALPHA, NOTES[int(note)], role)
 
 
 def build_ledger(sim: dict[tuple[str, str], SimStats], real: RealData, roles: dict[str, str] | None = None,
-                 z_threshold: float = Z_THRESHOLD) -> list[LedgerEntry]:
-    """Ledger rows for every measured (condition, observable) that the simulation also reports.
+                 alpha: float = ALPHA) -> list[LedgerEntry]:
+    """Ledger rows for every measured (condition, observable) that the simulation also reports, Holm-adjusted
+    over the whole ledger at ``alpha``.
 
     ``sim`` maps (condition key, observable) to its SimStats; ``roles`` maps a condition key to 'train' or
     'heldout' (default 'train')."""
@@ -120,8 +206,10 @@ def build_ledger(sim: dict[tuple[str, str], SimStats], real: RealData, roles: di
         if key not in sim:
             continue
         mean, sd, n = o.stats()
-        rows.append(entry(o.key, o.observable, sim[key], mean, sd, n, o.unit, (roles or {}).get(o.key, "train"),
-                          z_threshold))
+        rows.append(entry(o.key, o.observable, sim[key], mean, sd, n, o.unit, (roles or {}).get(o.key, "train")))
+    rejected, adjusted = holm([r.p for r in rows], alpha)
+    for r, rej, adj in zip(rows, rejected, adjusted):
+        r.p_holm, r.significant = float(adj), bool(rej)
     return rows
 
 

@@ -16,7 +16,7 @@ import numpy as np
 from warpdem.calibration.gap.attribution import ALIAS_CORRELATION, BOOTSTRAP, MIN_SHRINK, VERDICTS
 from warpdem.calibration.gap.data import TEST_SETUP
 from warpdem.calibration.gap.effects import EFFECTS
-from warpdem.calibration.gap.ledger import Z_THRESHOLD
+from warpdem.calibration.gap.ledger import ALPHA, NOTES
 from warpdem.calibration.gap.locate import STAGES, localise
 from warpdem.calibration.gap.observables import OBSERVABLES, unit_text
 
@@ -34,9 +34,12 @@ def condition_labels(conditions: list[dict]) -> list[str]:
     return [", ".join(f"{k}={c.get(k)}" for k in keys) or "default" for c in conditions]
 
 
-def summary(diagnosis, conditions: list[dict], prediction: dict | None = None) -> dict:
-    """JSON-ready content of the report (``conditions`` in file order: condition k is ``conditions[k - 1]``)."""
+def summary(diagnosis, conditions: list[dict], prediction: dict | None = None, catalogue: dict | None = None
+            ) -> dict:
+    """JSON-ready content of the report (``conditions`` in file order: condition k is ``conditions[k - 1]``);
+    ``catalogue``: the candidates by name (default: the effect library)."""
     d = diagnosis
+    catalogue = catalogue or EFFECTS
     labels = condition_labels(conditions)
     rows = []
     for r, (c, obs) in enumerate(d.rows.keys):
@@ -46,20 +49,27 @@ def summary(diagnosis, conditions: list[dict], prediction: dict | None = None) -
                      "real_mean": float(d.rows.real_mean[r]),
                      "real_sd": None if not np.isfinite(d.rows.real_sd[r]) else float(d.rows.real_sd[r]),
                      "real_n": int(d.rows.real_n[r]), "gap": float(d.baseline[r] - d.rows.real_mean[r]),
-                     "z": float(d.z[r]), "significant": bool(d.significant[r])})
-    where = localise([labels[c] for c, _ in d.rows.keys], [o for _, o in d.rows.keys], d.z)
+                     "z": float(d.z[r]), "dof": float(d.dof[r]), "p": float(d.p[r]), "p_holm": float(d.p_holm[r]),
+                     "significant": bool(d.significant[r]),
+                     "note": NOTES[int(d.notes[r])] if d.notes is not None else ""})
+    finite = np.where(np.isfinite(d.z), d.z, 0.0)  # a row that cannot be tested has no share
+    where = localise([labels[c] for c, _ in d.rows.keys], [o for _, o in d.rows.keys], finite)
     return {
         "verdict": d.verdict, "best": d.best,
         "ledger": rows, "localisation": where,
-        "ranking": [{"effect": c.effect, "title": EFFECTS[c.effect].title, "recalibrated": c.best,
-                     "recalibrated_units": {p.name: p.unit for p in EFFECTS[c.effect].params},
-                     "prior": {p.name: [p.lo, p.hi] for p in EFFECTS[c.effect].params},
-                     "heldout_shrink": c.shrink, "interval_90": list(c.interval), "train_rms_z": c.train_rms_z,
-                     "heldout_rms_z": c.heldout_rms_z} for c in d.candidates],
+        "ranking": [{"effect": c.name, "kind": c.kind, "title": c.title, "complexity": c.complexity,
+                     "description": catalogue[c.name].description, "recalibrated": c.best,
+                     "recalibrated_units": {p.name: p.unit for p in catalogue[c.name].params},
+                     "prior": {p.name: [p.lo, p.hi] for p in catalogue[c.name].params},
+                     "param_help": {p.name: p.help for p in catalogue[c.name].params},
+                     "heldout_shrink": c.shrink, "interval_90": list(c.interval), "shrink_full_data": c.shrink_full,
+                     "train_rms_z": c.train_rms_z, "heldout_rms_z": c.heldout_rms_z, "accepted": c.accepted,
+                     "judged_significant_after": c.judged_significant_after} for c in d.candidates],
         "alias_groups": d.alias_groups,
+        "alias_separation": d.separations,
         "in_sample": bool(d.in_sample),
         "scale_ratio": _scale_ratio(rows),
-        "thresholds": {"z": d.z_threshold, "min_shrink": d.min_shrink, "alias_correlation": ALIAS_CORRELATION,
+        "thresholds": {"alpha": d.alpha, "min_shrink": d.min_shrink, "alias_correlation": ALIAS_CORRELATION,
                        "scale_ratio_range": list(SCALE_RANGE)},
         "bootstrap_resamples": d.bootstrap,
         "conditions": len(conditions),
@@ -70,7 +80,7 @@ def summary(diagnosis, conditions: list[dict], prediction: dict | None = None) -
 
 def _thresholds(content: dict) -> dict:
     """The report's thresholds (those of the code for a report.json written before they were stored)."""
-    return {"z": Z_THRESHOLD, "min_shrink": MIN_SHRINK, "alias_correlation": ALIAS_CORRELATION,
+    return {"alpha": ALPHA, "z": 3.0, "min_shrink": MIN_SHRINK, "alias_correlation": ALIAS_CORRELATION,
             "scale_ratio_range": list(SCALE_RANGE), **(content.get("thresholds") or {})}
 
 
@@ -95,18 +105,17 @@ def waterfall(content: dict, path) -> None:
     import matplotlib.pyplot as plt
 
     held = [r for r in content["ledger"] if r["role"] == "heldout"] or content["ledger"]
-    base = float(np.sqrt(np.mean([r["z"] ** 2 for r in held]))) if held else 0.0
+    base = _rms([r["z"] for r in held])
     names = ["unmodified"] + [c["effect"] for c in content["ranking"]]
     values = [base] + [c["heldout_rms_z"] if c["heldout_rms_z"] == c["heldout_rms_z"] else 0.0
                        for c in content["ranking"]]
-    z = _thresholds(content)["z"]
     fig, ax = plt.subplots(figsize=(7, 3.5))
     colors = ["0.5"] + ["tab:green" if v < base else "tab:red" for v in values[1:]]
     ax.bar(range(len(values)), values, color=colors)
     for i, c in enumerate(content["ranking"], start=1):
         ax.text(i, values[i], f"R={_fmt(c['heldout_shrink'], 2)}", ha="center", va="bottom", fontsize=8)
-    ax.axhline(z, color="k", lw=0.8, ls="--")
-    ax.text(len(values) - 0.5, z * 1.02, f"|z| = {z:g}", ha="right", va="bottom", fontsize=8)
+    ax.axhline(1.0, color="k", lw=0.8, ls="--")
+    ax.text(len(values) - 0.5, 1.02, "rms z of pure noise ≈ 1", ha="right", va="bottom", fontsize=8)
     ax.set_xticks(range(len(values)), names, rotation=20, ha="right")
     ax.set_ylabel(f"rms z, {judged_rows(content)}")
     ax.set_title("Gap waterfall: how far each recalibrated effect closes the gap")
@@ -120,8 +129,8 @@ def figure_lines(content: dict) -> list[str]:
     return ["", "![gap waterfall](waterfall.png)", "",
             f"*Figure (waterfall.png): rms z over the {judged_rows(content)} — grey, the unmodified model; then "
             "one bar per candidate effect at its recalibrated value, green where it lowers the rms z, red where "
-            f"it raises it; above each bar its R. Dashed: |z| = {_thresholds(content)['z']:g}, the noise "
-            "limit.*", ""]
+            "it raises it; above each bar its R. Dashed: rms z = 1, what noise alone gives (decisions use the "
+            "rows' p-values, not this line).*", ""]
 
 
 SCALE_RANGE = (0.5, 2.0)
@@ -129,10 +138,21 @@ SCALE_RANGE = (0.5, 2.0)
 
 
 def _scale_ratio(ledger: list[dict]) -> float:
-    """Median of sim / real over the rows with a non-zero measurement (nan if none)."""
+    """Median of sim / real over the rows where both are finite and non-zero (nan if none).
+
+    A zero on either side says nothing about a scale (an empty cell, a granule that did not bounce): 0 / 0
+    has no ratio and x / 0 or 0 / x only says the row differs, which its test already says. Such rows are left
+    out, so a simulation that is exactly 0 somewhere does not raise the scale warning by itself."""
     r = [row["sim_mean"] / row["real_mean"] for row in ledger
-         if row["real_mean"] and math.isfinite(row["sim_mean"])]
+         if math.isfinite(row["sim_mean"]) and math.isfinite(row["real_mean"]) and row["sim_mean"] != 0.0
+         and row["real_mean"] != 0.0]
     return float(np.median(r)) if r else math.nan
+
+
+def _rms(z) -> float:
+    """rms of the finite entries of z (0 for none): an untestable row has no z."""
+    z = np.asarray([x for x in z if x is not None and math.isfinite(x)], float)
+    return float(np.sqrt(np.mean(z**2))) if z.size else 0.0
 
 
 def off_scale(content: dict) -> float | None:
@@ -186,31 +206,53 @@ def headline(content: dict) -> list[str]:
         where = "on the held-out conditions"
     significant = [r for r in content["ledger"] if r["significant"]]
     out = [f"{len(significant)} of {len(content['ledger'])} compared quantities differ beyond noise "
-           f"(rms z {_fmt(float(np.sqrt(np.mean([r['z'] ** 2 for r in content['ledger']]))), 3)})."]
-    if ranking:
+           f"(Holm, α = {t.get('alpha', ALPHA):g}; rms z {_fmt(_rms([r['z'] for r in content['ledger']]), 3)})."]
+    if ranking and significant:
         top = ranking[0]
         lo, hi = top["interval_90"]
-        out.append(f"Of the {len(ranking)} candidate effects tried, **{top['title']}** shrinks the gap most "
+        out.append(f"Of the {len(ranking)} candidates tried, **{top['title']}** ranks first "
                    f"({_values(top)}): R = {_fmt(top['heldout_shrink'], 2)}, 90 % interval [{_fmt(lo, 2)}, "
                    f"{_fmt(hi, 2)}], judged {where}.")
         if not content["best"]:
-            out.append(f"That is not enough to name it as the cause (the rule: R ≥ {t['min_shrink']:g} with the "
-                       "interval above 0), so the gap stays *unexplained* by this library at these settings.")
+            out.append(f"That is not enough to name it as the cause (the rule: a judged row beyond noise before, "
+                       f"none after, R ≥ {t['min_shrink']:g} with the interval above 0), so the gap stays "
+                       "*unexplained* by these candidates at these settings.")
     return out
 
 
+def _description(ranked: dict) -> str:
+    """The candidate's one-line description (an older report.json: the effect library's)."""
+    return ranked.get("description") or EFFECTS[ranked["effect"]].description
+
+
+def _priors(ranked: dict) -> str:
+    """``name`` [unit], prior [lo, hi]: help, of each parameter of a ranked candidate."""
+    if "prior" not in ranked:
+        return "; ".join(f"`{p.name}` [{p.unit}], prior [{p.lo:g}, {p.hi:g}]: {p.help}"
+                         for p in EFFECTS[ranked["effect"]].params)
+    units, helps = ranked.get("recalibrated_units", {}), ranked.get("param_help", {})
+    if not helps and ranked["effect"] in EFFECTS:
+        helps = {p.name: p.help for p in EFFECTS[ranked["effect"]].params}
+    return "; ".join(f"`{k}` [{units.get(k, '-')}], prior [{lo:g}, {hi:g}]" + (f": {helps[k]}" if helps.get(k) else "")
+                     for k, (lo, hi) in ranked["prior"].items())
+
+
 def _values(ranked: dict) -> str:
-    """``name = value unit`` of a ranked effect's recalibrated parameters."""
-    units = {p.name: p.unit for p in EFFECTS[ranked["effect"]].params}
+    """``name = value unit`` of a ranked candidate's recalibrated parameters."""
+    units = ranked.get("recalibrated_units") or {p.name: p.unit for p in EFFECTS[ranked["effect"]].params}
     return ", ".join(f"{k} = {_fmt(v, 3)}" + (f" {units[k]}" if units.get(k, "-") != "-" else "")
                      for k, v in ranked["recalibrated"].items())
 
 
 def verdict_meaning(verdict: str) -> str:
     """The line of VERDICTS that explains ``verdict``."""
-    key = (verdict if verdict in VERDICTS else "explained by one of <effects>"
-           if verdict.startswith("explained by one of") else "explained by <effect>")
-    return VERDICTS[key]
+    if verdict in VERDICTS:
+        return VERDICTS[verdict]
+    for prefix, key in (("explained by one of", "explained by one of <candidates>"),
+                        ("re-fit", "re-fit <parameter>"), ("explained by", "explained by <effect>")):
+        if verdict.startswith(prefix):
+            return VERDICTS[key]
+    return ""
 
 
 def definitions(content: dict) -> list[str]:
@@ -222,29 +264,39 @@ def definitions(content: dict) -> list[str]:
              "- **sim**: mean ± SD over the seeds (the same model run with other random particle seeds); "
              "**real**: mean ± SD over the test's replicates (n of them); **gap** = sim − real.",
              "- **z** = (sim − real) / SE with SE = sqrt(sd_sim² / n_sim + sd_real² / n_real) (n_sim seeds, "
-             "n_real replicates; a measurement without SD — one replicate, or a mean without sd — counts with "
-             "the simulation's noise only). z < 0: the simulation is too low; z > 0: too high.",
-             f"- **counts** (✔): |z| > {t['z']:g} and the gap exceeds twice each standard error on its own "
-             "(sd_sim/√n_sim and sd_real/√n_real): beyond what repeating the test or the simulation would change.",
-             f"- **rms z** = sqrt(mean of z²) over a set of rows; above {t['z']:g} the set as a whole is beyond "
-             "noise.",
+             "n_real replicates). z < 0: the simulation is too low; z > 0: too high. z is for reading and plots; "
+             "the decisions use p.",
+             "- **p**: two-sided p-value of Welch's t = z with Welch–Satterthwaite degrees of freedom **ν** "
+             "(with 3 replicates ν is about 2–6, so |z| = 3 is not rare). A side without spread (a deterministic "
+             "simulation) is exact and the test is the other side's one-sample t; a side with one sample (one "
+             "replicate, a mean without sd) borrows the other side's SD; a row with no spread on either side "
+             "and a single sample on one is *not testable* (p and z –). The row's note says which.",
+             f"- **counts** (✔): the Holm-adjusted p (**p_Holm**, over every row of this ledger) is below "
+             f"α = {t.get('alpha', ALPHA):g}: the chance that a ledger of rows that agree shows any ✔ is at most α.",
+             "- **rms z** = sqrt(mean of z²) over a set of rows (pure noise gives about 1).",
              f"- **stage**: where along the granules' path an observable is measured: {stages} (read from its "
              "name).",
-             "- **effect**: physics the simulation leaves out, added with its parameters swept over a prior "
-             "range; its **recalibrated value** best matches the training rows (least Σ z²).",
+             "- **candidate**: an **effect** (physics the simulation leaves out) or a **re-fit** of one of the "
+             "model's own calibrated parameters (restitution, friction of a pair, stiffness scale), swept over "
+             "a prior range (a coarse grid, then runs at the surrogate's minimum); its **recalibrated value** "
+             "is the run that best matches the training rows (least Σ z², each run with its own seed spread).",
              f"- **R** (shrink) = 1 − rms z_with / rms z_without over the {judged}, z_with with the effect at "
              "its recalibrated value, z_without of the unmodified model: 1 closes the gap, 0 no help, < 0 worse."
              + (" No condition was held out, so R is in-sample: it overstates what the effect would do on a "
                 "new condition." if in_sample(content) else ""),
-             f"- **90 % interval** of R: 5th–95th percentile of R over "
+             f"- **R** and its **90 % interval**: the median and the 5th–95th percentile of R over "
              f"{content.get('bootstrap_resamples', BOOTSTRAP)} bootstrap resamples, each drawing the seeds and "
              "the measured replicates with replacement (a row given as mean ± SD: a normal draw of its standard "
-             "error) and redoing the recalibration and R.",
-             f"- **accepted**: R ≥ {t['min_shrink']:g} and the interval's lower end above 0. **Alias group**: "
-             f"candidates whose predicted changes correlate above {t['alias_correlation']:g} or differ by less "
-             "than one standard error (rms): the observables cannot tell them apart.",
+             "error) and redoing the recalibration: one scheme, so R lies inside its interval.",
+             f"- **accepted**: some {judged[:-5]} row counted (✔) before and none does with the candidate, "
+             f"R ≥ {t['min_shrink']:g} and the interval's lower end above 0. Of the accepted candidates the "
+             "simplest whose R reaches the best one's interval is chosen (a re-fit before an effect, fewer "
+             f"parameters before more). **Alias group**: accepted candidates whose predicted changes correlate "
+             f"above {t['alias_correlation']:g} or differ by less than one standard error (rms): the observables "
+             "cannot tell them apart.",
              "- **verdicts**:"]
-    lines += [f"  - *{v}*: {meaning}" for v, meaning in VERDICTS.items()]
+    lines += [f"  - *{v}*: {meaning}" for v, meaning in VERDICTS.items()
+              if not (in_sample(content) and "held-out" in v)]
     names = list(dict.fromkeys([r["observable"].split("[")[0] for r in content["ledger"]]
                                + [q["name"].split("[")[0] for q in (content.get("prediction") or {})
                                   .get("quantities", [])]))
@@ -291,8 +343,13 @@ def settings_lines(settings: dict | None, conditions: list[dict] | None = None, 
                      + ", ".join(f"`{k}` = {v}{was(k)}" for k, v in sets.items()) + ".")
         lines.append("")
     held = settings.get("heldout") or []
-    lines.append(f"Seeds per condition: {settings.get('seeds')}; prior grid points per one-parameter effect: "
-                 f"{settings.get('grid')}; candidates: {', '.join(settings.get('effects', []))}; "
+    params = settings.get("parameters") or []
+    lines.append(f"Seeds per condition: {settings.get('seeds')} (the same seeds for every candidate); coarse prior "
+                 f"grid points per one-parameter candidate: {settings.get('grid')}; candidate effects: "
+                 f"{', '.join(settings.get('effects', [])) or 'none'}; parameter re-fits: "
+                 f"{', '.join(params) or 'none'}; "
+                 + (f"worlds simulated: {settings['worlds_simulated']} in {settings['wall_time_s']:.0f} s; "
+                    if settings.get("worlds_simulated") else "")
                  + (f"held-out conditions: {', '.join(map(str, held))}." if held else
                     "every condition used to recalibrate (in-sample)."))
     lines.append("")
@@ -317,12 +374,14 @@ def markdown(content: dict, scene: str, preset: str, source: str) -> str:
               + ("" if in_sample(content) else " Rows marked *heldout* were not used to recalibrate any effect; "
                  "they judge the effects."), ""]
     lines += [f"Condition {n}: {label}." for label, n in numbers.items()] + [""]
-    lines += ["| condition | observable | role | sim | real | gap | z | counts |", "|---|---|---|---|---|---|---|---|"]
+    lines += ["| condition | observable | role | sim | real | gap | z | ν | p_Holm | counts | note |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in content["ledger"]:
         real_sd = "SD n/a" if r["real_sd"] is None else f"± {_fmt(r['real_sd'], 3)}"
         lines.append(f"| {numbers[r['condition']]} | {r['observable']} [{r['unit']}] | {r['role']} | "
                      f"{_fmt(r['sim_mean'])} ± {_fmt(r['sim_sd'], 3)} | {_fmt(r['real_mean'])} {real_sd} (n={r['real_n']}) | "
-                     f"{_fmt(r['gap'], 3)} | {_fmt(r['z'], 3)} | {'✔' if r['significant'] else ''} |")
+                     f"{_fmt(r['gap'], 3)} | {_fmt(r['z'], 3)} | {_fmt(r.get('dof'), 2)} | {_fmt(r.get('p_holm'), 2)} | "
+                     f"{'✔' if r['significant'] else ''} | {r.get('note', '')} |")
     lines += ["", "## 2. Where the gap is", "",
               "Share of the total squared gap (Σ z²) by group, with the group's rms z.", ""]
     for grouping, groups in content["localisation"].items():
@@ -346,13 +405,14 @@ def markdown(content: dict, scene: str, preset: str, source: str) -> str:
                      f"[{_fmt(lo, 2)}, {_fmt(hi, 2)}] | {_fmt(c['heldout_rms_z'], 3)} |")
     lines += ["", "The candidates (`warpdem gap effects` lists the library):", ""]
     for c in content["ranking"]:
-        e = EFFECTS[c["effect"]]
-        params = "; ".join(f"`{p.name}` [{p.unit}], prior [{p.lo:g}, {p.hi:g}]: {p.help}" for p in e.params)
-        lines.append(f"- **{e.title}** (`{e.name}`): {e.description} Parameters: {params}.")
+        lines.append(f"- **{c['title']}** (`{c['effect']}`): {_description(c)} Parameters: {_priors(c)}.")
     groups = [g for g in content["alias_groups"] if len(g) > 1]  # an older report.json lists single candidates
     lines += ["", "**Alias groups** (candidates the measured observables cannot tell apart; telling them apart "
               "needs another observable or condition): " + ("; ".join(" = ".join(g) for g in groups) if groups
                                                              else "none."), ""]
+    for g, sep in zip(groups, content.get("alias_separation") or []):
+        if sep:
+            lines += [f"To tell {' and '.join(g)} apart, measure: " + "; ".join(sep) + ".", ""]
     p = content.get("prediction")
     if p:
         lines += ["## 4. Prediction", "", f"Condition: {p['condition']}. Model: {p['model']}. "

@@ -1,84 +1,129 @@
-"""The withheld-effect check: synthetic "real" data made with a hidden effect, diagnosed blind.
+"""The withheld-cause check: synthetic "real" data made with a hidden cause, diagnosed blind, per scene.
 
-For every effect of the preset and for a null case (no effect), at ``magnitudes`` random values inside the
-effect's prior, "real" data are simulated with the effect switched on, with other seeds than the diagnosis
-uses, with half its time step, and with replicate-like noise (each replicate its own seed plus a Gaussian
-measurement error of relative SD ``noise_cv[observable]``). The diagnosis (attribution.run_diagnosis) then
-runs without knowing the effect. The simulations of the diagnosis do not depend on the hidden data, so they
-are run once and every case re-uses them.
+For one scene (:data:`CASES`, at the preset asked for) the "real" data of every case are simulated with the
+hidden cause switched on, with **other seeds** than the diagnosis uses, with **half its time step**, and with
+replicate-like noise: :attr:`SelftestConfig.replicates` replicates per condition (3), each its own seed plus a
+Gaussian measurement error of relative SD :attr:`SelftestConfig.noise_cv` (5 %). The cases:
 
-Scores: ``confusion_matrix`` (true label × predicted label; predicted 'null' = no significant gap,
-'unexplained' = a gap that no candidate shrinks), ``top1_rate`` (the top-ranked candidate is the hidden
-effect, over the non-null cases whose hidden gap is detectable: some ledger row with |z| > 3),
-``group_rate`` (the hidden effect is in the reported alias group), ``mean_shrink`` (mean held-out shrink R of
-the top candidate over those cases), ``false_alarm_rate`` (null cases in which an effect is named).
+- **null**: no hidden cause, :attr:`SelftestConfig.null_redraws` (≥ 20) noise redraws;
+- **effect**: every candidate effect of the case at :attr:`SelftestConfig.magnitudes` random values of its
+  prior, each redrawn :attr:`SelftestConfig.redraws` times;
+- **parameter**: a calibrated parameter off by a random factor in [0.75, 0.88] ∪ [1.12, 1.25] (the tests tune
+  on 0.8 and 1.2 exactly, so no case equals theirs), redrawn likewise;
+- **two effects** at once (:attr:`SelftestConfig.pairs`).
+
+The magnitudes come from ``numpy.random.default_rng(seed)`` with ``seed`` = 2026 by default, the hidden seeds
+from 1000 on: disjoint from the seeds (0–4) and values the tests use. The diagnosis' own simulations (coarse
+grids and fine lattice points, a :class:`~warpdem.calibration.gap.attribution.Runner`) do not depend on the
+hidden data, so every case and every redraw re-uses them; a hidden case is simulated once and only its noise
+is redrawn.
+
+Scores (:func:`score`): a **confusion matrix** with rows 'null', 'parameter', each effect and 'two effects'
+(the truth) and columns 'null', 'parameter', each effect and 'unexplained' (the verdict: 'null' = no
+significant gap; 'unexplained' = a gap no candidate passes, or none on the held-out conditions); the
+**ledger false-alarm rate** (null redraws whose ledger shows any gap) and the **attribution false-alarm rate**
+(null redraws in which a candidate is named); **top-1** (the hidden effect chosen, over the effect cases whose
+hidden gap is detectable: a held-out row of the hidden effect against the null data beyond noise), **group
+rate** (it is chosen or in the chosen alias group); the **parameter rate** (the hidden parameter chosen or in
+the chosen alias group); the **mean held-out shrink** of the chosen candidate over detectable cases. Targets
+(:data:`TARGETS`) are checked and reported, not assumed.
 """
 
 from __future__ import annotations
 
 import json
-import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from warpdem.calibration.gap.attribution import sim_matrix as _matrix
-from warpdem.calibration.gap.attribution import diagnose_results, measured_rows, simulate
-from warpdem.calibration.gap.data import Observation, RealData, condition_key
-from warpdem.calibration.gap.effects import EFFECTS
+from warpdem.calibration.gap.attribution import (Runner, diagnosis_steps, drive, measured_rows, prior_grids,
+                                                 sim_matrix)
+from warpdem.calibration.gap.data import Observation, RealData
+from warpdem.calibration.gap.parameters import catalogue
 from warpdem.errors import ParameterError
+from warpdem.params import did_you_mean
+
+TARGETS = {"ledger_false_alarm_rate": ("<=", 0.10), "attribution_false_alarm_rate": ("<=", 0.10),
+           "top1_rate": (">=", 0.90), "mean_shrink": (">=", 0.70), "parameter_rate": (">=", 0.90)}
+"""The issue's targets for the measured rates."""
+PARAMETER_FACTORS = ((0.75, 0.88), (1.12, 1.25))
+"""Ranges of the factor a hidden parameter error multiplies the model's value by."""
 
 
 @dataclass
 class SelftestConfig:
     scene: str
-    preset: str
     conditions: list
     heldout: list
     effects: list
-    magnitudes: int = 3
+    """Candidate effects (each is also hidden in turn)."""
+    parameters: list | None = None
+    """Parameter candidates (keys; None: all the scene offers)."""
+    hidden_parameters: list = field(default_factory=list)
+    """Parameter keys hidden as errors (each a parameter case)."""
+    pairs: list = field(default_factory=list)
+    """Pairs of effects hidden together."""
+    magnitudes: int = 2
+    redraws: int = 2
+    null_redraws: int = 20
     seeds: int = 5
-    replicates: int = 5
+    replicates: int = 3
+    noise_cv: float = 0.05
     grid_points: int = 4
     dt: float | None = None
-    """Time step of the diagnosis [s] (the synthetic data use dt / 2); None: the scene's own."""
-    noise_cv: dict = field(default_factory=dict)
-    """Relative SD of the measurement error per observable (default 0.03)."""
+    """Time step of the diagnosis [s] (the synthetic data use dt / 2); None: the scene's own (then the data
+    use the scene's own too, and say so)."""
     observables: tuple | None = None
-    bootstrap: int = 60
+    bootstrap: int = 40
+    excluded: dict = field(default_factory=dict)
+    """Effects the scene lists but the case leaves out, with why."""
 
 
-PRESETS = {
-    # a single granule dropped on a plate at three heights, two plate materials: ~a minute on 2 CPU cores
-    "tiny": SelftestConfig(
-        scene="drop", preset="tiny",
-        conditions=[{"drop_height_mm": 20.0, "material": "PA"}, {"drop_height_mm": 50.0, "material": "PA"},
-                    {"drop_height_mm": 35.0, "material": "PLA"}],
-        heldout=[2], effects=["cohesion", "ground_bounce", "air_drag"], dt=5e-6,
-        noise_cv={"restitution": 0.025, "rebound_height_mm": 0.05},
+CASES = {
+    # one granule per world: a batch of every condition, candidate and seed builds once (seconds at tiny)
+    "drop": SelftestConfig(
+        scene="drop",
+        conditions=[{"drop_height_mm": 20.0, "material": "PA"}, {"drop_height_mm": 40.0, "material": "PA"},
+                    {"drop_height_mm": 30.0, "material": "PA"}, {"drop_height_mm": 30.0, "material": "PLA"}],
+        heldout=[2, 3], effects=["cohesion", "ground_bounce", "air_drag"],
+        hidden_parameters=["pair.fertilizer.PA.restitution"], pairs=[("cohesion", "air_drag")], dt=5e-6,
         observables=("restitution", "rebound_height_mm")),
-    "small": SelftestConfig(
-        scene="drop", preset="small",
-        conditions=[{"drop_height_mm": 20.0, "material": "PA"}, {"drop_height_mm": 100.0, "material": "PA"},
-                    {"drop_height_mm": 200.0, "material": "PC"}, {"drop_height_mm": 60.0, "material": "PLA"}],
-        heldout=[3], effects=["cohesion", "ground_bounce", "air_drag"], magnitudes=4, grid_points=5, dt=3e-6,
-        noise_cv={"restitution": 0.02, "rebound_height_mm": 0.04},
-        observables=("restitution", "rebound_height_mm"), bootstrap=100),
-    "paper": SelftestConfig(
-        scene="metering", preset="paper",
+    "incline": SelftestConfig(
+        scene="incline",
+        conditions=[{"material": "PA"}, {"material": "PC"}, {"material": "PLA"}],
+        heldout=[2], effects=["cohesion", "air_drag"],
+        hidden_parameters=["pair.fertilizer.PA.rolling_friction"], dt=2e-5,
+        observables=("rolling_distance_mm", "stop_time_s", "foot_speed_m_per_s"),
+        # particle_shape: clumps replace the sphere and the incline measures particle i as world i, so every
+        # particle_shape run crashes ('a trajectory that never passes the foot'); the effects helper fixes it
+        excluded={"particle_shape": "InclineScene.measure reads particle i as world i; clumps crash it (issue 12)"}),
+    "repose": SelftestConfig(
+        scene="repose",
+        conditions=[{"material": "PA"}, {"material": "PLA"}],
+        heldout=[1], effects=["cohesion"], parameters=["pair.fertilizer.fertilizer.rolling_friction"],
+        hidden_parameters=["pair.fertilizer.fertilizer.rolling_friction"], magnitudes=1, redraws=2,
+        grid_points=3, observables=("repose_angle_deg", "pile_height_mm"),
+        excluded={"particle_shape": "clumps are not seated (issue 12, effects helper)",
+                  "size_width": "kept out of the CI case for time (one more prior sweep of ~450-particle piles)",
+                  "air_drag": "kept out of the CI case for time"}),
+    "metering": SelftestConfig(
+        scene="metering",
         conditions=[{"shaft_speed_rpm": 25.0}, {"shaft_speed_rpm": 45.0}, {"shaft_speed_rpm": 35.0,
                                                                            "flap_angle_deg": 5.0},
                     {"shaft_speed_rpm": 35.0}],
-        heldout=[3], effects=["cohesion", "ground_bounce", "air_drag", "shaft_ripple", "housing_vibration",
-                              "delivery_tube"], magnitudes=3, grid_points=5,
-        noise_cv={"cvfu_pct": 0.08, "cell_masses_g": 0.05, "mean_cell_mass_g": 0.03,
-                  "flow_harmonics_g_per_s": 0.1},
-        observables=("cell_masses_g", "cvfu_pct", "mean_cell_mass_g", "flow_harmonics_g_per_s"), bootstrap=100),
+        heldout=[3], effects=["cohesion", "delivery_tube", "shaft_ripple"],
+        parameters=["pair.fertilizer.fertilizer.sliding_friction", "pair.fertilizer.PLA.sliding_friction"],
+        hidden_parameters=["pair.fertilizer.PLA.sliding_friction"], magnitudes=1, redraws=3, grid_points=3,
+        observables=("cell_masses_g", "cvfu_pct", "mean_cell_mass_g", "mean_mass_flow_g_per_s"),
+        excluded={"ground_bounce": "left out for time: the cells record the first ground contact",
+                  "housing_vibration": "left out for time", "air_drag": "left out for time"}),
 }
+"""The selftest case of each scene (conditions, candidates, hidden causes); ``--preset`` sets the scene
+preset (CI: ``tiny``, drop and incline; repose and metering on demand)."""
 
 
-def _noisy_real(scene_name, conditions, results_cs, rng, noise_cv, observables) -> RealData:
+def noisy_real(scene_name, conditions, results_cs, rng, noise_cv: float, observables) -> RealData:
     """RealData from [condition][replicate] flat results plus relative Gaussian measurement noise."""
     out = RealData(source="synthetic")
     for cond, reps in zip(conditions, results_cs):
@@ -86,104 +131,148 @@ def _noisy_real(scene_name, conditions, results_cs, rng, noise_cv, observables) 
             if observables is not None and name.split("[")[0] not in observables:
                 continue
             vals = np.array([r[name][0] for r in reps])
-            cv = noise_cv.get(name.split("[")[0], 0.03)
-            vals = vals * (1.0 + cv * rng.standard_normal(len(vals)))
+            vals = vals * (1.0 + noise_cv * rng.standard_normal(len(vals)))
             o = Observation(scene_name, dict(cond), name, unit, vals.tolist())
             out.observations[o.key + " " + name] = o
     return out
 
 
-def run_selftest(config: SelftestConfig | str = "tiny", device=None, seed: int = 0, progress=None) -> dict:
-    """Run the withheld-effect check; returns the JSON-ready result (see the module docstring)."""
+def hidden_cases(cfg: SelftestConfig, cat: dict, rng) -> list[tuple[str, str, dict | None]]:
+    """(label, truth, hidden variant) of every case: nulls, effects, parameter errors, pairs."""
+    def draw(name):
+        return {p.name: float(rng.uniform(p.lo, p.hi)) for p in cat[name].params}
+
+    cases = [("null", "null", None)]
+    cases += [(name, name, {name: draw(name)}) for name in cfg.effects for _ in range(cfg.magnitudes)]
+    for key in cfg.hidden_parameters:
+        value = cat[key].value
+        for _ in range(cfg.magnitudes):
+            lo, hi = PARAMETER_FACTORS[int(rng.integers(0, 2))]
+            cases.append(("parameter", key, {key: {key: float(value * rng.uniform(lo, hi))}}))
+    for a, b in cfg.pairs:
+        cases.append(("two effects", f"{a}+{b}", {a: draw(a), b: draw(b)}))
+    return cases
+
+
+def run_selftest(scene: str = "drop", preset: str = "tiny", device=None, seed: int = 2026, progress=None,
+                 config: SelftestConfig | None = None) -> dict:
+    """Run the withheld-cause check of one scene; returns the JSON-ready result (module docstring)."""
     from warpdem.scenes.base import get_scene
 
-    cfg = PRESETS[config] if isinstance(config, str) else config
-    if isinstance(config, str) and config not in PRESETS:
-        raise ParameterError("preset", config, " | ".join(PRESETS))
+    if config is None and scene not in CASES:
+        raise ParameterError("--scene", scene, " | ".join(CASES), did_you_mean(scene, CASES))
+    cfg = config or CASES[scene]
     t0 = time.perf_counter()
-    scene = get_scene(cfg.scene)
+    sc = get_scene(cfg.scene)
+    if preset not in sc.presets:
+        raise ParameterError("--preset", preset, " | ".join(sc.presets), did_you_mean(preset, sc.presets))
     rng = np.random.default_rng(seed)
     say = progress or (lambda msg: None)
     overrides = {"dt": cfg.dt} if cfg.dt else None
+    cat = catalogue(sc, preset, cfg.conditions, cfg.effects, cfg.parameters, overrides)
+    for key in cfg.hidden_parameters:
+        if key not in cat:  # a hidden parameter needs its candidate (else it could never be found)
+            cat.update(catalogue(sc, preset, cfg.conditions, [], [key], overrides))
+    grids = prior_grids(cat, cfg.grid_points)
+    runner = Runner(sc, preset, cfg.conditions, list(range(cfg.seeds)), device, overrides)
+    say(f"{cfg.scene}/{preset}: coarse stage, {1 + sum(map(len, grids.values()))} variants x "
+        f"{len(cfg.conditions)} conditions x {cfg.seeds} seeds")
+    runner.results([None] + [{n: g} for n, grid in grids.items() for g in grid])
+    t_coarse = time.perf_counter() - t0
 
-    # the diagnosis side: unmodified model and every candidate's prior grid (independent of the hidden data)
-    variants, grids = [None], {}
-    for name in cfg.effects:
-        effect = EFFECTS[name]
-        grid = effect.prior_grid(cfg.grid_points if len(effect.params) == 1 else max(cfg.grid_points, 7))
-        grids[name] = (len(variants), grid)
-        variants += [{name: g} for g in grid]
-    seeds = list(range(cfg.seeds))
-    say(f"diagnosis runs: {len(variants)} variants x {len(cfg.conditions)} conditions x {cfg.seeds} seeds")
-    sweep = simulate(scene, cfg.preset, cfg.conditions, seeds, variants, device, overrides)
-
-    # the hidden side: each case at a random magnitude, other seeds, half the step, replicate noise
-    cases = []
-    for name in cfg.effects + ["null"]:
-        for _ in range(cfg.magnitudes):
-            if name == "null":
-                cases.append(("null", None))
-                continue
-            effect = EFFECTS[name]
-            cases.append((name, {p.name: float(rng.uniform(p.lo, p.hi)) for p in effect.params}))
-    hidden_variants = [None if v is None else {n: v} for n, v in cases]
+    cases = hidden_cases(cfg, cat, rng)
     fine = {"dt": cfg.dt / 2.0} if cfg.dt else None
-    rep_seeds = list(range(1000, 1000 + cfg.replicates))
-    say(f"hidden runs: {len(cases)} cases x {len(cfg.conditions)} conditions x {cfg.replicates} replicates")
-    hidden = simulate(scene, cfg.preset, cfg.conditions, rep_seeds, hidden_variants, device, fine)
+    hidden = Runner(sc, preset, cfg.conditions, list(range(1000, 1000 + cfg.replicates)), device, fine)
+    say(f"hidden data: {len(cases)} cases x {len(cfg.conditions)} conditions x {cfg.replicates} replicates")
+    hidden_results = hidden.results([v for _, _, v in cases])
+    null_results = hidden_results[0]
 
-    null_index = next(i for i, (n, _) in enumerate(cases) if n == "null")
-    labels = cfg.effects + ["null"]
-    predicted_labels = labels + ["unexplained"]
-    confusion = {t: {p: 0 for p in predicted_labels} for t in labels}
-    records = []
-    obs = None if cfg.observables is None else set()
-    for k, (truth, values) in enumerate(cases):
-        real = _noisy_real(scene.name, cfg.conditions, hidden[k], rng, cfg.noise_cv, cfg.observables)
-        if obs is not None:
-            obs = {o.observable for o in real.observations.values()}
-        rows = measured_rows(scene.name, cfg.conditions, real, cfg.heldout, obs)
-        d = diagnose_results(rows, sweep, grids, cfg.bootstrap)
-        # the hidden effect's own gap: the case against the null at the same (fine) step, in standard errors
-        own = _matrix(hidden[k], rows) - _matrix(hidden[null_index], rows)
-        effect_z = float(np.max(np.abs(own.mean(axis=1)) / d.se))
-        pred = "null" if d.verdict == "no significant gap" else (d.best or "unexplained")
-        group = next((g for g in d.alias_groups if d.best in g), [d.best]) if d.best else []
-        confusion[truth][pred] += 1
-        top = d.candidates[0] if d.candidates else None
-        true_c = next((c for c in d.candidates if c.effect == truth), None)
-        records.append({
-            "truth": truth, "magnitude": values, "predicted": pred, "alias_group": group,
-            "verdict": d.verdict, "detectable": effect_z > 3.0, "hidden_effect_max_z": effect_z,
-            "max_abs_z": float(np.max(np.abs(d.z))),
-            "top_shrink": None if top is None else _f(top.shrink),
-            "top_interval": None if top is None else [_f(x) for x in top.interval],
-            "true_effect_shrink": None if true_c is None else _f(true_c.shrink),
-            "true_effect_recalibrated": None if true_c is None else true_c.best,
-            "ranking": [{"effect": c.effect, "shrink": _f(c.shrink), "interval": [_f(x) for x in c.interval]}
-                        for c in d.candidates],
-        })
-    scored = [r for r in records if r["truth"] != "null" and r["detectable"]]
-    nulls = [r for r in records if r["truth"] == "null"]
-    top1 = float(np.mean([r["predicted"] == r["truth"] for r in scored])) if scored else math.nan
-    group_rate = float(np.mean([r["truth"] in r["alias_group"] or r["predicted"] == r["truth"] for r in scored])) \
-        if scored else math.nan
-    shrinks = [r["top_shrink"] for r in scored if r["top_shrink"] is not None and r["predicted"] != "null"]
-    return {
-        "preset": cfg.scene + "/" + cfg.preset,
-        "confusion_matrix": confusion,
-        "top1_rate": _f(top1),
-        "group_rate": _f(group_rate),
-        "mean_shrink": _f(float(np.mean(shrinks)) if shrinks else math.nan),
-        "false_alarm_rate": _f(float(np.mean([r["predicted"] not in ("null", "unexplained") for r in nulls]))
-                               if nulls else math.nan),
-        "detectable_cases": len(scored),
-        "wall_time_s": time.perf_counter() - t0,
+    # every redraw of every case is diagnosed in lockstep: the fine-stage runs they ask for are one batch a round
+    draws = []
+    for (label, truth, variant), res in zip(cases, hidden_results):
+        for _ in range(cfg.null_redraws if label == "null" else cfg.redraws):
+            real = noisy_real(sc.name, cfg.conditions, res, rng, cfg.noise_cv, cfg.observables)
+            rows = measured_rows(sc.name, cfg.conditions, real, cfg.heldout,
+                                 {o.observable for o in real.observations.values()})
+            draws.append((label, truth, variant, res, rows))
+    if len({tuple(d[4].keys) for d in draws}) != 1:
+        raise ParameterError("selftest observables", "differ between cases", "the same rows in every case")
+    template = draws[0][4]
+    steps = [diagnosis_steps(rows, cat, grids, cfg.bootstrap, int(rng.integers(0, 2**31))) for *_, rows in draws]
+    say(f"diagnosing {len(steps)} synthetic datasets in lockstep")
+    diagnoses = drive(steps, lambda vs: runner.matrices(vs, template))
+    records = [_record(label, truth, variant, d, rows, res, null_results, cat)
+               for (label, truth, variant, res, rows), d in zip(draws, diagnoses)]
+    out = score(records, [c for c in cfg.effects])
+    out.update({
+        "scene": cfg.scene, "preset": preset, "device": str(device or "default"),
+        "wall_time_s": time.perf_counter() - t0, "coarse_stage_s": t_coarse,
+        "diagnosis_worlds_simulated": runner.runs, "hidden_worlds_simulated": hidden.runs,
         "cases": records,
-        "config": {"scene": cfg.scene, "preset": cfg.preset, "conditions": cfg.conditions, "heldout": cfg.heldout,
-                   "effects": cfg.effects, "seeds": cfg.seeds, "replicates": cfg.replicates, "dt": cfg.dt,
-                   "noise_cv": cfg.noise_cv},
+        "config": {"conditions": cfg.conditions, "heldout": [h + 1 for h in cfg.heldout], "effects": cfg.effects,
+                   "parameters": [n for n in cat if n not in cfg.effects], "seeds": cfg.seeds,
+                   "replicates": cfg.replicates, "noise_cv": cfg.noise_cv, "dt": cfg.dt,
+                   "hidden_dt": None if cfg.dt is None else cfg.dt / 2.0, "null_redraws": cfg.null_redraws,
+                   "redraws": cfg.redraws, "magnitudes": cfg.magnitudes, "seed": seed,
+                   "bootstrap": cfg.bootstrap, "excluded": cfg.excluded},
+    })
+    return out
+
+
+def _record(label, truth, variant, d, rows, hidden_res, null_res, cat) -> dict:
+    # the hidden cause's own gap: the case against the null data (same seeds, same step), per judged row
+    own = sim_matrix(hidden_res, rows).mean(axis=1) - sim_matrix(null_res, rows).mean(axis=1)
+    own_z = np.abs(own) / np.maximum(d.se, 1e-30)
+    detectable = bool(np.any(own_z[d.judged] > 3.0)) if label != "null" else False
+    if d.verdict == "no significant gap":
+        predicted = "null"
+    elif d.best is None:
+        predicted = "unexplained"
+    else:
+        predicted = "parameter" if d.candidates[0].kind == "parameter" else d.best
+    group = next((g for g in d.alias_groups if d.best in g), [d.best]) if d.best else []
+    top = d.candidates[0] if d.candidates else None
+    return {
+        "label": label, "truth": truth, "hidden": variant, "verdict": d.verdict, "predicted": predicted,
+        "chosen": d.best, "alias_group": group, "detectable": detectable,
+        "hidden_max_z_judged": float(np.max(own_z[d.judged])) if d.judged.any() else None,
+        "ledger_gap": bool(d.significant.any()),
+        "chosen_shrink": None if top is None or d.best is None else _f(top.shrink),
+        "ranking": [{"name": c.name, "accepted": c.accepted, "shrink": _f(c.shrink),
+                     "interval": [_f(x) for x in c.interval], "recalibrated": c.best} for c in d.candidates],
     }
+
+
+def score(records: list[dict], effects: list[str]) -> dict:
+    """Confusion matrix and rates of the selftest records (module docstring)."""
+    truths = ["null", "parameter"] + list(effects) + ["two effects"]
+    columns = ["null", "parameter"] + list(effects) + ["unexplained"]
+    confusion = {t: {c: 0 for c in columns} for t in truths}
+    for r in records:
+        confusion[r["label"]][r["predicted"] if r["predicted"] in columns else "unexplained"] += 1
+    nulls = [r for r in records if r["label"] == "null"]
+    detect = [r for r in records if r["label"] not in ("null", "parameter", "two effects") and r["detectable"]]
+    params = [r for r in records if r["label"] == "parameter" and r["detectable"]]
+
+    def rate(items, ok):
+        return _f(float(np.mean([ok(r) for r in items]))) if items else None
+
+    out = {
+        "confusion_matrix": confusion,
+        "ledger_false_alarm_rate": rate(nulls, lambda r: r["ledger_gap"]),
+        "attribution_false_alarm_rate": rate(nulls, lambda r: r["chosen"] is not None),
+        "top1_rate": rate(detect, lambda r: r["chosen"] == r["truth"]),
+        "group_rate": rate(detect, lambda r: r["chosen"] == r["truth"] or r["truth"] in r["alias_group"]),
+        "parameter_rate": rate(params, lambda r: r["chosen"] == r["truth"] or r["truth"] in r["alias_group"]),
+        "mean_shrink": _f(float(np.mean([r["chosen_shrink"] for r in detect + params
+                                         if r["chosen_shrink"] is not None])))
+        if any(r["chosen_shrink"] is not None for r in detect + params) else None,
+        "null_redraws": len(nulls), "detectable_effect_cases": len(detect), "detectable_parameter_cases": len(params),
+    }
+    out["targets"] = {k: {"target": f"{op} {v:g}", "measured": out[k],
+                          "met": None if out[k] is None else (out[k] <= v if op == "<=" else out[k] >= v)}
+                      for k, (op, v) in TARGETS.items()}
+    return out
 
 
 def _f(x):
@@ -192,4 +281,4 @@ def _f(x):
 
 def write_json(result: dict, path) -> None:
     with open(path, "w") as f:
-        json.dump(result, f, indent=2)
+        json.dump(result, f, indent=2, default=str)

@@ -1,35 +1,49 @@
-"""The withheld-effect check at the tiny preset (real drop-test simulations), and the CLI around it."""
+"""The withheld-cause check at the tiny preset (real drop-test simulations), and the CLI around it.
+
+The CI case is the drop scene (CASES["drop"]): 20 null redraws, every offered effect, a restitution error and
+two effects at once, 3 replicates with 5 % noise, other seeds and half the step for the synthetic data. The
+incline, repose and metering cases run on demand (``warpdem gap selftest --scene S``)."""
 
 import json
 
 import pytest
 
 from warpdem.calibration.gap import cli
-from warpdem.calibration.gap.selftest import run_selftest
+from warpdem.calibration.gap.selftest import CASES, TARGETS, run_selftest
 
 
 @pytest.fixture(scope="module")
 def result():
-    return run_selftest("tiny", device="cpu")
+    return run_selftest("drop", "tiny", device="cpu")
 
 
-def test_selftest_tiny_identifies_hidden_effects_without_false_alarms(result):
-    # every effect and the null at 3 magnitudes; rates over the cases whose hidden gap is beyond 3 SE
-    assert len(result["cases"]) == 4 * 3
-    assert sum(sum(r.values()) for r in result["confusion_matrix"].values()) == 12
-    assert result["detectable_cases"] >= 2
-    assert result["top1_rate"] >= 0.9
-    assert result["mean_shrink"] >= 0.7
-    assert result["false_alarm_rate"] <= 0.1
+def test_selftest_drop_meets_the_targets_without_false_alarms(result):
+    cfg = CASES["drop"]
+    nulls = [c for c in result["cases"] if c["label"] == "null"]
+    assert len(nulls) == cfg.null_redraws >= 20
+    total = sum(sum(r.values()) for r in result["confusion_matrix"].values())
+    assert total == len(result["cases"])
+    assert {"null", "parameter", "unexplained"} <= set(result["confusion_matrix"]["null"])
+    assert result["ledger_false_alarm_rate"] <= 0.10 and result["attribution_false_alarm_rate"] <= 0.10
+    assert result["detectable_effect_cases"] >= 2 and result["detectable_parameter_cases"] >= 2
+    assert result["top1_rate"] >= 0.9 and result["mean_shrink"] >= 0.7
+    assert result["parameter_rate"] >= 0.9
+    assert set(result["targets"]) == set(TARGETS)
     for case in result["cases"]:
-        if case["truth"] == "ground_bounce" and case["detectable"]:
-            # recalibration recovers the hidden soil restitution
-            assert case["true_effect_recalibrated"]["soil_restitution"] == pytest.approx(
-                case["magnitude"]["soil_restitution"], abs=0.05)
+        if case["truth"] == "ground_bounce" and case["chosen"] == "ground_bounce":
+            # recalibration recovers the hidden soil restitution (the fine lattice steps 0.015 of it)
+            got = next(r for r in case["ranking"] if r["name"] == "ground_bounce")["recalibrated"]
+            assert got["soil_restitution"] == pytest.approx(case["hidden"]["ground_bounce"]["soil_restitution"],
+                                                            abs=0.05)
+        for r in case["ranking"]:
+            lo, hi = r["interval"]
+            if r["shrink"] is not None and lo is not None:
+                assert lo <= r["shrink"] <= hi  # R is inside its own interval
 
 
 def test_diagnose_cli_writes_a_report(tmp_path, result):
-    # synthetic measurement: the drop on soil of restitution 0.25, three heights, one held out
+    # synthetic measurement: the drop on soil of restitution 0.25, three heights, one held out; the PA
+    # restitution re-fit is tried too (by default) and cannot reach 0.25 from its prior [0.30, 0.55]
     rows = ["scene,observable,replicate,value,unit,drop_height_mm,material"]
     for h, e in ((20, 0.25), (50, 0.25), (35, 0.25)):
         for k, noise in enumerate((-0.004, 0.0, 0.004, 0.002, -0.002), 1):

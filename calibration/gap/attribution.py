@@ -14,9 +14,10 @@ parameters (:mod:`warpdem.calibration.gap.parameters`); both are swept over a pr
    parameters (x ∈ [−1, 1]) is fitted to the seed means and its minimum of Σ t² over the **training** rows
    (t with the unmodified model's standard errors as fixed weights) gives a first θ.
 3. **Fine**: θ is snapped to a lattice of step :data:`LATTICE` (coded), simulated with the same seeds, the
-   surrogate refitted with that run and searched again (:data:`FINE_ROUNDS` rounds); of the runs made, the one
-   with the least Σ t² on the training rows — t from the runs themselves, with **their own seed spread** — is
-   the recalibrated value θ*. Nothing is ever judged with a spread pooled over the prior.
+   surrogate refitted with that run and searched again (:data:`FINE_ROUNDS` rounds; none when no judged row
+   differs beyond noise, since the verdict cannot change); of all the runs made for the candidate, coarse and
+   fine, the one with the least Σ t² on the training rows — t from the runs themselves, with **their own seed
+   spread** — is the recalibrated value θ*. Nothing is ever judged with a spread pooled over the prior.
 4. **Judged rows**: the held-out conditions' rows (the training rows themselves when none is held out:
    in-sample, the report says so). At θ* the ledger is tested again (Welch t, Holm; :mod:`.ledger`).
 5. **Shrink** R = 1 − rms z_with / rms z_without over the judged rows. R and its 90 % interval come from one
@@ -222,9 +223,9 @@ def _search_points(dim: int) -> np.ndarray:
     return np.array(list(itertools.product(g, repeat=dim)))
 
 
-def _snap(x: np.ndarray) -> np.ndarray:
-    """Coded point on the fine lattice (step LATTICE, inside [−1, 1])."""
-    return np.clip(np.round(np.asarray(x, float) / LATTICE) * LATTICE, -1.0, 1.0)
+def _snap(x: np.ndarray, step: float = LATTICE) -> np.ndarray:
+    """Coded point on the fine lattice (``step``, inside [−1, 1])."""
+    return np.clip(np.round(np.asarray(x, float) / step) * step, -1.0, 1.0)
 
 
 @dataclass
@@ -418,7 +419,7 @@ def drive(steps: list, evaluate) -> list:
 
 
 def diagnosis_steps(rows: Rows, catalogue: dict, grids: dict, bootstrap: int = BOOTSTRAP, rng_seed: int = 0,
-                    alpha: float = ALPHA, min_shrink: float = MIN_SHRINK):
+                    alpha: float = ALPHA, min_shrink: float = MIN_SHRINK, lattice: float = LATTICE):
     """:func:`diagnose` as a generator: it yields the variants it needs and is sent their [row, seed] arrays;
     it returns the Diagnosis (so :func:`drive` can batch the requests of many diagnoses)."""
     base = (yield [None])[0]
@@ -440,12 +441,13 @@ def diagnosis_steps(rows: Rows, catalogue: dict, grids: dict, bootstrap: int = B
         return float(np.nansum(np.where(np.isfinite(t.z[rows.train]), t.z[rows.train], 0.0) ** 2))
 
     fine = {n: [] for n in names}  # indices into data[n] of the fine-stage runs
-    for _ in range(FINE_ROUNDS):
+    # nothing to explain on the judged rows: the verdict cannot change, so no fine-stage runs are spent
+    for _ in range(FINE_ROUNDS if gap_on_judged else 0):
         wanted = {}
         for n in names:
             xs, arrs = data[n]
             s = Surrogate(np.array(xs), np.array([np.nanmean(a, axis=1) for a in arrs]))
-            x = _snap(s.minimum(rows.real_mean, weight, rows.train))
+            x = _snap(s.minimum(rows.real_mean, weight, rows.train), lattice)
             if not any(np.allclose(x, xs[i]) for i in fine[n]):
                 wanted[n] = x
         if not wanted:
@@ -463,7 +465,7 @@ def diagnosis_steps(rows: Rows, catalogue: dict, grids: dict, bootstrap: int = B
     for n in names:
         cand = catalogue[n]
         xs, arrs = data[n]
-        star = min(fine[n], key=lambda i: cost_of_run(arrs[i]))
+        star = min(range(len(arrs)), key=lambda i: cost_of_run(arrs[i]))  # the best run, coarse or fine
         x_star, a_star = xs[star], arrs[star]
         t1 = row_tests(a_star, rows, alpha=alpha)
         shrink_full = _shrink(t1.z, t0.z, judged)

@@ -40,6 +40,7 @@ import numpy as np
 from warpdem.calibration.gap.attribution import (Runner, diagnosis_steps, drive, measured_rows, prior_grids,
                                                  sim_matrix)
 from warpdem.calibration.gap.data import Observation, RealData
+from warpdem.calibration.gap.ledger import holm
 from warpdem.calibration.gap.parameters import catalogue
 from warpdem.errors import ParameterError
 from warpdem.params import did_you_mean
@@ -76,6 +77,8 @@ class SelftestConfig:
     use the scene's own too, and say so)."""
     observables: tuple | None = None
     bootstrap: int = 40
+    lattice: float = 0.1
+    """Fine-lattice step (coded units): coarser where a run is expensive, so redraws share more runs."""
     excluded: dict = field(default_factory=dict)
     """Effects the scene lists but the case leaves out, with why."""
 
@@ -87,13 +90,13 @@ CASES = {
         conditions=[{"drop_height_mm": 20.0, "material": "PA"}, {"drop_height_mm": 40.0, "material": "PA"},
                     {"drop_height_mm": 30.0, "material": "PA"}, {"drop_height_mm": 30.0, "material": "PLA"}],
         heldout=[2, 3], effects=["cohesion", "ground_bounce", "air_drag"],
-        hidden_parameters=["pair.fertilizer.PA.restitution"], pairs=[("cohesion", "air_drag")], dt=5e-6,
+        hidden_parameters=["pair.fertilizer.PA.restitution"], pairs=[("ground_bounce", "air_drag")], dt=5e-6,
         observables=("restitution", "rebound_height_mm")),
     "incline": SelftestConfig(
         scene="incline",
         conditions=[{"material": "PA"}, {"material": "PC"}, {"material": "PLA"}],
         heldout=[2], effects=["cohesion", "air_drag"],
-        hidden_parameters=["pair.fertilizer.PA.rolling_friction"], dt=2e-5,
+        hidden_parameters=["pair.fertilizer.PA.rolling_friction"], pairs=[("cohesion", "air_drag")], dt=1e-5,
         observables=("rolling_distance_mm", "stop_time_s", "foot_speed_m_per_s"),
         # particle_shape: clumps replace the sphere and the incline measures particle i as world i, so every
         # particle_shape run crashes ('a trajectory that never passes the foot'); the effects helper fixes it
@@ -103,7 +106,7 @@ CASES = {
         conditions=[{"material": "PA"}, {"material": "PLA"}],
         heldout=[1], effects=["cohesion"], parameters=["pair.fertilizer.fertilizer.rolling_friction"],
         hidden_parameters=["pair.fertilizer.fertilizer.rolling_friction"], magnitudes=1, redraws=2,
-        grid_points=3, observables=("repose_angle_deg", "pile_height_mm"),
+        grid_points=3, lattice=0.25, observables=("repose_angle_deg", "pile_height_mm"),
         excluded={"particle_shape": "clumps are not seated (issue 12, effects helper)",
                   "size_width": "kept out of the CI case for time (one more prior sweep of ~450-particle piles)",
                   "air_drag": "kept out of the CI case for time"}),
@@ -115,6 +118,7 @@ CASES = {
         heldout=[3], effects=["cohesion", "delivery_tube", "shaft_ripple"],
         parameters=["pair.fertilizer.fertilizer.sliding_friction", "pair.fertilizer.PLA.sliding_friction"],
         hidden_parameters=["pair.fertilizer.PLA.sliding_friction"], magnitudes=1, redraws=3, grid_points=3,
+        lattice=0.25,
         observables=("cell_masses_g", "cvfu_pct", "mean_cell_mass_g", "mean_mass_flow_g_per_s"),
         excluded={"ground_bounce": "left out for time: the cells record the first ground contact",
                   "housing_vibration": "left out for time", "air_drag": "left out for time"}),
@@ -198,7 +202,8 @@ def run_selftest(scene: str = "drop", preset: str = "tiny", device=None, seed: i
     if len({tuple(d[4].keys) for d in draws}) != 1:
         raise ParameterError("selftest observables", "differ between cases", "the same rows in every case")
     template = draws[0][4]
-    steps = [diagnosis_steps(rows, cat, grids, cfg.bootstrap, int(rng.integers(0, 2**31))) for *_, rows in draws]
+    steps = [diagnosis_steps(rows, cat, grids, cfg.bootstrap, int(rng.integers(0, 2**31)), lattice=cfg.lattice)
+             for *_, rows in draws]
     say(f"diagnosing {len(steps)} synthetic datasets in lockstep")
     diagnoses = drive(steps, lambda vs: runner.matrices(vs, template))
     records = [_record(label, truth, variant, d, rows, res, null_results, cat)
@@ -220,10 +225,14 @@ def run_selftest(scene: str = "drop", preset: str = "tiny", device=None, seed: i
 
 
 def _record(label, truth, variant, d, rows, hidden_res, null_res, cat) -> dict:
-    # the hidden cause's own gap: the case against the null data (same seeds, same step), per judged row
+    # the hidden cause's own gap (the case against the null data: same seeds, same step) is detectable when the
+    # ledger's own test (this dataset's SE and ν, Holm over the rows) would reject it on a judged row
+    from scipy.stats import t as student_t
+
     own = sim_matrix(hidden_res, rows).mean(axis=1) - sim_matrix(null_res, rows).mean(axis=1)
     own_z = np.abs(own) / np.maximum(d.se, 1e-30)
-    detectable = bool(np.any(own_z[d.judged] > 3.0)) if label != "null" else False
+    rejected, _ = holm(2.0 * student_t.sf(own_z, d.dof))
+    detectable = bool(np.any(rejected & d.judged)) if label != "null" else False
     if d.verdict == "no significant gap":
         predicted = "null"
     elif d.best is None:
@@ -253,6 +262,7 @@ def score(records: list[dict], effects: list[str]) -> dict:
     nulls = [r for r in records if r["label"] == "null"]
     detect = [r for r in records if r["label"] not in ("null", "parameter", "two effects") and r["detectable"]]
     params = [r for r in records if r["label"] == "parameter" and r["detectable"]]
+    pairs = [r for r in records if r["label"] == "two effects" and r["detectable"]]
 
     def rate(items, ok):
         return _f(float(np.mean([ok(r) for r in items]))) if items else None
@@ -264,10 +274,12 @@ def score(records: list[dict], effects: list[str]) -> dict:
         "top1_rate": rate(detect, lambda r: r["chosen"] == r["truth"]),
         "group_rate": rate(detect, lambda r: r["chosen"] == r["truth"] or r["truth"] in r["alias_group"]),
         "parameter_rate": rate(params, lambda r: r["chosen"] == r["truth"] or r["truth"] in r["alias_group"]),
+        "two_effects_one_named_rate": rate(pairs, lambda r: r["chosen"] in r["truth"].split("+")),
         "mean_shrink": _f(float(np.mean([r["chosen_shrink"] for r in detect + params
                                          if r["chosen_shrink"] is not None])))
         if any(r["chosen_shrink"] is not None for r in detect + params) else None,
         "null_redraws": len(nulls), "detectable_effect_cases": len(detect), "detectable_parameter_cases": len(params),
+        "detectable_two_effect_cases": len(pairs),
     }
     out["targets"] = {k: {"target": f"{op} {v:g}", "measured": out[k],
                           "met": None if out[k] is None else (out[k] <= v if op == "<=" else out[k] >= v)}

@@ -84,6 +84,7 @@ def register(parser) -> None:
     s.add_argument("--scene", default="drop", help="drop | incline | repose | metering | all (default: %(default)s)")
     s.add_argument("--preset", default="tiny", help="tiny | small | paper (default: %(default)s)")
     s.add_argument("--json", required=True, help="output JSON path")
+    s.add_argument("--markdown", default=None, metavar="PATH", help="also write a markdown summary here")
     s.add_argument("--device", default=None, help="Warp device, e.g. cpu or cuda:0 (default: Warp's default)")
     s.add_argument("--seed", type=int, default=2026, help="seed of the hidden magnitudes (default: %(default)s)")
     sub.add_parser("effects", help="list the effect library: parameters, units and prior ranges")
@@ -147,7 +148,7 @@ def run(args) -> int:
         print("\n".join(lines))
         return 0
     if args.gap_command == "selftest":
-        from warpdem.calibration.gap.selftest import CASES, run_selftest, write_json
+        from warpdem.calibration.gap.selftest import CASES, markdown, run_selftest, write_json
 
         scenes = list(CASES) if args.scene == "all" else [args.scene]
         for name in scenes:
@@ -156,6 +157,9 @@ def run(args) -> int:
         results = {name: run_selftest(name, args.preset, args.device, args.seed,
                                       progress=lambda m: print(m, file=sys.stderr)) for name in scenes}
         write_json(results if len(scenes) > 1 else results[scenes[0]], args.json)
+        if args.markdown:
+            with open(args.markdown, "w") as f:
+                f.write(markdown(results))
         keys = ("ledger_false_alarm_rate", "attribution_false_alarm_rate", "top1_rate", "group_rate",
                 "parameter_rate", "mean_shrink", "null_redraws", "detectable_effect_cases",
                 "detectable_parameter_cases", "wall_time_s")

@@ -294,3 +294,39 @@ def _f(x):
 def write_json(result: dict, path) -> None:
     with open(path, "w") as f:
         json.dump(result, f, indent=2, default=str)
+
+
+def markdown(results: dict[str, dict]) -> str:
+    """A selftest summary per scene: rates against the targets, the confusion matrix, the run's settings."""
+    lines = ["# Gap selftest: hidden causes diagnosed blind", "",
+             "Synthetic \"real\" data made with a hidden cause (other seeds, half the time step, 3 replicates "
+             "with 5 % Gaussian noise), diagnosed without knowing it (`warpdem.calibration.gap.selftest`). "
+             "Rates over the cases whose hidden gap the ledger's own test detects on a held-out row.", ""]
+    keys = ("ledger_false_alarm_rate", "attribution_false_alarm_rate", "top1_rate", "group_rate", "parameter_rate",
+            "two_effects_one_named_rate", "mean_shrink")
+    for scene, r in results.items():
+        cfg = r["config"]
+        lines += [f"## {scene} (preset `{r['preset']}`, device `{r['device']}`)", "",
+                  f"Command: `warpdem gap selftest --scene {scene} --preset {r['preset']} --device {r['device']} "
+                  f"--json selftest_{scene}.json`; wall time {r['wall_time_s']:.0f} s "
+                  f"({r['diagnosis_worlds_simulated']} diagnosis worlds, {r['hidden_worlds_simulated']} hidden).", "",
+                  f"Conditions {cfg['conditions']}, held out {cfg['heldout']}; candidates: effects "
+                  f"{', '.join(cfg['effects'])}; re-fits {', '.join(cfg['parameters']) or 'none'}; "
+                  f"{cfg['seeds']} seeds (dt {cfg['dt']}), {cfg['replicates']} replicates (dt {cfg['hidden_dt']}), "
+                  f"noise {100 * cfg['noise_cv']:g} %; {r['null_redraws']} null redraws, "
+                  f"{r['detectable_effect_cases']} detectable effect cases, {r['detectable_parameter_cases']} "
+                  f"detectable parameter cases.", ""]
+        if cfg.get("excluded"):
+            lines += ["Left out: " + "; ".join(f"`{k}` ({v})" for k, v in cfg["excluded"].items()) + ".", ""]
+        lines += ["| rate | measured | target |", "|---|---|---|"]
+        for k in keys:
+            target = r["targets"].get(k, {}).get("target", "")
+            value = r.get(k)
+            lines.append(f"| {k} | {'–' if value is None else f'{value:.2f}'} | {target} |")
+        cols = list(next(iter(r["confusion_matrix"].values())))
+        lines += ["", "Confusion matrix (rows: hidden truth; columns: verdict):", "",
+                  "| truth \\ verdict | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]
+        for truth, row in r["confusion_matrix"].items():
+            lines.append(f"| {truth} | " + " | ".join(str(row[c]) for c in cols) + " |")
+        lines.append("")
+    return "\n".join(lines)

@@ -1,0 +1,64 @@
+"""The diagnosis' speed machinery: one batch across conditions and candidates (equal to separate runs), the
+cache that noise redraws re-use, and lockstep diagnosis of many datasets."""
+
+import numpy as np
+import pytest
+
+from warpdem.calibration.gap import attribution
+from warpdem.calibration.gap.attribution import Rows, Runner, diagnosis_steps, drive, simulate
+from warpdem.calibration.gap.effects import EFFECTS
+from warpdem.scenes.base import get_scene
+
+CONDITIONS = [{"drop_height_mm": 20.0, "material": "PA"}, {"drop_height_mm": 30.0, "material": "PLA"}]
+VARIANTS = [None, {"pair.fertilizer.PA.restitution": {"pair.fertilizer.PA.restitution": 0.35}},
+            {"air_drag": {"drag_coefficient": 1.0}}]
+
+
+def test_one_batch_across_conditions_and_candidates_equals_separate_runs(monkeypatch):
+    builds = []
+    real_build = attribution.build_with_effects
+    monkeypatch.setattr(attribution, "build_with_effects",
+                        lambda *a, **k: builds.append(len(a[1])) or real_build(*a, **k))
+    scene = get_scene("drop")
+    together = simulate(scene, "tiny", CONDITIONS, [0, 1], VARIANTS, "cpu", {"dt": 5e-6})
+    assert builds == [len(CONDITIONS) * 2 * len(VARIANTS)]  # every world in one build
+    alone = simulate(scene, "tiny", CONDITIONS[1:], [1], VARIANTS[1:2], "cpu", {"dt": 5e-6})
+    assert together[1][1][1]["restitution"][0] == pytest.approx(alone[0][0][0]["restitution"][0], rel=1e-9)
+    # the re-fit lowers the PA drop only (a pair parameter of PA), the condition on PLA keeps its restitution
+    assert together[1][0][0]["restitution"][0] < together[0][0][0]["restitution"][0] - 0.03
+    assert together[1][1][0]["restitution"][0] == pytest.approx(together[0][1][0]["restitution"][0], rel=1e-9)
+
+
+def test_runner_simulates_each_variant_once(monkeypatch):
+    calls = []
+
+    def fake(scene, preset, conditions, seeds, variants, device=None, overrides=None):
+        calls.append(len(variants))
+        return [[[{"y": (float(s), "-")} for s in seeds] for _ in conditions] for _ in variants]
+
+    monkeypatch.setattr(attribution, "simulate", fake)
+    runner = Runner(get_scene("drop"), "tiny", CONDITIONS, [0, 1, 2])
+    runner.results(VARIANTS)
+    runner.results(VARIANTS[::-1] + [{"air_drag": {"drag_coefficient": 0.5}}])
+    assert calls == [3, 1] and runner.runs == 4 * 2 * 3
+
+
+def test_lockstep_diagnoses_ask_for_the_union_of_their_runs_once_a_round():
+    rows = Rows([(i, "y") for i in range(2)], np.zeros(2), np.full(2, 0.01), np.full(2, 3), [None, None],
+                np.array([True, False]), ["-", "-"])
+    base = np.full((2, 5), 0.5)
+    asked = []
+
+    def evaluate(variants):
+        asked.append(len(variants))
+        out = []
+        for v in variants:
+            k = (v or {}).get("cohesion", {}).get("cohesion_energy_density", 0.0)
+            out.append(base - 0.8 * k / 12000.0)
+        return out
+
+    grids = {"cohesion": EFFECTS["cohesion"].prior_grid(4)}
+    results = drive([diagnosis_steps(rows, EFFECTS, grids, 10, seed) for seed in range(5)], evaluate)
+    assert len(results) == 5 and all(d.best == "cohesion" for d in results)
+    # the baseline, the coarse grid, then the fine rounds: the five identical datasets share every request
+    assert asked[:2] == [1, 4] and len(asked) <= 4

@@ -53,6 +53,8 @@ def test_simulated_units_are_checked_against_the_list():
     ("metering,cvfu_pct,1,8,%", ["--effects", "cohesoin"], "did you mean 'cohesion'"),
     ("metering,cvfu_pct,1,8,%", ["--preset", "smal"], "did you mean 'small'"),
     ("metering,cvfu_pct,1,8,%", ["--predict", "shaft_sped_rpm=30"], "shaft_sped_rpm"),
+    ("metering,cvfu_pct,1,8,%", ["--parameters", "pair.fertilizer.PLA.restitutoin"],
+     "did you mean 'pair.fertilizer.PLA.restitution'"),
 ])
 def test_diagnose_rejects_bad_input_before_any_simulation(tmp_path, monkeypatch, row, extra, message):
     monkeypatch.setattr(attribution, "simulate", _no_simulation)

@@ -94,7 +94,9 @@ CASES = {
         observables=("restitution", "rebound_height_mm")),
     "incline": SelftestConfig(
         scene="incline",
-        conditions=[{"material": "PA"}, {"material": "PC"}, {"material": "PLA"}],
+        # one plate material, three release heights: a mis-set PA pair acts on every condition, held-out included
+        # (conditions on three materials would leave a pair error on its own, never judged blind)
+        conditions=[{"release_height_mm": 8.0}, {"release_height_mm": 14.0}, {"release_height_mm": 11.0}],
         heldout=[2], effects=["cohesion", "air_drag"],
         hidden_parameters=["pair.fertilizer.PA.rolling_friction"], pairs=[("cohesion", "air_drag")], dt=1e-5,
         observables=("rolling_distance_mm", "stop_time_s", "foot_speed_m_per_s"),
@@ -183,6 +185,7 @@ def run_selftest(scene: str = "drop", preset: str = "tiny", device=None, seed: i
         f"{len(cfg.conditions)} conditions x {cfg.seeds} seeds")
     runner.results([None] + [{n: g} for n, grid in grids.items() for g in grid])
     t_coarse = time.perf_counter() - t0
+    say(f"  coarse stage done: {runner.runs} worlds in {t_coarse:.0f} s")
 
     cases = hidden_cases(cfg, cat, rng)
     fine = {"dt": cfg.dt / 2.0} if cfg.dt else None
@@ -190,6 +193,7 @@ def run_selftest(scene: str = "drop", preset: str = "tiny", device=None, seed: i
     say(f"hidden data: {len(cases)} cases x {len(cfg.conditions)} conditions x {cfg.replicates} replicates")
     hidden_results = hidden.results([v for _, _, v in cases])
     null_results = hidden_results[0]
+    say(f"  hidden data done: {hidden.runs} worlds, {time.perf_counter() - t0:.0f} s since the start")
 
     # every redraw of every case is diagnosed in lockstep: the fine-stage runs they ask for are one batch a round
     draws = []
@@ -205,7 +209,13 @@ def run_selftest(scene: str = "drop", preset: str = "tiny", device=None, seed: i
     steps = [diagnosis_steps(rows, cat, grids, cfg.bootstrap, int(rng.integers(0, 2**31)), lattice=cfg.lattice)
              for *_, rows in draws]
     say(f"diagnosing {len(steps)} synthetic datasets in lockstep")
-    diagnoses = drive(steps, lambda vs: runner.matrices(vs, template))
+    def fine_stage(variants):
+        arrays = runner.matrices(variants, template)
+        say(f"  {len(variants)} variants evaluated; {runner.runs} worlds simulated, "
+            f"{time.perf_counter() - t0:.0f} s since the start")
+        return arrays
+
+    diagnoses = drive(steps, fine_stage)
     records = [_record(label, truth, variant, d, rows, res, null_results, cat)
                for (label, truth, variant, res, rows), d in zip(draws, diagnoses)]
     out = score(records, [c for c in cfg.effects])

@@ -13,9 +13,9 @@ def mesh_point_clearance(
     # Model:
     mesh_id: wp.uint64,
     max_distance: float,
-    # Data in:
+    # State in:
     point_in: wp.array(dtype=wp.vec3),
-    # Data out:
+    # State out:
     inside_out: wp.array(dtype=wp.int32),
     clearance_out: wp.array(dtype=float),
 ):
@@ -97,44 +97,85 @@ def write_sphere_slot(slots: SphereSlots, i: int, r: float, density: float, posi
     slots.particle_active[i] = 1
 
 
+@wp.struct
+class PlacementGrid:
+    """Dense cell grids of the worlds with factories, concatenated: world w's grid starts at cell ``world_start[w]``
+    (-1: no grid), has ``world_dims[w]`` cells from corner ``world_lo[w]`` [m], cells of edge 1 / ``inv_cell`` [m],
+    each listing up to ``cell_capacity`` items."""
+
+    world_lo: wp.array(dtype=wp.vec3)
+    world_dims: wp.array(dtype=wp.vec3i)
+    world_start: wp.array(dtype=wp.int32)
+    inv_cell: float
+    cell_capacity: int
+
+
+@wp.struct
+class FactoryQueue:
+    """The factories and their queued particles, shapes [queue] (slot_*) and [factory] (factory_*, region_*):
+    the particle slot each queued particle fills, its rank in its factory's queue, its factory and world, the
+    queue's cumulative mass up to it [kg] (float64) and its radius [m]; each factory's seed, mass rate [kg/s]
+    (negative: all due at the start), start time [s], density [kg/m³], initial velocity [m/s] and region (kind
+    REGION_BOX: corners a, b; REGION_CYLINDER: base a, unit axis b, radial axes e1, e2, radius and height in
+    size); ``gap`` [m], the surface gap kept to every other particle."""
+
+    slot_particle: wp.array(dtype=wp.int32)
+    slot_rank: wp.array(dtype=wp.int32)
+    slot_factory: wp.array(dtype=wp.int32)
+    slot_world: wp.array(dtype=wp.int32)
+    slot_cumulative_mass: wp.array(dtype=wp.float64)
+    slot_radius: wp.array(dtype=float)
+    factory_seed: wp.array(dtype=wp.int32)
+    factory_rate: wp.array(dtype=wp.float64)
+    factory_start: wp.array(dtype=wp.float64)
+    factory_density: wp.array(dtype=float)
+    factory_velocity: wp.array(dtype=wp.vec3)
+    region_kind: wp.array(dtype=wp.int32)
+    region_a: wp.array(dtype=wp.vec3)
+    region_b: wp.array(dtype=wp.vec3)
+    region_e1: wp.array(dtype=wp.vec3)
+    region_e2: wp.array(dtype=wp.vec3)
+    region_size: wp.array(dtype=wp.vec2)
+    gap: float
+
+
 @wp.func
-def grid_cell(p: wp.vec3, lo: wp.vec3, inv_cell: float, dims: wp.vec3i) -> wp.vec3i:
-    """Cell (ix, iy, iz) of point ``p`` in a grid from ``lo`` of ``dims`` cells; (-1, -1, -1) outside."""
-    ix = int(wp.floor((p[0] - lo[0]) * inv_cell))
-    iy = int(wp.floor((p[1] - lo[1]) * inv_cell))
-    iz = int(wp.floor((p[2] - lo[2]) * inv_cell))
+def grid_cell(grid: PlacementGrid, w: int, p: wp.vec3) -> wp.vec3i:
+    """Cell (ix, iy, iz) of point ``p`` in world ``w``'s grid; (-1, -1, -1) outside."""
+    lo = grid.world_lo[w]
+    dims = grid.world_dims[w]
+    ix = int(wp.floor((p[0] - lo[0]) * grid.inv_cell))
+    iy = int(wp.floor((p[1] - lo[1]) * grid.inv_cell))
+    iz = int(wp.floor((p[2] - lo[2]) * grid.inv_cell))
     if ix < 0 or iy < 0 or iz < 0 or ix >= dims[0] or iy >= dims[1] or iz >= dims[2]:
         return wp.vec3i(-1, -1, -1)
     return wp.vec3i(ix, iy, iz)
 
 
 @wp.func
-def grid_flat(c: wp.vec3i, dims: wp.vec3i, start: int) -> int:
-    return start + (c[0] * dims[1] + c[1]) * dims[2] + c[2]
+def grid_flat(grid: PlacementGrid, w: int, c: wp.vec3i) -> int:
+    dims = grid.world_dims[w]
+    return grid.world_start[w] + (c[0] * dims[1] + c[1]) * dims[2] + c[2]
 
 
 @wp.func
-def grid_append(cell: int, item: int, cell_capacity: int, cell_count: wp.array(dtype=wp.int32),
+def grid_append(grid: PlacementGrid, cell: int, item: int, cell_count: wp.array(dtype=wp.int32),
                 cell_item: wp.array(dtype=wp.int32)):
     """List ``item`` in ``cell``; beyond the capacity only the count grows (the cell then blocks placement)."""
     k = wp.atomic_add(cell_count, cell, 1)
-    if k < cell_capacity:
-        cell_item[cell * cell_capacity + k] = item
+    if k < grid.cell_capacity:
+        cell_item[cell * grid.cell_capacity + k] = item
 
 
 @wp.kernel
 def bin_items(
     # Model:
+    grid: PlacementGrid,
     item_world: wp.array(dtype=wp.int32),
-    world_grid_lo: wp.array(dtype=wp.vec3),
-    world_grid_dims: wp.array(dtype=wp.vec3i),
-    world_grid_start: wp.array(dtype=wp.int32),
-    inv_cell: float,
-    cell_capacity: int,
     # State in:
     item_q_in: wp.array(dtype=wp.vec3),
     item_flag_in: wp.array(dtype=wp.int32),
-    # Data out:
+    # State out:
     cell_count_out: wp.array(dtype=wp.int32),
     cell_item_out: wp.array(dtype=wp.int32),
 ):
@@ -144,46 +185,44 @@ def bin_items(
     if item_flag_in[i] == 0:
         return
     w = item_world[i]
-    start = world_grid_start[w]
-    if start < 0:
+    if grid.world_start[w] < 0:
         return
-    dims = world_grid_dims[w]
-    c = grid_cell(item_q_in[i], world_grid_lo[w], inv_cell, dims)
+    c = grid_cell(grid, w, item_q_in[i])
     if c[0] < 0:
         return
-    grid_append(grid_flat(c, dims, start), i, cell_capacity, cell_count_out, cell_item_out)
+    grid_append(grid, grid_flat(grid, w, c), i, cell_count_out, cell_item_out)
 
 
 @wp.func
 def grid_blocked(
+    grid: PlacementGrid,
+    w: int,
+    c: wp.vec3i,
     p: wp.vec3,
     r: float,
     gap: float,
     below: int,
-    c: wp.vec3i,
-    dims: wp.vec3i,
-    start: int,
-    cell_capacity: int,
     cell_count: wp.array(dtype=wp.int32),
     cell_item: wp.array(dtype=wp.int32),
     item_q: wp.array(dtype=wp.vec3),
     item_radius: wp.array(dtype=float),
 ) -> bool:
     """True when a sphere at ``p`` of radius ``r`` [m] comes within ``gap`` of a listed item of index < ``below``
-    in the 27 cells around cell ``c``, or when one of those cells holds more items than it lists (then we cannot
-    tell, and block rather than risk an overlap)."""
+    in the 27 cells around cell ``c`` of world ``w``, or when one of those cells holds more items than it lists
+    (then we cannot tell, and block rather than risk an overlap)."""
+    dims = grid.world_dims[w]
     for dx in range(-1, 2):
         for dy in range(-1, 2):
             for dz in range(-1, 2):
                 nc = wp.vec3i(c[0] + dx, c[1] + dy, c[2] + dz)
                 if nc[0] < 0 or nc[1] < 0 or nc[2] < 0 or nc[0] >= dims[0] or nc[1] >= dims[1] or nc[2] >= dims[2]:
                     continue
-                cell = grid_flat(nc, dims, start)
+                cell = grid_flat(grid, w, nc)
                 count = cell_count[cell]
-                if count > cell_capacity:
+                if count > grid.cell_capacity:
                     return True
                 for s in range(count):
-                    j = cell_item[cell * cell_capacity + s]
+                    j = cell_item[cell * grid.cell_capacity + s]
                     if j < below:
                         reach = r + item_radius[j] + gap
                         d = p - item_q[j]
@@ -193,43 +232,27 @@ def grid_blocked(
 
 
 @wp.func
-def region_sample(kind: int, a: wp.vec3, b: wp.vec3, e1: wp.vec3, e2: wp.vec3, size: wp.vec2, r: float,
-                  u: wp.vec3) -> wp.vec3:
-    """Centre in the region for a sphere of radius ``r`` from three uniforms ``u`` in [0, 1): a box [a, b]
-    (a + r + u (b - a - 2 r)), or a cylinder of base a, unit axis b, radial unit axes e1, e2, radius size[0]
-    and height size[1] (uniform over the disc of radius R - r and the height r .. H - r)."""
-    if kind == REGION_BOX:
+def region_sample(queue: FactoryQueue, f: int, r: float, u: wp.vec3) -> wp.vec3:
+    """Centre in factory ``f``'s region for a sphere of radius ``r`` from three uniforms ``u`` in [0, 1): a box
+    [a, b] (a + r + u (b - a - 2 r)), or a cylinder (uniform over the disc of radius R - r and the height
+    r .. H - r), as the host regions sample."""
+    a = queue.region_a[f]
+    b = queue.region_b[f]
+    if queue.region_kind[f] == REGION_BOX:
         return wp.vec3(a[0] + r + u[0] * (b[0] - a[0] - 2.0 * r), a[1] + r + u[1] * (b[1] - a[1] - 2.0 * r),
                        a[2] + r + u[2] * (b[2] - a[2] - 2.0 * r))
+    size = queue.region_size[f]
     rho = wp.max(size[0] - r, 0.0) * wp.sqrt(u[0])
     phi = 2.0 * wp.pi * u[1]
     h = r + u[2] * wp.max(size[1] - 2.0 * r, 0.0)
-    return a + (rho * wp.cos(phi)) * e1 + (rho * wp.sin(phi)) * e2 + h * b
+    return a + (rho * wp.cos(phi)) * queue.region_e1[f] + (rho * wp.sin(phi)) * queue.region_e2[f] + h * b
 
 
 @wp.kernel
 def propose_candidates(
     # Model:
-    slot_rank: wp.array(dtype=wp.int32),
-    slot_factory: wp.array(dtype=wp.int32),
-    slot_world: wp.array(dtype=wp.int32),
-    slot_cumulative_mass: wp.array(dtype=wp.float64),
-    slot_radius: wp.array(dtype=float),
-    factory_seed: wp.array(dtype=wp.int32),
-    factory_rate: wp.array(dtype=wp.float64),
-    factory_start: wp.array(dtype=wp.float64),
-    factory_region_kind: wp.array(dtype=wp.int32),
-    factory_region_a: wp.array(dtype=wp.vec3),
-    factory_region_b: wp.array(dtype=wp.vec3),
-    factory_region_e1: wp.array(dtype=wp.vec3),
-    factory_region_e2: wp.array(dtype=wp.vec3),
-    factory_region_size: wp.array(dtype=wp.vec2),
-    world_grid_lo: wp.array(dtype=wp.vec3),
-    world_grid_dims: wp.array(dtype=wp.vec3i),
-    world_grid_start: wp.array(dtype=wp.int32),
-    inv_cell: float,
-    cell_capacity: int,
-    gap: float,
+    queue: FactoryQueue,
+    grid: PlacementGrid,
     particle_radius: wp.array(dtype=float),
     particle_count: int,
     due_time: wp.float64,
@@ -243,36 +266,33 @@ def propose_candidates(
     candidate_q_out: wp.array(dtype=wp.vec3),
     candidate_ok_out: wp.array(dtype=wp.int32),
 ):
-    """Slot k (of a factory's queue, in draw order) is due at ``due_time`` [s] once the factory's target mass
-    rate · (due_time - start) reaches the queue's cumulative mass up to and including k [kg] (a negative rate:
-    the whole queue is due at the start); each due, unplaced slot draws one candidate centre (its own random
-    stream: factory seed, rank in the queue, attempt, so a world places as it does alone) and keeps it if it
-    overlaps no listed particle."""
+    """Queued particle k is due at ``due_time`` [s] once its factory's target mass rate · (due_time - start)
+    reaches the queue's cumulative mass up to and including k [kg] (a negative rate: the whole queue is due at
+    the start); each due, unplaced one draws one candidate centre (its own random stream: factory seed, rank in
+    the queue, attempt, so a world places as it does alone) and keeps it if it overlaps no listed particle."""
     k = wp.tid()
     candidate_ok_out[k] = 0
     if slot_placed_in[k] != 0:
         return
-    f = slot_factory[k]
-    if due_time < factory_start[f]:
+    f = queue.slot_factory[k]
+    start = queue.factory_start[f]
+    rate = queue.factory_rate[f]
+    if due_time < start:
         return
-    rate = factory_rate[f]
-    if rate >= wp.float64(0.0) and slot_cumulative_mass[k] > rate * (due_time - factory_start[f]) * wp.float64(1.0 + 1e-12):
+    if rate >= wp.float64(0.0) and queue.slot_cumulative_mass[k] > rate * (due_time - start) * wp.float64(1.0 + 1e-12):
         return
     attempt = slot_attempts_out[k]
     slot_attempts_out[k] = attempt + 1
-    rng = wp.rand_init(factory_seed[f] + 7919 * attempt, slot_rank[k])
-    u = wp.vec3(wp.randf(rng), wp.randf(rng), wp.randf(rng))
-    r = slot_radius[k]
-    p = region_sample(factory_region_kind[f], factory_region_a[f], factory_region_b[f], factory_region_e1[f],
-                      factory_region_e2[f], factory_region_size[f], r, u)
+    rng = wp.rand_init(queue.factory_seed[f] + 7919 * attempt, queue.slot_rank[k])
+    r = queue.slot_radius[k]
+    p = region_sample(queue, f, r, wp.vec3(wp.randf(rng), wp.randf(rng), wp.randf(rng)))
     candidate_q_out[k] = p
-    w = slot_world[k]
-    dims = world_grid_dims[w]
-    c = grid_cell(p, world_grid_lo[w], inv_cell, dims)
+    w = queue.slot_world[k]
+    c = grid_cell(grid, w, p)
     if c[0] < 0:
         return
-    if grid_blocked(p, r, gap, particle_count, c, dims, world_grid_start[w], cell_capacity, cell_count_in,
-                    cell_item_in, particle_q_in, particle_radius):
+    if grid_blocked(grid, w, c, p, r, queue.gap, particle_count, cell_count_in, cell_item_in, particle_q_in,
+                    particle_radius):
         return
     candidate_ok_out[k] = 1
 
@@ -280,18 +300,8 @@ def propose_candidates(
 @wp.kernel
 def commit_candidates(
     # Model:
-    slot_particle: wp.array(dtype=wp.int32),
-    slot_factory: wp.array(dtype=wp.int32),
-    slot_world: wp.array(dtype=wp.int32),
-    slot_radius: wp.array(dtype=float),
-    factory_density: wp.array(dtype=float),
-    factory_velocity: wp.array(dtype=wp.vec3),
-    world_grid_lo: wp.array(dtype=wp.vec3),
-    world_grid_dims: wp.array(dtype=wp.vec3i),
-    world_grid_start: wp.array(dtype=wp.int32),
-    inv_cell: float,
-    cell_capacity: int,
-    gap: float,
+    queue: FactoryQueue,
+    grid: PlacementGrid,
     time: wp.float64,
     # State in:
     candidate_q_in: wp.array(dtype=wp.vec3),
@@ -306,24 +316,22 @@ def commit_candidates(
     cell_item_out: wp.array(dtype=wp.int32),
     slots_out: SphereSlots,
 ):
-    """Activate each accepted candidate that overlaps no accepted candidate of a lower slot index in its world,
+    """Activate each accepted candidate that overlaps no accepted candidate of a lower queue index in its world,
     count it for its factory and list it in the particle grid for the next round."""
     k = wp.tid()
     if candidate_ok_in[k] == 0:
         return
-    f = slot_factory[k]
-    w = slot_world[k]
-    dims = world_grid_dims[w]
-    start = world_grid_start[w]
+    f = queue.slot_factory[k]
+    w = queue.slot_world[k]
     p = candidate_q_in[k]
-    r = slot_radius[k]
-    c = grid_cell(p, world_grid_lo[w], inv_cell, dims)
-    if grid_blocked(p, r, gap, k, c, dims, start, cell_capacity, candidate_count_in, candidate_item_in,
-                    candidate_q_in, slot_radius):
+    r = queue.slot_radius[k]
+    c = grid_cell(grid, w, p)
+    if grid_blocked(grid, w, c, p, r, queue.gap, k, candidate_count_in, candidate_item_in, candidate_q_in,
+                    queue.slot_radius):
         return
-    i = slot_particle[k]
-    write_sphere_slot(slots_out, i, r, factory_density[f], p, factory_velocity[f])
+    i = queue.slot_particle[k]
+    write_sphere_slot(slots_out, i, r, queue.factory_density[f], p, queue.factory_velocity[f])
     slot_placed_out[k] = 1
     slot_time_out[k] = time
     wp.atomic_add(factory_placed_out, f, 1)
-    grid_append(grid_flat(c, dims, start), i, cell_capacity, cell_count_out, cell_item_out)
+    grid_append(grid, grid_flat(grid, w, c), i, cell_count_out, cell_item_out)

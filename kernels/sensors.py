@@ -207,7 +207,7 @@ def record_landings(
     particle_active_prev_in: wp.array(dtype=wp.int32),
     particle_q_in: wp.array(dtype=wp.vec3),
     particle_active_in: wp.array(dtype=wp.int32),
-    # Data out:
+    # State out:
     ever_active_out: wp.array(dtype=wp.int32),
     slot_mass_out: wp.array(dtype=wp.float64),
     landed_out: wp.array(dtype=wp.int32),

@@ -15,21 +15,21 @@ import numpy as np
 import warp as wp
 
 from warpdem.errors import CapacityError, ParameterError, check_range
-from warpdem.kernels.insertion import SphereSlots, write_sphere_slot
+from warpdem.kernels.insertion import FactoryQueue, PlacementGrid, SphereSlots, write_sphere_slot
 
 wp.set_module_options({"enable_backward": False})
 
 
 @wp.kernel
 def _activate_slots(
-    # Model in:
+    # Model:
     density: float,
-    # Data in:
+    # State in:
     slot_in: wp.array(dtype=wp.int32),
     position_in: wp.array(dtype=wp.vec3),
     velocity_in: wp.array(dtype=wp.vec3),
     radius_in: wp.array(dtype=float),
-    # Model and State out:
+    # State out (and the slots' size and mass in the Model):
     slots_out: SphereSlots,
 ):
     k = wp.tid()
@@ -269,42 +269,49 @@ class DeviceFeeder:
         def arr(x, dtype):
             return wp.array(np.asarray(x), dtype=dtype, device=dev)
 
+        fac = self.factories
+        nf = len(fac)
+        cap = self.CELL_CAPACITY
         with wp.ScopedDevice(dev):
-            self.slot_particle = arr(self._slot_particle_host.astype(np.int32), wp.int32)
-            self.slot_factory = arr(self._slot_factory_host.astype(np.int32), wp.int32)
-            self.slot_rank = arr(np.concatenate([np.arange(c.size) for c in self._queue_mass]).astype(np.int32)
-                                 if F else np.zeros(0, np.int32), wp.int32)
-            self.slot_cumulative_mass = arr(cat(slot_cum, np.float64), wp.float64)
-            self.slot_radius = arr(cat(slot_radius, np.float32), float)
+            # what does not change during the run (rebuilt with the scene, not checkpointed)
+            q = self.queue = FactoryQueue()
+            q.slot_particle = arr(self._slot_particle_host.astype(np.int32), wp.int32)
+            q.slot_rank = arr(np.concatenate([np.arange(c.size) for c in self._queue_mass]).astype(np.int32)
+                              if F else np.zeros(0, np.int32), wp.int32)
+            q.slot_factory = arr(self._slot_factory_host.astype(np.int32), wp.int32)
+            q.slot_world = arr(np.array([fac[f].world for f in self._slot_factory_host], np.int32), wp.int32)
+            q.slot_cumulative_mass = arr(cat(slot_cum, np.float64), wp.float64)
+            q.slot_radius = arr(cat(slot_radius, np.float32), float)
+            # the device streams' seed: the factory generator's next draw (follows its seed, not its place in a batch)
+            q.factory_seed = arr(np.array([int(f.rng.integers(0, 2**31 - 1)) for f in fac], np.int32), wp.int32)
+            q.factory_rate = arr(np.array([-1.0 if f.rate is None else f.rate for f in fac], np.float64), wp.float64)
+            q.factory_start = arr(np.array([f.start_time for f in fac], np.float64), wp.float64)
+            q.factory_density = arr(np.array([f.density for f in fac], np.float32), float)
+            q.factory_velocity = arr(np.array([f.velocity for f in fac], np.float32).reshape(nf, 3), wp.vec3)
+            q.region_kind = arr(np.array(kinds, np.int32), wp.int32)
+            q.region_a = arr(np.array(a, np.float32).reshape(nf, 3), wp.vec3)
+            q.region_b = arr(np.array(b, np.float32).reshape(nf, 3), wp.vec3)
+            q.region_e1 = arr(np.array(e1, np.float32).reshape(nf, 3), wp.vec3)
+            q.region_e2 = arr(np.array(e2, np.float32).reshape(nf, 3), wp.vec3)
+            q.region_size = arr(np.array(size, np.float32).reshape(nf, 2), wp.vec2)
+            q.gap = self.gap
+            g = self.grid = PlacementGrid()
+            g.world_lo = arr(grid_lo.astype(np.float32), wp.vec3)
+            g.world_dims = arr(grid_dims, wp.vec3i)
+            g.world_start = arr(grid_start, wp.int32)
+            g.inv_cell = 1.0 / self.cell_size
+            g.cell_capacity = cap
+            # the placement state (checkpointed)
             self.slot_placed = wp.zeros(F, dtype=wp.int32)
             self.slot_attempts = wp.zeros(F, dtype=wp.int32)
             self.slot_time = wp.full(F, math.nan, dtype=wp.float64)
-            self.factory_placed = wp.zeros(max(len(self.factories), 1), dtype=wp.int32)
+            self.factory_placed = wp.zeros(max(nf, 1), dtype=wp.int32)
             self.candidate_q = wp.zeros(F, dtype=wp.vec3)
             self.candidate_ok = wp.zeros(F, dtype=wp.int32)
-            cap = self.CELL_CAPACITY
             self.grid_count = wp.zeros(max(cells, 1), dtype=wp.int32)
             self.grid_item = wp.zeros(max(cells, 1) * cap, dtype=wp.int32)
             self.candidate_count = wp.zeros(max(cells, 1), dtype=wp.int32)
             self.candidate_item = wp.zeros(max(cells, 1) * cap, dtype=wp.int32)
-            nf = len(self.factories)
-            fac = self.factories
-            self.slot_world = arr(np.array([fac[f].world for f in self._slot_factory_host], np.int32), wp.int32)
-            # the device streams' seed: the factory generator's next draw (follows its seed, not its place in a batch)
-            self.factory_seed = arr(np.array([int(f.rng.integers(0, 2**31 - 1)) for f in fac], np.int32), wp.int32)
-            self.factory_rate = arr(np.array([-1.0 if f.rate is None else f.rate for f in fac], np.float64), wp.float64)
-            self.factory_start = arr(np.array([f.start_time for f in fac], np.float64), wp.float64)
-            self.factory_density = arr(np.array([f.density for f in fac], np.float32), float)
-            self.factory_velocity = arr(np.array([f.velocity for f in fac], np.float32).reshape(nf, 3), wp.vec3)
-            self.factory_region_kind = arr(np.array(kinds, np.int32), wp.int32)
-            self.factory_region_a = arr(np.array(a, np.float32).reshape(nf, 3), wp.vec3)
-            self.factory_region_b = arr(np.array(b, np.float32).reshape(nf, 3), wp.vec3)
-            self.factory_region_e1 = arr(np.array(e1, np.float32).reshape(nf, 3), wp.vec3)
-            self.factory_region_e2 = arr(np.array(e2, np.float32).reshape(nf, 3), wp.vec3)
-            self.factory_region_size = arr(np.array(size, np.float32).reshape(nf, 2), wp.vec2)
-            self.world_grid_lo = arr(grid_lo.astype(np.float32), wp.vec3)
-            self.world_grid_dims = arr(grid_dims, wp.vec3i)
-            self.world_grid_start = arr(grid_start, wp.int32)
         self._launches = None
         self._due = np.zeros(len(self.factories), np.int64)
 
@@ -329,31 +336,23 @@ class DeviceFeeder:
         """The launches of one call, recorded once (only the times change between calls)."""
         from warpdem.kernels import insertion as kins
 
-        inv = 1.0 / self.cell_size
-        cap = self.CELL_CAPACITY
-        grid = [self.world_grid_lo, self.world_grid_dims, self.world_grid_start, inv, cap]
         F = self.queue_length
+        q, g = self.queue, self.grid
 
         def rec(kernel, dim, args):
             return wp.launch(kernel, dim, inputs=args, device=self.device, record_cmd=True)
 
-        bin_particles = rec(kins.bin_items, model.particle_count,
-                            [model.particle_world, *grid, state.particle_q, state.particle_active,
-                             self.grid_count, self.grid_item])
+        bin_particles = rec(kins.bin_items, model.particle_count, [
+            g, model.particle_world, state.particle_q, state.particle_active, self.grid_count, self.grid_item])
         propose = rec(kins.propose_candidates, F, [
-            self.slot_rank, self.slot_factory, self.slot_world, self.slot_cumulative_mass, self.slot_radius,
-            self.factory_seed, self.factory_rate, self.factory_start, self.factory_region_kind,
-            self.factory_region_a, self.factory_region_b, self.factory_region_e1, self.factory_region_e2,
-            self.factory_region_size, *grid, self.gap, model.particle_radius, model.particle_count,
-            wp.float64(0.0), state.particle_q, self.grid_count, self.grid_item, self.slot_placed,
-            self.slot_attempts, self.candidate_q, self.candidate_ok])
-        bin_cand = rec(kins.bin_items, F, [self.slot_world, *grid, self.candidate_q, self.candidate_ok,
+            q, g, model.particle_radius, model.particle_count, wp.float64(0.0), state.particle_q, self.grid_count,
+            self.grid_item, self.slot_placed, self.slot_attempts, self.candidate_q, self.candidate_ok])
+        bin_cand = rec(kins.bin_items, F, [g, q.slot_world, self.candidate_q, self.candidate_ok,
                                            self.candidate_count, self.candidate_item])
         commit = rec(kins.commit_candidates, F, [
-            self.slot_particle, self.slot_factory, self.slot_world, self.slot_radius, self.factory_density,
-            self.factory_velocity, *grid, self.gap, wp.float64(0.0), self.candidate_q, self.candidate_ok,
-            self.candidate_count, self.candidate_item, self.slot_placed, self.slot_time, self.factory_placed,
-            self.grid_count, self.grid_item, sphere_slots(model, state)])
+            q, g, wp.float64(0.0), self.candidate_q, self.candidate_ok, self.candidate_count, self.candidate_item,
+            self.slot_placed, self.slot_time, self.factory_placed, self.grid_count, self.grid_item,
+            sphere_slots(model, state)])
         self._launches = (bin_particles, propose, bin_cand, commit)
 
     @property

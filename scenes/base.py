@@ -256,8 +256,8 @@ def run_scene(
     if len(seeds) != len(worlds):
         raise ParameterError("seeds", len(seeds), f"one seed per world ({len(worlds)})")
     if deadline is not None and out is None:
-        raise ParameterError("--wall-limit", deadline - time.time(), "a value together with an output folder "
-                             "(--out) that holds its checkpoint")
+        raise ParameterError("deadline", deadline, "a value only together with an output folder (out) that holds "
+                             "its checkpoint")
     t0 = time.perf_counter()
     sim = scene.build(worlds, seeds, device)
     frames = None

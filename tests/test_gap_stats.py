@@ -198,3 +198,24 @@ def test_diagnose_says_no_gap_within_noise():
                  EFFECTS, grids, bootstrap=10)
     assert d.verdict == "no significant gap" and d.best is None
     assert not any(c.accepted for c in d.candidates)
+
+
+def test_pooling_the_replicate_cv_per_observable_calibrates_the_tail_and_keeps_the_rate():
+    # the case Welch alone cannot calibrate (replicate SD 4 x the seed SD, 3 replicates): with the relative SD
+    # of each observable pooled over its 4 conditions (ν = 8 for the measured side) the ledger is back at ≈ α
+    from warpdem.calibration.gap.ledger import pooled_relative_sd
+
+    rng = np.random.default_rng(21)
+    names = [f"{o}" for o in ("a", "b", "c") for _ in range(4)]  # 3 observables x 4 conditions
+    level = np.repeat([10.0, 50.0, 200.0], 4)
+    any_gap, rates = [], []
+    for _ in range(600):
+        sim = level[:, None] * (1 + 0.0125 * rng.standard_normal((12, 5)))
+        real = level[:, None] * (1 + 0.05 * rng.standard_normal((12, 3)))
+        sd, dof = pooled_relative_sd(names, real.mean(1), real.std(1, ddof=1), np.full(12, 3))
+        assert np.all(dof == 8)
+        _, _, _, p, _ = welch_tests(sim.mean(1), sim.std(1, ddof=1), 5, real.mean(1), sd, 3, dof)
+        rates.append(np.mean(p < 0.05))
+        any_gap.append(holm(p)[0].any())
+    assert 0.035 <= float(np.mean(rates)) <= 0.065
+    assert float(np.mean(any_gap)) <= 0.08

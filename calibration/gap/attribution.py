@@ -46,7 +46,7 @@ import numpy as np
 
 from warpdem.calibration.gap.data import RealData, condition_key
 from warpdem.calibration.gap.effects import EFFECTS, build_with_effects
-from warpdem.calibration.gap.ledger import ALPHA, flatten_results, holm, welch_tests
+from warpdem.calibration.gap.ledger import ALPHA, flatten_results, holm, pooled_relative_sd, welch_tests
 from warpdem.calibration.gap.parameters import complexity, is_parameter
 from warpdem.errors import ParameterError
 
@@ -175,10 +175,14 @@ class Rows:
     real_values: list  # replicate arrays (or None for a summary row)
     train: np.ndarray  # bool
     units: list
+    real_dof: np.ndarray | None = None
+    """Degrees of freedom of a pooled ``real_sd`` (nan: its own replicates' r − 1; None: none pooled)."""
 
 
 def measured_rows(scene_name: str, conditions: list[dict], real: RealData, heldout: list[int],
-                  observables: set[str] | None = None) -> Rows:
+                  observables: set[str] | None = None, pool: bool = True) -> Rows:
+    """The rows of ``real`` at ``conditions``; ``pool``: the measured SD from the relative replicate SD pooled
+    per observable (:func:`warpdem.calibration.gap.ledger.pooled_relative_sd`)."""
     keys, mean, sd, n, vals, train, units = [], [], [], [], [], [], []
     for c, cond in enumerate(conditions):
         for o in real.for_condition(condition_key(scene_name, cond)):
@@ -195,7 +199,10 @@ def measured_rows(scene_name: str, conditions: list[dict], real: RealData, heldo
     if not keys:
         raise ParameterError("real data", "no (condition, observable) that the simulation reports",
                              "measured observables of the scene's conditions")
-    return Rows(keys, np.array(mean), np.array(sd), np.array(n), vals, np.array(train), units)
+    sd, dof = np.array(sd), None
+    if pool:
+        sd, dof = pooled_relative_sd([o for _, o in keys], mean, sd, n)
+    return Rows(keys, np.array(mean), sd, np.array(n), vals, np.array(train), units, dof)
 
 
 def sim_matrix(results_cs: list[list[dict]], rows: Rows) -> np.ndarray:
@@ -256,7 +263,7 @@ def row_tests(sim: np.ndarray, rows: Rows, real_mean=None, alpha: float = ALPHA,
     sd = _sd(sim)
     n = np.sum(np.isfinite(sim), axis=1)
     rm = rows.real_mean if real_mean is None else real_mean
-    se, z, dof, p, note = welch_tests(m, sd, n, rm, rows.real_sd, rows.real_n)
+    se, z, dof, p, note = welch_tests(m, sd, n, rm, rows.real_sd, rows.real_n, rows.real_dof)
     rejected, adjusted = holm(p, alpha)
     return Tests(m, sd, se, z, dof, p, adjusted, rejected, note)
 

@@ -114,10 +114,12 @@ class LedgerEntry:
         return asdict(self)
 
 
-def welch_tests(sim_mean, sim_sd, sim_n, real_mean, real_sd, real_n):
+def welch_tests(sim_mean, sim_sd, sim_n, real_mean, real_sd, real_n, real_dof=None):
     """Per-row gap tests (module docstring): arrays → (se, z, dof, p, note codes).
 
-    ``real_sd`` nan where unknown (a ``mean`` row without ``sd``); ``sim_n`` / ``real_n`` counts. Note codes:
+    ``real_sd`` nan where unknown (a ``mean`` row without ``sd``); ``sim_n`` / ``real_n`` counts; ``real_dof``
+    the degrees of freedom of ``real_sd`` where it is pooled (:func:`pooled_relative_sd`; nan: its own
+    r − 1). Note codes:
     0 both spreads used, 1 sim exact, 2 real exact, 3 sim borrows the real SD, 4 real borrows the sim SD,
     5 both exact, 6 not testable (p and z nan: no spread on either side and one of them a single sample)."""
     from scipy.stats import t as student_t  # lazily: importing warpdem does not import scipy
@@ -137,11 +139,12 @@ def welch_tests(sim_mean, sim_sd, sim_n, real_mean, real_sd, real_n):
     note[borrow_s], note[borrow_r] = 3, 4
     a, b = s_sd**2 / np.maximum(s_n, 1), r_sd**2 / np.maximum(r_n, 1)
     se = np.sqrt(a + b)
+    r_nu = r_n - 1 if real_dof is None else np.where(np.isfinite(real_dof), real_dof, r_n - 1) * np.ones_like(gap)
     with np.errstate(divide="ignore", invalid="ignore"):
-        denom = np.where(a > 0, a**2 / np.maximum(s_n - 1, 1), 0.0) + np.where(b > 0, b**2 / np.maximum(r_n - 1, 1), 0.0)
+        denom = np.where(a > 0, a**2 / np.maximum(s_n - 1, 1), 0.0) + np.where(b > 0, b**2 / np.maximum(r_nu, 1), 0.0)
         dof = np.where(denom > 0, (a + b) ** 2 / denom, np.inf)
         # a borrowed SD is the lender's one estimate: the t has the lender's degrees of freedom
-        dof = np.where(borrow_s, r_n - 1, np.where(borrow_r, s_n - 1, dof))
+        dof = np.where(borrow_s, r_nu, np.where(borrow_r, s_n - 1, dof))
         t = gap / se
     note[(a == 0) & (b > 0) & (note == 0)] = 1
     note[(b == 0) & (a > 0) & (note == 0)] = 2
@@ -168,6 +171,30 @@ NOTES = {
     6: "no spread known on either side (an exact simulation against one measurement): not testable",
 }
 """The text of each note code of :func:`welch_tests`."""
+
+
+def pooled_relative_sd(observables, mean, sd, n):
+    """The measured SD of each row from the relative SD pooled over the rows of the same observable.
+
+    One measurement procedure has one relative error: the replicate CV of ``cell_masses_g[k]`` or of
+    ``restitution`` is taken as common to the conditions (and vector entries) of that observable,
+    cv² = Σ (r_i − 1) cv_i² / Σ (r_i − 1), with Σ (r_i − 1) degrees of freedom instead of r − 1 — with 3
+    replicates per condition, 4 conditions give ν = 8, not 2, which both calibrates Welch's far tail and gives
+    the test its power. Rows with their own SD (r ≥ 2, mean ≠ 0) of an observable that has at least two such
+    rows are pooled; the others keep their own (or no) SD. Returns (sd, dof) arrays, dof nan where not pooled."""
+    mean, sd, n = (np.asarray(x, float) for x in (mean, sd, n))
+    base = np.array([o.split("[")[0] for o in observables])
+    out_sd, out_dof = sd.copy(), np.full(len(sd), np.nan)
+    usable = (n >= 2) & np.isfinite(sd) & (mean != 0)
+    for name in set(base):
+        rows = (base == name) & usable
+        if rows.sum() < 2:
+            continue
+        weight = n[rows] - 1
+        cv2 = float((weight * (sd[rows] / mean[rows]) ** 2).sum() / weight.sum())
+        out_sd[rows] = math.sqrt(cv2) * np.abs(mean[rows])
+        out_dof[rows] = weight.sum()
+    return out_sd, out_dof
 
 
 def holm(p, alpha: float = ALPHA):

@@ -262,7 +262,10 @@ def definitions(content: dict) -> list[str]:
     stages = " → ".join(name for name, _ in STAGES)
     lines = ["## How to read this", "",
              "- **sim**: mean ± SD over the seeds (the same model run with other random particle seeds); "
-             "**real**: mean ± SD over the test's replicates (n of them); **gap** = sim − real.",
+             "**real**: mean over the test's replicates (n of them) ± the measurement SD: the replicates' "
+             "relative SD pooled over the rows of the same observable (one measurement procedure, one relative "
+             "error; its degrees of freedom Σ (n − 1) over those rows), or the row's own SD where it is the only "
+             "one; **gap** = sim − real.",
              "- **z** = (sim − real) / SE with SE = sqrt(sd_sim² / n_sim + sd_real² / n_real) (n_sim seeds, "
              "n_real replicates). z < 0: the simulation is too low; z > 0: too high. z is for reading and plots; "
              "the decisions use p.",

@@ -5,8 +5,11 @@ Tiny sizes on the CPU (the same kernels run on CUDA)."""
 
 import math
 
+from pathlib import Path
+
 import numpy as np
 import pytest
+import warp as wp
 
 from warpdem.builder import ModelBuilder
 from warpdem.errors import CapacityError, ParameterError
@@ -155,3 +158,15 @@ def test_device_feeder_refuses_what_it_cannot_place():
         DeviceFeeder(model, [Factory(ROOMY, SIZES, DENSITY, rate=1.0)], [slots], INTERVAL)
     with pytest.raises(CapacityError, match="reserve more"):
         DeviceFeeder(model, [Factory(ROOMY, SIZES, DENSITY, rate=1.0, total_mass=0.01)], [slots], INTERVAL)
+
+
+@pytest.mark.skipif(90 not in wp.get_cuda_supported_archs(), reason="this Warp has no NVRTC for sm_90")
+def test_placement_and_sensor_kernels_generate_cuda_code(tmp_path):
+    """The same kernels run on CUDA: the placement, activation and device-sensor modules compile to sm_90 PTX
+    (NVRTC, no GPU needed)."""
+    import warpdem.insertion
+    from warpdem.kernels import insertion, sensors
+
+    for module in (insertion, sensors, warpdem.insertion):
+        paths = wp.compile_aot_module(module, arch=90, use_ptx=True, module_dir=tmp_path)
+        assert paths and all(Path(p).stat().st_size > 0 for p in paths)

@@ -513,8 +513,8 @@ def bench_softening(preset: str = "paper", device=None, scales=SOFTENING_SCALES,
         if not summary.is_file():
             worlds, seed_list = softening_batch(preset, scale, seeds, sets)
             resume = folder if checkpoint_files(folder / "checkpoints") else None
-            run_scene(SCENE, worlds, seed_list, device, folder, preset, checkpoint_every=checkpoint_every,
-                      resume=resume)
+            run_scene(SCENE, worlds, seed_list, device, folder, preset, progress=True,
+                      checkpoint_every=checkpoint_every, resume=resume)
         with open(summary) as f:
             summaries[float(scale)] = json.load(f)
         table = softening_table(summaries)

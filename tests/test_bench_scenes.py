@@ -119,9 +119,9 @@ def test_softening_table_compares_each_scale_with_the_stiffest_within_seed_noise
     from warpdem.bench_scenes import SOFTENING_SCALARS, softening_table
 
     def summary(flows):
-        worlds = [{"results": {**{k: {"value": 1.0} for k in SOFTENING_SCALARS},
+        worlds = [{"seed": seed, "results": {**{k: {"value": 1.0} for k in SOFTENING_SCALARS},
                                "mean_mass_flow_g_per_s": {"value": f}, "cell_masses_g": {"value": [f] * 5}}}
-                  for f in flows]
+                  for seed, f in enumerate(flows)]
         return {"worlds": worlds, "dt": 1e-5, "simulated_time_s": 1.0, "wall_time_s": 2.0, "device": "cpu",
                 "preset": "paper"}
 
@@ -136,6 +136,8 @@ def test_softening_table_compares_each_scale_with_the_stiffest_within_seed_noise
     assert not rows[0.1]["agrees"]  # 9 g/s off, noise 2 √(4/3 + 1/3) = 2.58
     assert rows[1.0]["mean_mass_flow_g_per_s"] == {"mean": 22.0, "sd": 2.0, "n": 3}
     assert rows[0.1]["cell_masses_g"]["mean"] == [31.0] * 5
+    assert [s["mean_mass_flow_g_per_s"] for s in rows[0.3]["per_seed"]] == [21.0, 23.0, 25.0]
+    assert [s["seed"] for s in rows[0.3]["per_seed"]] == [0, 1, 2] and rows[0.3]["failed_seeds"] == []
 
 
 def test_softening_runs_each_scale_as_a_batch_and_resumes(tmp_path):

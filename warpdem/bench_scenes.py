@@ -443,15 +443,19 @@ def _seed_stats(values) -> dict:
 
 
 def softening_table(summaries: dict) -> dict:
-    """Rows of the comparison from each scale's ``summary.json`` (dict scale -> summary): per result the mean and
-    the seed SD over the worlds; beside the stiffest scale (``reference``), the difference and whether it lies
+    """Rows of the comparison from each scale's ``summary.json`` (dict scale -> summary): every seed's results, and
+    per result the mean and the seed SD over the worlds; beside the stiffest scale (``reference``), the difference and whether it lies
     within the seed noise, |Δ| ≤ 2 √(SD²/n + SD_ref²/n_ref) (two standard errors of the difference)."""
     rows = []
     for scale, summary in sorted(summaries.items(), reverse=True):
-        worlds = [w["results"] for w in summary["worlds"] if w.get("status") != "failed"]
+        ok = [w for w in summary["worlds"] if w.get("status") != "failed"]
+        worlds = [w["results"] for w in ok]
         row = {"stiffness_scale": scale, "seeds": len(worlds), "dt_s": summary["dt"],
                "simulated_time_s": summary["simulated_time_s"], "wall_time_s": summary["wall_time_s"],
-               "device": summary["device"], "preset": summary["preset"]}
+               "device": summary["device"], "preset": summary["preset"],
+               "failed_seeds": [w["seed"] for w in summary["worlds"] if w.get("status") == "failed"],
+               "per_seed": [{"seed": w["seed"], **{k: w["results"][k]["value"] for k in
+                                                   ("cell_masses_g",) + SOFTENING_SCALARS}} for w in ok]}
         for key in SOFTENING_SCALARS:
             row[key] = _seed_stats([w[key]["value"] for w in worlds])
         cells = np.array([w["cell_masses_g"]["value"] for w in worlds], float).reshape(len(worlds), -1)

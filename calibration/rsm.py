@@ -192,16 +192,12 @@ class ResponseSurface:
         self.ss_model = self.ss_total - self.ss_residual
         self.df_model = p - 1
         # Pure error: runs with identical coded settings.
-        groups: dict[tuple, list[int]] = {}
-        for i, row in enumerate(np.round(self.coded, 9)):
-            groups.setdefault(tuple(row), []).append(i)
         pe = 0.0
         df_pe = 0
-        for idx in groups.values():
-            if len(idx) > 1:
-                yy = self.y[idx]
-                pe += float(((yy - yy.mean()) ** 2).sum())
-                df_pe += len(idx) - 1
+        for idx in self.replicate_groups():
+            yy = self.y[idx]
+            pe += float(((yy - yy.mean()) ** 2).sum())
+            df_pe += len(idx) - 1
         self.ss_pure_error, self.df_pure_error = pe, df_pe
         self.ss_lack_of_fit = self.ss_residual - pe
         self.df_lack_of_fit = self.df_residual - df_pe
@@ -405,10 +401,43 @@ class ResponseSurface:
                 parts.append(f"{c:+.{digits}g}" + (f"·{mono}" if mono else ""))
         return f"{self.response} = " + " ".join(parts).lstrip("+")
 
+    @property
+    def warnings(self) -> list[str]:
+        """What makes this fit's statistics unreliable, as Design-Expert flags it (empty when nothing does):
+        an exact fit (R² = 1 with no residual), zero or near-zero pure error (identical replicates: lack of fit
+        cannot be tested and F-values explode), few residual degrees of freedom (a nearly saturated model).
+        "Near zero" is below :data:`NEAR_ZERO` of the total sum of squares."""
+        out = []
+        tiny = NEAR_ZERO * max(self.ss_total, np.finfo(float).tiny)
+        if self.ss_total <= np.finfo(float).tiny:
+            out.append("the response does not vary over the design (total sum of squares 0): nothing to fit")
+            return out
+        if self.ss_residual <= tiny:
+            out.append(f"exact fit: the residual sum of squares is {self.ss_residual:.3g} (R² = {self.r2:.4f} "
+                       "means nothing; F- and p-values are not meaningful)")
+        if self.df_pure_error > 0 and self.ss_pure_error <= tiny:
+            groups = self.replicate_groups()
+            out.append(f"pure error is {'zero' if self.ss_pure_error == 0 else 'near zero'} "
+                       f"({self.ss_pure_error:.3g} over {self.df_pure_error} df): the {len(groups)} replicated "
+                       "point(s) gave identical responses, so lack of fit cannot be tested; replicate with "
+                       "different particle seeds")
+        if self.df_residual < MIN_RESIDUAL_DF:
+            out.append(f"{self.df_residual} residual df for {self.p} coefficients from {self.n} runs: the model "
+                       f"is nearly saturated (fewer than {MIN_RESIDUAL_DF}); its F-tests have little power")
+        return out
+
+    def replicate_groups(self) -> list[list[int]]:
+        """Runs (0-based indices into ``y``) that share their coded settings, groups of two or more."""
+        groups: dict[tuple, list[int]] = {}
+        for i, row in enumerate(np.round(self.coded, 9)):
+            groups.setdefault(tuple(row), []).append(i)
+        return [g for g in groups.values() if len(g) > 1]
+
     def report(self) -> str:
-        """The ANOVA, fit statistics and coefficient tables as Design-Expert lays them out."""
+        """The ANOVA, fit statistics and coefficient tables as Design-Expert lays them out, every number
+        formatted to its column (:func:`format_number`), then the :attr:`warnings`."""
         lines = [f"ANOVA for {self.model_name} model", f"Response: {self.response}", ""]
-        head = f"{'Source':<22}{'Sum of Squares':>15}{'df':>5}{'Mean Square':>13}{'F-value':>10}{'p-value':>10}"
+        head = f"{'Source':<22}{'Sum of Squares':>15}{'df':>5}{'Mean Square':>13}{'F-value':>11}{'p-value':>10}"
         lines += [head, "-" * len(head)]
         for r in self.anova():
             note = ""
@@ -417,7 +446,7 @@ class ResponseSurface:
             if r.source == "Lack of Fit" and r.p is not None:
                 note = "  not significant" if r.p >= 0.05 else "  significant"
             lines.append(f"{r.source:<22}{format_number(r.ss):>15}{r.df:>5}{format_number(r.ms):>13}"
-                         f"{format_number(r.f):>10}{format_p(r.p):>10}{note}")
+                         f"{format_number(r.f):>11}{format_p(r.p):>10}{note}")
         if self.hierarchy_kept:
             lines.append(f"(kept for hierarchy: {', '.join(term_name(t) for t in self.hierarchy_kept)})")
         lines += ["", f"{'Std. Dev.':<16}{self.std_dev:>10.4g}    {'R²':<16}{self.r2:>10.4f}",
@@ -432,6 +461,9 @@ class ResponseSurface:
         lines += ["", "Final equation in terms of coded factors:", "  " + self.equation()]
         if self.factors is not None:
             lines += ["Final equation in terms of actual factors:", "  " + self.equation(actual=True, digits=6)]
+        warnings = self.warnings
+        if warnings:
+            lines += ["", "WARNING:"] + [f"  * {w}" for w in warnings]
         return "\n".join(lines)
 
 
@@ -439,11 +471,27 @@ def _factor_name(f) -> str:
     return getattr(f, "name", str(f))
 
 
+NEAR_ZERO = 1e-10
+"""A sum of squares below this fraction of the total counts as zero (:attr:`ResponseSurface.warnings`)."""
+MIN_RESIDUAL_DF = 3
+"""Fewer residual degrees of freedom than this: a nearly saturated model (:attr:`ResponseSurface.warnings`)."""
+
+
 def format_number(x) -> str:
-    """Design-Expert style: 2 decimals from 1 up, 4 significant digits below; blank for None."""
+    """Design-Expert style: 2 decimals from 1 to 10^6, 4 significant digits from 10^-4 to 1, and a 4-digit
+    exponent form outside (``2.342E+28``, ``9.022E-08``), so every number fits its ANOVA column (at most 10
+    characters); blank for None."""
     if x is None:
         return ""
-    return f"{x:.2f}" if abs(x) >= 1 else f"{x:.4g}"
+    if x == 0:
+        return "0.00"
+    if not np.isfinite(x):
+        return str(x)
+    if 1 <= abs(x) < 1e6:
+        return f"{x:.2f}"
+    if 1e-4 <= abs(x) < 1:
+        return f"{x:.4g}"
+    return f"{x:.3E}"
 
 
 def format_p(p) -> str:

@@ -18,7 +18,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from warpdem.errors import ParameterError, SimulationError
+from warpdem.errors import ParameterError, SimulationError, WarpDEMError
 from warpdem.params import ParamSet, ResolvedParams, did_you_mean
 
 PRESETS = ("tiny", "small", "paper")
@@ -80,6 +80,20 @@ class Scene:
     """Result names printed by ``warpdem run``."""
     force_dt: bool = False
     """Accept a user dt above the stability limit (``warpdem run --force-dt``)."""
+    conventions: dict[str, str] = {}
+    """Result name -> its sign convention or definition, copied into ``summary.json`` (e.g. a torque's sign)."""
+
+    def auto_values(self, sim: "Simulation", world: int) -> dict[str, Any]:
+        """Values the scene chose for parameters left ``auto`` (None) in ``world``, beyond those every scene
+        resolves the same way (``dt``, ``duration_s``, the main pair's contact properties): see
+        :func:`effective_params`. Default: none."""
+        return {}
+
+    def write_outputs(self, out: Path, results: list[dict[str, "Measurement"]], worlds: list[ResolvedParams],
+                      seeds: list[int]) -> dict[str, Path]:
+        """Scene-specific files written into the run folder ``out`` after a run (tables, plots); returns
+        name -> path. Default: none."""
+        return {}
 
     def resolve(self, values: dict | None = None, sets=(), preset: str = "small") -> ResolvedParams:
         """Defaults, then the preset's overrides, then ``values``, then ``--set`` strings."""
@@ -134,49 +148,145 @@ def advance(sim: Simulation, duration: float | None = None, progress=None, frame
 
 
 def write_frame(sim: Simulation, frames) -> None:
+    """One frame of the particles and of the geometry: the scene's mesh bodies and its analytic planes (plates,
+    the ground) as :func:`plane_bodies` patches, all in the bodies series."""
     s, m = sim.state, sim.model
     active = s.particle_active.numpy().astype(bool)
     idx = np.flatnonzero(active)
+    position = s.particle_q.numpy()[idx]
+    world = m.particle_world.numpy()[idx]
+    bodies = (list(sim.bodies()) if sim.bodies is not None else []) + plane_bodies(sim, position, world)
     frames.write(
         s.time,
-        s.particle_q.numpy()[idx],
+        position,
         s.particle_qd.numpy()[idx],
         m.particle_radius.numpy()[idx],
         material_id=m.particle_material.numpy()[idx],
-        world_id=m.particle_world.numpy()[idx],
+        world_id=world,
         particle_id=idx,
-        bodies=sim.bodies() if sim.bodies is not None else None,
+        bodies=bodies or None,
     )
 
 
+PLANE_MARGIN_RADII = 10.0
+"""A drawn plane patch reaches this many particle radii beyond the farthest particle seen over it."""
+
+
+def _clip_polygon(polygon: np.ndarray, point: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """The part of a convex polygon (k, 3) on the side (x - point) . normal >= 0 (Sutherland-Hodgman)."""
+    d = (polygon - point) @ normal
+    out = []
+    for k in range(len(polygon)):
+        a, b, da, db = polygon[k], polygon[(k + 1) % len(polygon)], d[k], d[(k + 1) % len(polygon)]
+        if da >= 0.0:
+            out.append(a)
+        if (da >= 0.0) != (db >= 0.0):
+            out.append(a + (b - a) * (da / (da - db)))
+    return np.array(out).reshape(-1, 3)
+
+
+def plane_bodies(sim: Simulation, position: np.ndarray, world_id: np.ndarray) -> list:
+    """The analytic planes of every world as io.BodyMesh patches for the frames (``plane_<k>``, k counted per
+    world): a square about the plane's point, reaching :data:`PLANE_MARGIN_RADII` radii beyond the farthest
+    particle seen over it so far (it grows, never shrinks), cut where the world's other planes close the
+    particles' space (an incline meeting the floor, the walls of a box). ``position`` [m] (n, 3) and
+    ``world_id`` (n,) are the frame's active particles."""
+    from warpdem.io import BodyMesh
+
+    m = sim.model
+    start = m.world_plane_start.numpy()
+    if start[-1] == 0:
+        return []
+    point = m.plane_point.numpy().astype(np.float64)
+    normal = m.plane_normal.numpy().astype(np.float64)
+    radius = m.particle_radius.numpy()
+    margin = PLANE_MARGIN_RADII * (float(radius.max()) if radius.size else 1e-3)
+    reach = sim.data.setdefault("plane_reach", np.zeros(len(point)))
+    out = []
+    for w in range(len(start) - 1):
+        planes = range(int(start[w]), int(start[w + 1]))
+        q = position[world_id == w].astype(np.float64)
+        for i in planes:
+            n = normal[i]
+            u = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+            u /= np.linalg.norm(u)
+            v = np.cross(n, u)
+            if q.size:
+                d = q - point[i]
+                reach[i] = max(reach[i], float(np.abs(d @ u).max()), float(np.abs(d @ v).max()))
+            half = reach[i] + margin
+            polygon = point[i] + half * np.array([u + v, -u + v, -u - v, u - v])
+            for j in planes:
+                if j != i and len(polygon):
+                    polygon = _clip_polygon(polygon, point[j], normal[j])
+            if len(polygon) < 3:
+                continue
+            fan = np.array([[0, k, k + 1] for k in range(1, len(polygon) - 1)])
+            out.append(BodyMesh(f"plane_{i - planes.start}", polygon, fan, world_id=w))
+    return out
+
+
+BAR_FORMAT = "{desc} {percentage:3.0f}%|{bar:25}| {elapsed} elapsed, {remaining} left{postfix}"
+"""The progress line: label, percentage, bar, time so far and left, then "kernels ready after N s"."""
+
+
 class Progress:
-    """A one-line text progress bar on stderr (no dependency); silent when ``enabled`` is False."""
+    """Progress of a long command on stderr, drawn by tqdm; silent when ``enabled`` is False.
+
+    Warp compiles a kernel module at its first launch (seconds to minutes, cached on disk afterwards), so the
+    first interval of a run is mostly compiling: until the first call the line reads "compiling kernels", and
+    the bar that follows starts its clock then, so its rate and time left count only simulation.
+    ``progress(fraction)`` with fraction in [0, 1]; :meth:`close` ends the line (also done at 1)."""
 
     def __init__(self, label: str, enabled: bool = True):
         import sys
 
         self.label, self.enabled, self.stream = label, enabled, sys.stderr
         self.t0 = time.perf_counter()
-        self._last = -1
-        # redraw in place on a terminal; in a log file, one line every 10 %
+        self.compile_s: float | None = None
+        """Wall time until the first call [s]: kernel compilation and the first interval."""
+        self.bar = None
+        self._logged = -1
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
-        self.step = 1 if self.tty else 10
+        if enabled:
+            self.stream.write(f"{label}: compiling kernels (first use of each; cached afterwards) ...\n")
+            self.stream.flush()
 
     def __call__(self, fraction: float) -> None:
         if not self.enabled:
             return
-        pct = int(100 * fraction) // self.step * self.step
-        if pct == self._last:
+        from tqdm import tqdm
+
+        pct = int(100 * min(max(fraction, 0.0), 1.0))
+        first = self.compile_s is None
+        if first:
+            self.compile_s = time.perf_counter() - self.t0
+            self.start_pct, self.t1 = pct, time.perf_counter()
+        postfix = f"kernels ready after {self.compile_s:.1f} s"
+        if not self.tty:  # a log file: one plain line every 10 %, formatted as tqdm formats its bar
+            if first or pct // 10 > self._logged // 10:
+                self._logged = pct
+                self.stream.write(tqdm.format_meter(pct, 100, time.perf_counter() - self.t1, ncols=100,
+                                                    prefix=self.label, initial=self.start_pct, postfix=postfix,
+                                                    bar_format=BAR_FORMAT) + "\n")
+                self.stream.flush()
             return
-        self._last = pct
-        bar = "#" * (pct // 4) + "-" * (25 - pct // 4)
-        elapsed = time.perf_counter() - self.t0
-        eta = elapsed / fraction - elapsed if fraction > 0 else math.nan
-        line = f"{self.label} [{bar}] {pct:3d}%  {elapsed:6.1f} s elapsed, ~{eta:5.0f} s left"
-        self.stream.write(("\r" + line + " ") if self.tty else (line + "\n"))
-        if self.tty and pct >= 100:
-            self.stream.write("\n")
-        self.stream.flush()
+        if self.bar is None:
+            self.bar = tqdm(total=100, initial=pct, desc=self.label, file=self.stream, dynamic_ncols=True,
+                            mininterval=0.2, bar_format=BAR_FORMAT)
+            self.bar.set_postfix_str(postfix)
+        elif pct > self.bar.n:
+            self.bar.update(pct - self.bar.n)
+        if pct >= 100:
+            self.close()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+DEFAULT_FRAME_COUNT = 50
+"""Frames of a run whose preset names no frame interval (``frame_interval="auto"``): one every duration / 50."""
 
 
 def run_scene(
@@ -186,40 +296,58 @@ def run_scene(
     device=None,
     out: str | Path | None = None,
     preset: str = "",
-    frame_interval: float | None = None,
+    frame_interval: float | str | None = None,
     renders: bool = False,
     progress: bool = False,
     checkpoint_every: float | None = None,
     resume: str | Path | None = None,
     watchdog: dict | bool = True,
+    command: str | None = None,
 ) -> list[dict[str, Measurement]]:
     """Build, run and measure a scene with one world per entry of ``worlds``; with ``out``, write
-    ``summary.json`` (params and results of every world, provenance), ``frames/`` and ``renders/``.
+    ``summary.json`` (every world's resolved parameters and results, provenance: command line, versions, device,
+    dt), ``run.log``, ``frames/`` (every ``frame_interval`` [s]; ``"auto"``: :data:`DEFAULT_FRAME_COUNT` over the
+    run) with ``paraview_state.py``, the scene's own tables and plots (:meth:`Scene.write_outputs`) and, with
+    ``renders``, a picture of the last frame. ``out`` is created and checked before the build, so a folder that
+    cannot be written fails at once; a summary that still cannot be written goes to a fallback file.
 
     Robustness (warpdem.checkpoint / watchdog / accounting): ``checkpoint_every`` [s] writes checkpoints to
     ``out/checkpoints/``; ``resume`` (a checkpoint file or a run folder) continues from the newest valid one;
     ``watchdog`` (True, False or Watchdog keyword arguments) stops a blown-up run, or fails only that world of a
     batch; the summary's ``mass_balance`` must close (else AccountingError)."""
-    import warpdem
+    from warpdem import io
 
     seeds = list(range(len(worlds))) if seeds is None else list(seeds)
     if len(seeds) != len(worlds):
         raise ParameterError("seeds", len(seeds), f"one seed per world ({len(worlds)})")
+    log = None
+    if out is not None:
+        out = io.check_output_dir(out, "--out")
+        log = io.RunLog(out / RUN_LOG)
+        log.line(f"command: {command or command_line()}")
+        log.line("versions: " + ", ".join(f"{k} {v}" for k, v in versions().items()))
+        log.line(f"scene {scene.name}, preset {preset or '-'}, {len(worlds)} world(s), seeds {seeds}")
     t0 = time.perf_counter()
     sim = scene.build(worlds, seeds, device)
-    frames = None
-    if out is not None:
-        from warpdem.io import FrameWriter
-
-        out = Path(out)
-        out.mkdir(parents=True, exist_ok=True)
-        frames = FrameWriter(out) if frame_interval else None
+    build_s = time.perf_counter() - t0
+    if frame_interval == "auto":
+        frame_interval = sim.duration / DEFAULT_FRAME_COUNT if sim.duration > 0 else None
+    frames = io.FrameWriter(out) if out is not None and frame_interval else None
+    if log is not None:
+        log.line(f"device {sim.model.device} ({device_name(sim.model.device)}), dt {sim.solver.dt:.6g} s, "
+                 f"simulated time {sim.duration:.6g} s, particle capacity {sim.model.particle_count}, "
+                 f"built in {build_s:.1f} s")
     bar = Progress(f"{scene.name}", enabled=progress)
     control, dog = _robustness(sim, scene, worlds, seeds, out, checkpoint_every, resume, watchdog)
     try:
         advance(sim, progress=bar, frames=frames, frame_interval=frame_interval, control=control)
+        bar(1.0)
     except SimulationError as err:
+        if log is not None:
+            log.line(f"FAILED: {err}")
         raise SimulationError(f"{err}\n{control.describe_last()}") from None
+    finally:
+        bar.close()
     results = scene.measure(sim)
     from warpdem.accounting import mass_balance
 
@@ -229,36 +357,150 @@ def run_scene(
         results[w] = {"failed": Measurement(message)}
     wall = time.perf_counter() - t0
     if out is not None:
-        summary = {
-            "scene": scene.name,
-            "preset": preset,
-            "warpdem_version": warpdem.__version__,
-            "device": str(sim.model.device),
-            "dt": sim.solver.dt,
-            "simulated_time_s": sim.state.time,
-            "wall_time_s": wall,
-            "particle_capacity": sim.model.particle_count,
-            "worlds": [
-                {"seed": seed, "params": _jsonable(w.as_dict()), "results": {k: m.as_dict() for k, m in r.items()}}
-                for seed, w, r in zip(seeds, worlds, results)
-            ],
-        }
+        written = _write_run_outputs(scene, sim, worlds, seeds, results, out, frames, renders, log)
+        summary = run_summary(scene, sim, worlds, seeds, results, preset, wall, command)
+        summary["compile_and_first_interval_s"] = bar.compile_s
         summary["mass_balance"] = balance
+        summary["outputs"] = {name: str(path) for name, path in written.items()}
         for w, message in failed.items():
             summary["worlds"][w]["status"] = "failed"
             summary["worlds"][w]["failure"] = message
-        if len(worlds) == 1:
-            summary["params"] = summary["worlds"][0]["params"]
-            summary["results"] = summary["worlds"][0]["results"]
-        with open(out / "summary.json", "w") as f:
-            json.dump(summary, f, indent=2)
-        if renders and frames is not None and frames.frame_count:
-            from warpdem.render import render_frame
-
-            render_frame(out)
+        path = io.write_text_safely(out / "summary.json", json.dumps(summary, indent=2))
+        log.line(f"wall time {wall:.1f} s (kernels ready after {bar.compile_s or 0.0:.1f} s); mass balance "
+                 f"{'closed' if balance['closed'] else 'NOT closed'}; summary {path}")
+        for w, r in enumerate(results):
+            log.line(f"world {w} (seed {seeds[w]}): " + ", ".join(
+                f"{k} = {m.value}" for k, m in r.items() if not scene.headline or k in scene.headline or k == "failed"))
     if not balance["closed"]:
         mass_balance(sim)  # raises, naming the world and the numbers
     return results
+
+
+RUN_LOG = "run.log"
+
+
+def _write_run_outputs(scene, sim, worlds, seeds, results, out, frames, renders, log) -> dict[str, Path]:
+    """The scene's tables and plots, the ParaView state script and the last-frame render of a run folder;
+    a failure of one (a missing OpenGL library for the render) is logged and printed, never fatal."""
+    import sys
+
+    from warpdem import io
+
+    written = {}
+    try:
+        written.update(scene.write_outputs(out, results, worlds, seeds))
+    except (OSError, WarpDEMError) as err:
+        print(f"warpdem: the {scene.name} tables were not written: {err}", file=sys.stderr)
+    if frames is not None and frames.frame_count:
+        written["frames"] = frames.frames_dir / f"{io.PARTICLES_PREFIX}.pvd"
+        written["paraview"] = io.write_paraview_script(out)
+        if renders:
+            try:
+                from warpdem.render import render_frame
+
+                written["render"] = render_frame(out)
+            except (OSError, WarpDEMError) as err:
+                print(f"warpdem: no render of the last frame: {err}", file=sys.stderr)
+    for name, path in written.items():
+        log.line(f"wrote {name}: {path}")
+    return written
+
+
+def command_line() -> str:
+    """This process's command line as a shell would take it (``warpdem run drop ...`` for the console script)."""
+    import shlex
+    import sys
+
+    argv = list(sys.argv) or ["python"]
+    if Path(argv[0]).name in ("warpdem", "__main__.py"):
+        argv[0] = "warpdem"
+    return shlex.join(argv)
+
+
+def versions() -> dict[str, str]:
+    """Versions of what produced a result: warpdem, Warp, NumPy, Python."""
+    import platform
+
+    import warp as wp
+
+    import warpdem
+
+    return {"warpdem": warpdem.__version__, "warp": wp.__version__, "numpy": np.__version__,
+            "python": platform.python_version()}
+
+
+def device_name(device) -> str:
+    """The card's name for a CUDA device (e.g. ``NVIDIA H100 80GB HBM3``), the processor's model for the CPU."""
+    import warp as wp
+
+    d = wp.get_device(device)
+    if d.is_cuda:
+        return d.name
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    import platform
+
+    return platform.processor() or d.name
+
+
+def effective_params(scene: Scene, sim: Simulation, world: int) -> tuple[dict[str, Any], list[str]]:
+    """The parameters ``world`` ran with, every ``auto`` (None) replaced by the value used, and the names that
+    were auto. Resolved here for every scene: ``dt`` (the solver's), ``duration_s`` (the simulated time), the
+    main pair's ``restitution`` / ``sliding_friction`` / ``rolling_friction`` / ``cohesion_energy_density`` (the
+    particle material against ``material``, read back from the model's pair table); then
+    :meth:`Scene.auto_values`. A value still unknown is reported as the string ``"auto"``."""
+    from warpdem.materials import PAIR_PROPERTIES
+    from warpdem.scenes.materials import FERTILIZER
+
+    values = sim.worlds[world].as_dict()
+    auto = sorted(k for k, v in values.items() if v is None)
+    chosen: dict[str, Any] = {"dt": sim.solver.dt, "duration_s": sim.duration}
+    table = sim.model.materials
+    names = [m.name for m in table.materials]
+    main = values.get("material")
+    if main in names and FERTILIZER in names:
+        pair = table.pair(names.index(FERTILIZER), names.index(main), world)
+        chosen.update({k: float(getattr(pair, k)) for k in PAIR_PROPERTIES})
+    chosen.update(scene.auto_values(sim, world))
+    resolved = {k: (_jsonable(chosen.get(k, "auto")) if v is None else _jsonable(v)) for k, v in values.items()}
+    return resolved, auto
+
+
+def run_summary(scene: Scene, sim: Simulation, worlds, seeds, results, preset: str, wall: float,
+                command: str | None = None) -> dict:
+    """The ``summary.json`` of a run: scene, preset, command line, versions, device and its name, dt, times, and
+    per world its seed, resolved parameters (:func:`effective_params`), the names that were auto, and results;
+    a one-world run repeats its params and results at the top level."""
+    per_world = []
+    for w, (seed, r) in enumerate(zip(seeds, results)):
+        params, auto = effective_params(scene, sim, w)
+        per_world.append({"seed": seed, "params": params, "auto_params": auto,
+                          "results": {k: m.as_dict() for k, m in r.items()}})
+    summary = {
+        "scene": scene.name,
+        "preset": preset,
+        "command": command or command_line(),
+        "versions": versions(),
+        "warpdem_version": versions()["warpdem"],
+        "device": str(sim.model.device),
+        "device_name": device_name(sim.model.device),
+        "dt": sim.solver.dt,
+        "simulated_time_s": sim.state.time,
+        "wall_time_s": wall,
+        "particle_capacity": sim.model.particle_count,
+        "conventions": dict(scene.conventions),
+        "worlds": per_world,
+    }
+    if len(worlds) == 1:
+        summary["params"] = per_world[0]["params"]
+        summary["auto_params"] = per_world[0]["auto_params"]
+        summary["results"] = per_world[0]["results"]
+    return summary
 
 
 def _robustness(sim, scene, worlds, seeds, out, checkpoint_every, resume, watchdog):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from warpdem.errors import ParameterError
+from warpdem.errors import ParameterError, check_range
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -17,9 +17,11 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds", type=int, default=1, help="run this many seeds as a batch of worlds")
     parser.add_argument("--out", default=None, help="output directory (summary.json, frames/, renders/)")
     parser.add_argument("--frames", type=float, default=None, metavar="SECONDS",
-                        help="write a frame every SECONDS of simulated time (default: the preset's)")
+                        help="write a frame every SECONDS (> 0) of simulated time (default: the preset's, else 50 "
+                             "frames over the run)")
     parser.add_argument("--no-render", action="store_true", help="do not render the last frame")
-    parser.add_argument("--list-params", action="store_true", help="print the scene's parameters and exit")
+    parser.add_argument("--list-params", action="store_true",
+                        help="print the scene's parameters with the values of --preset (and --set) and exit")
     parser.add_argument("--force-dt", action="store_true", help="accept a dt above the stability limit")
     # robustness (warpdem.checkpoint): periodic checkpoints under OUT/checkpoints/ and restart from them
     parser.add_argument("--checkpoint-every", type=float, default=None, metavar="SECONDS",
@@ -29,9 +31,6 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    import warp as wp
-
-    wp.config.quiet = True
     from warpdem.builder import resolve_device
     from warpdem.scenes.base import get_scene, run_scene
 
@@ -45,24 +44,32 @@ def run(args) -> int:
         scene = get_scene(config.scene)
     else:
         scene = get_scene(args.scene)
-    if args.list_params:
-        print(scene.params.format_table())
-        print("\npresets: " + ", ".join(scene.presets))
-        return 0
     preset = args.preset or (config.preset if config and config.preset else "small")
     values = dict(config.params) if config else {}
     params = scene.resolve(values, args.set, preset)
+    if args.list_params:
+        print(f"scene {scene.name}, preset {preset}: the values a run would use")
+        print(scene.params.format_table(params.as_dict(), f"preset {preset}"))
+        print("\npresets: " + ", ".join(scene.presets) + "  (--list-params --preset P shows P's values)")
+        return 0
     device = resolve_device(args.device or (config.device if config else None))
     seed0 = args.seed if args.seed is not None else (config.seed if config and config.seed is not None else 0)
     if args.seeds < 1:
         raise ParameterError("--seeds", args.seeds, "an integer ≥ 1")
+    if args.frames is not None:
+        check_range("--frames", args.frames, lo=0.0, lo_open=True)
+    if args.checkpoint_every is not None:
+        check_range("--checkpoint-every", args.checkpoint_every, lo=0.0, lo_open=True)
     out = args.out or (config.out if config else None)
-    frame_interval = args.frames if args.frames is not None else scene.presets[preset].get("frame_interval_s")
+    frame_interval = args.frames
+    if frame_interval is None:  # the scene's own parameter (metering), else 50 frames over the run
+        frame_interval = params["frame_interval_s"] if "frame_interval_s" in params else "auto"
     if args.force_dt:
         scene.force_dt = True
     results = run_scene(scene, [params] * args.seeds, [seed0 + k for k in range(args.seeds)], device, out, preset,
                         frame_interval=frame_interval if out else None, renders=not args.no_render, progress=True,
-                        checkpoint_every=args.checkpoint_every, resume=args.resume)
+                        checkpoint_every=args.checkpoint_every, resume=args.resume,
+                        command=getattr(args, "command_line", None))
     for k, r in enumerate(results):
         head = f"seed {seed0 + k}: " if args.seeds > 1 else ""
         if "failed" in r:
@@ -71,8 +78,18 @@ def run(args) -> int:
         print(head + ", ".join(f"{name} = {_fmt(m.value)} {m.unit}".rstrip() for name, m in r.items()
                                if not scene.headline or name in scene.headline))
     if out:
-        print(f"wrote {Path(out) / 'summary.json'}")
+        print_outputs(Path(out))
     return 0
+
+
+def print_outputs(out: Path) -> None:
+    """Where a run folder's files are: the summary, the log and every output the summary lists."""
+    import json
+
+    summary = out / "summary.json"
+    written = json.loads(summary.read_text()).get("outputs", {}) if summary.is_file() else {}
+    print(f"wrote {out}/: summary.json, run.log" + "".join(f", {Path(p).relative_to(out) if Path(p).is_relative_to(out) else p}"
+                                                        for p in written.values()))
 
 
 def _fmt(v):

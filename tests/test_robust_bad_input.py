@@ -170,6 +170,13 @@ CASES = [
     ("contact-slots-too-many", PROBE_RUN + ["--set", "contact_slots=64"], ["contact_slots = 64", "an integer in [1, 32]"]),
     ("reserve-negative", PROBE_RUN + ["--set", "reserve=-5"], ["reserve.count = -5", "an integer ≥ 0"]),
     ("contact-slots-overflow", PROBE_RUN + ["--set", "contact_slots=1"], ["contact slots overflowed", "contact_slots = 1", "raise them"]),
+    # -- output paths and frames: refused before the build -------------------------------------------------------
+    ("out-is-a-file", DROP + ["--out", "{notes.txt}"], ["--out", "notes.txt", "exists and is a file, not a folder"]),
+    ("out-under-a-file", DROP + ["--out", "{notes.txt}/run"], ["--out", "notes.txt/run", "cannot be made",
+                                                               "notes.txt is a file"]),
+    ("frames-negative", DROP + ["--frames", "-1"], ["--frames = -1.0", "(0, inf)"]),
+    ("frames-zero", DROP + ["--frames", "0"], ["--frames = 0.0", "(0, inf)"]),
+    ("checkpoint-every-zero", DROP + ["--checkpoint-every", "0"], ["--checkpoint-every = 0.0", "(0, inf)"]),
 ]
 
 

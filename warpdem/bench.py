@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import platform
 import time
 
 import numpy as np
@@ -20,6 +19,7 @@ import warp as wp
 
 from warpdem import bench_scenes
 from warpdem.builder import ModelBuilder, resolve_device
+from warpdem.scenes.base import device_name
 from warpdem.solver import Solver
 
 SETTLE_DT = 1e-5
@@ -95,7 +95,7 @@ def bench_settle(n: int, steps: int, device=None, settle_time: float = SETTLE_TI
         "jitter": jitter,
         "skin": solver.skin,
         "device": str(device),
-        "device_name": device.name if device.is_cuda else _cpu_name(),
+        "device_name": device_name(device),
         "wall_s": wall,
         "sphere_steps_per_s": n * steps / wall,
         "contacts_per_particle": float(counts[active].mean()),
@@ -112,17 +112,6 @@ def bench_settle(n: int, steps: int, device=None, settle_time: float = SETTLE_TI
         "warp_version": wp.__version__,
         "cpu_threads": threads if not device.is_cuda else None,
     }
-
-
-def _cpu_name() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "cpu"
 
 
 def bench_scaling(n_values, steps: int, device=None, settle_time: float = 0.05, jitter: float = 0.0,

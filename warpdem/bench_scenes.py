@@ -70,7 +70,8 @@ OPERATING_CENTER_RPM = 35.0
 def _result(benchmark: str, model, state, solver, n: int, steps: int, wall: float, sphere_steps: float) -> dict:
     """The fields every benchmark writes (those of ``settle``): ``n`` spheres (active) over ``steps`` steps in
     ``wall`` [s]; ``sphere_steps`` the sum over steps of the active spheres; memory per particle slot."""
-    from warpdem.bench import _array_bytes, _cpu_name
+    from warpdem.bench import _array_bytes
+    from warpdem.scenes.base import device_name
 
     device = model.device
     counts = state.particle_contact_count.numpy()
@@ -84,7 +85,7 @@ def _result(benchmark: str, model, state, solver, n: int, steps: int, wall: floa
         "n": int(n),
         "steps": int(steps),
         "device": str(device),
-        "device_name": device.name if device.is_cuda else _cpu_name(),
+        "device_name": device_name(device),
         "wall_s": wall,
         "sphere_steps_per_s": sphere_steps / wall,
         "contacts_per_particle": float(counts[active].mean()) if active.any() else 0.0,

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import shlex
 import sys
 
 from warpdem.errors import WarpDEMError
@@ -36,9 +37,24 @@ def _available() -> dict[str, tuple[str, str]]:
     return out
 
 
+VERBOSE_HELP = "show Warp's start-up banner and its kernel-compile and module-load lines"
+
+
+def configure_warp_logging(verbose: bool = False) -> None:
+    """Quiet by default: Warp's CUDA banner and ``Module ... load ... took ... ms`` lines are informational
+    messages, hidden unless ``verbose`` (warnings and errors always show). Warp >= 1.19 filters by
+    ``wp.config.log_level``; older releases by ``wp.config.quiet``. Call before Warp initialises."""
+    import warp as wp
+
+    if hasattr(wp, "LOG_WARNING"):
+        wp.config.log_level = wp.LOG_INFO if verbose else wp.LOG_WARNING
+    wp.config.quiet = not verbose
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="warpdem", description="DEM on NVIDIA Warp")
     parser.add_argument("--version", action="store_true", help="print the version and exit")
+    parser.add_argument("--verbose", action="store_true", help=VERBOSE_HELP)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     available = _available()
     modules = {}
@@ -46,6 +62,8 @@ def main(argv: list[str] | None = None) -> int:
         p = sub.add_parser(name, help=text, description=text)
         mod = importlib.import_module(module)
         mod.register(p)
+        # also after the command (``warpdem run drop --verbose``); SUPPRESS keeps the top-level value otherwise
+        p.add_argument("--verbose", action="store_true", default=argparse.SUPPRESS, help=VERBOSE_HELP)
         modules[name] = mod
     args = parser.parse_args(argv)
     if args.version:
@@ -56,11 +74,20 @@ def main(argv: list[str] | None = None) -> int:
     if args.command is None:
         parser.print_help()
         return 2
+    configure_warp_logging(args.verbose)
+    # what run records (summary.json, run.log) name as the command, also when main() is called from Python
+    args.command_line = "warpdem " + shlex.join(sys.argv[1:] if argv is None else list(argv))
     try:
         return int(modules[args.command].run(args) or 0)
     except WarpDEMError as err:
         # A user error: one clear message, no traceback, exit code 2.
         print(f"warpdem {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        # A file the command had to read or write (a full disk, a folder made read-only mid-run): one line
+        # naming the path and the problem; the commands check their outputs before they start, so this is rare.
+        where = f"{err.filename}: " if err.filename else ""
+        print(f"warpdem {args.command}: error: {where}{err.strerror or err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)

@@ -21,6 +21,11 @@ class ParameterError(WarpDEMError, ValueError):
         super().__init__(msg)
 
 
+class OutputError(WarpDEMError):
+    """An output path that cannot be written (a file where a folder is needed, no write permission, no space);
+    the message names the path and the problem. Raised before a run starts, so no work is lost."""
+
+
 class CapacityError(WarpDEMError, RuntimeError):
     """A pre-allocated capacity (particles, contact slots) was exceeded. Never a silent drop."""
 

@@ -11,6 +11,8 @@ Run-directory layout (what every scene writes and ``warpdem render DIR`` reads):
     DIR/frames/bodies.pvd            series index of the body frames (same times as the particles)
     DIR/frames/bodies_000000.vtp     all rigid bodies of frame 0 as one triangle mesh in world coordinates
     DIR/renders/                     PNG/MP4/GIF/CSV written by warpdem.render
+    DIR/paraview_state.py            opens the frames in ParaView (spheres by radius, coloured by speed)
+    DIR/run.log                      what the run did: command line, versions, device, dt, phases, files
 
 Particle file (``particles_NNNNNN.vtp``), point data, one row per particle:
     ``velocity`` [m/s] (n, 3); ``speed`` [m/s] (n,) = |velocity|; ``radius`` [m] (n,); ``material_id`` (n,) int32;
@@ -24,7 +26,9 @@ frame. Cell data, one row per triangle: ``body_id`` (m,) int32 (index into the f
     ``body_name`` (k,) strings; ``body_world_id`` (k,) int32; ``body_position`` [m] (k, 3) (origin of the body
     frame in world coordinates); ``body_quaternion`` (k, 4) rotation body → world as (x, y, z, w), Warp's order;
     ``body_axis`` (k, 3) unit rotation axis in world coordinates where the body has one (zeros otherwise);
-    any extra per-body fields (first axis k, name prefixed ``body_``); ``TimeValue`` [s] (1,).
+    any extra per-body fields (first axis k, name prefixed ``body_``; NaN for a body without it); ``TimeValue``
+    [s] (1,). Analytic planes (plates, the ground) are drawn as ``plane_<i>`` bodies: a square patch of the plane
+    around the particles, cut where another plane of the same world closes the particles' space.
 
 Binary arrays are little-endian with a UInt64 byte-count header, either appended raw after the XML
 (``encoding="appended"``, the default, compact) or base64 inline in each DataArray (``encoding="inline"``,
@@ -36,14 +40,19 @@ from __future__ import annotations
 import base64
 import csv
 import dataclasses
+import os
 import re
+import shutil
+import sys
+import tempfile
+import time as _time
 import xml.etree.ElementTree as ET
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from warpdem.errors import ParameterError, WarpDEMError
+from warpdem.errors import OutputError, ParameterError, WarpDEMError
 
 PARTICLES_PREFIX = "particles"
 BODIES_PREFIX = "bodies"
@@ -66,6 +75,102 @@ _VTK_TYPES = {
 }
 _NUMPY_TYPES = {name: dtype for dtype, name in _VTK_TYPES.items()}
 _HEADER = np.dtype("<u8")
+
+
+# --------------------------------------------------------------------------------------------------------------
+# Output paths: checked before a run starts, a fallback when writing still fails at the end
+# --------------------------------------------------------------------------------------------------------------
+
+MIN_FREE_BYTES = 20 * 2**20
+"""Free space an output folder must have before a run starts [bytes] (a summary, a log and a few frames)."""
+
+
+def _first_existing(path: Path) -> Path:
+    for candidate in (path, *path.parents):
+        if candidate.exists():
+            return candidate
+    return Path(".")
+
+
+def check_output_dir(path, field: str = "--out", min_free_bytes: int = MIN_FREE_BYTES) -> Path:
+    """Create the folder ``path`` (and its parents) and check that a run can write into it: not a file, writable,
+    at least ``min_free_bytes`` free. Raises :class:`OutputError` naming ``field``, the path and the problem, so a
+    command fails before its first step instead of after the work. Returns ``path``."""
+    path = Path(path)
+    base = _first_existing(path)
+    if not base.is_dir():
+        what = "exists and is a file, not a folder" if base == path else f"cannot be made: {base} is a file"
+        raise OutputError(f"{field} {path}: {what}")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise OutputError(f"{field} {path}: cannot create the folder ({err.strerror or err})") from None
+    try:
+        with tempfile.NamedTemporaryFile(dir=path, prefix=".warpdem-write-test-"):
+            pass
+    except OSError as err:
+        raise OutputError(f"{field} {path}: the folder is not writable ({err.strerror or err})") from None
+    free = shutil.disk_usage(path).free
+    if free < min_free_bytes:
+        raise OutputError(f"{field} {path}: no space: {free / 2**20:.1f} MiB free, at least "
+                          f"{min_free_bytes / 2**20:.0f} MiB needed")
+    return path
+
+
+def check_output_file(path, field: str, min_free_bytes: int = MIN_FREE_BYTES) -> Path:
+    """Check that the file ``path`` can be written (its folder created and checked by :func:`check_output_dir`;
+    not a folder itself; writable if it exists). Raises :class:`OutputError`; returns ``path``."""
+    path = Path(path)
+    if path.is_dir():
+        raise OutputError(f"{field} {path}: is a folder, not a file")
+    check_output_dir(path.parent if str(path.parent) else Path("."), field, min_free_bytes)
+    if path.exists() and not os.access(path, os.W_OK):
+        raise OutputError(f"{field} {path}: the file exists and is not writable")
+    return path
+
+
+def fallback_path(path) -> Path:
+    """Where :func:`write_text_safely` puts a file it could not write at ``path``: the system's temporary folder,
+    the name prefixed ``warpdem-`` and stamped with the time, so no earlier fallback is overwritten."""
+    path = Path(path)
+    stamp = _time.strftime("%Y%m%d-%H%M%S")
+    return Path(tempfile.gettempdir()) / f"warpdem-{path.stem}-{stamp}-{os.getpid()}{path.suffix}"
+
+
+def write_text_safely(path, text: str) -> Path:
+    """Write ``text`` to ``path``; if that fails (the disk filled up, the folder was removed or made read-only
+    during the run), write it to :func:`fallback_path` instead and say so on stderr, so a run's results are never
+    lost. Returns the path written."""
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(text)
+        return path
+    except OSError as err:
+        spare = fallback_path(path)
+        spare.write_text(text)
+        print(f"warpdem: could not write {path} ({err.strerror or err}); wrote {spare} instead", file=sys.stderr)
+        return spare
+
+
+class RunLog:
+    """``run.log`` of a run folder: one line per event, stamped with the UTC time, appended (a re-run in the same
+    folder keeps the earlier runs' lines). A line that cannot be written is dropped after one warning."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+        self.broken = False
+
+    def line(self, text: str) -> None:
+        if self.broken:
+            return
+        stamp = _time.strftime("%Y-%m-%dT%H:%M:%SZ", _time.gmtime())
+        try:
+            with open(self.path, "a") as f:
+                f.write(f"{stamp}  {text}\n")
+        except OSError as err:
+            self.broken = True
+            print(f"warpdem: {self.path}: {err.strerror or err}; the run log stops here", file=sys.stderr)
 
 
 # --------------------------------------------------------------------------------------------------------------
@@ -349,10 +454,13 @@ def write_bodies_vtp(path, bodies: Sequence[BodyMesh], time: float = 0.0, encodi
         field_data["body_name"] = [b.name for b in bodies]
     names = sorted({name for b in bodies for name in b.fields})
     for name in names:
-        missing = [b.name for b in bodies if name not in b.fields]
-        if missing:
-            raise ParameterError(f"bodies.fields.{name}", f"missing on {missing}", "the same fields on every body")
-        field_data[f"body_{name}"] = np.array([np.asarray(b.fields[name], dtype=np.float64) for b in bodies])
+        # a body without the field (a plate among reaction-measuring wheels) gets NaN of the same shape
+        shapes = {np.shape(b.fields[name]) for b in bodies if name in b.fields}
+        if len(shapes) > 1:
+            raise ParameterError(f"bodies.fields.{name}", f"shapes {sorted(shapes)}", "one shape on every body")
+        blank = np.full(shapes.pop(), np.nan)
+        field_data[f"body_{name}"] = np.array([np.asarray(b.fields.get(name, blank), dtype=np.float64)
+                                               for b in bodies])
     return write_vtp(
         path,
         np.concatenate(points) if points else np.zeros((0, 3)),
@@ -379,16 +487,19 @@ class FrameWriter:
     """Writes the frames of a run into ``run_dir/frames`` (layout in the module docstring).
 
     The .pvd indexes are rewritten after every frame, so an interrupted run still leaves a readable series.
+    A frame that cannot be written (disk full mid-run) stops the frame series with one warning on stderr
+    (:attr:`failure`) instead of ending the run, whose results matter more than its pictures.
     """
 
     def __init__(self, run_dir, encoding: str = "appended"):
         if encoding not in ENCODINGS:
             raise ParameterError("encoding", encoding, " or ".join(ENCODINGS))
-        self.frames_dir = Path(run_dir) / FRAMES_DIR
-        self.frames_dir.mkdir(parents=True, exist_ok=True)
+        self.frames_dir = check_output_dir(Path(run_dir) / FRAMES_DIR, "frames folder")
         self.encoding = encoding
         self.particle_entries: list[tuple[float, str]] = []
         self.body_entries: list[tuple[float, str]] = []
+        self.failure: str | None = None
+        """Why frames stopped being written (None while they are written)."""
 
     @property
     def frame_count(self) -> int:
@@ -397,10 +508,23 @@ class FrameWriter:
     def write(self, time: float, position, velocity, radius, material_id=None, world_id=None, particle_id=None,
               extra: Mapping | None = None, bodies: Sequence[BodyMesh] | None = None) -> int:
         """Write frame number :attr:`frame_count` at ``time`` [s]; arguments as in :func:`write_particles_vtp`
-        and :func:`write_bodies_vtp`. Returns the frame index written."""
+        and :func:`write_bodies_vtp`. Returns the frame index written (-1 once writing has failed)."""
         index = self.frame_count
         if self.particle_entries and time < self.particle_entries[-1][0]:
             raise ParameterError("time", time, f"a time >= the previous frame's {self.particle_entries[-1][0]} s")
+        if self.failure is not None:
+            return -1
+        try:
+            return self._write(index, time, position, velocity, radius, material_id, world_id, particle_id, extra,
+                               bodies)
+        except OSError as err:
+            self.failure = f"{err.filename or self.frames_dir}: {err.strerror or err}"
+            print(f"warpdem: frames stopped at frame {index} (t = {time:.4g} s): {self.failure}; the run goes on",
+                  file=sys.stderr)
+            return -1
+
+    def _write(self, index, time, position, velocity, radius, material_id, world_id, particle_id, extra,
+               bodies) -> int:
         name = f"{PARTICLES_PREFIX}_{index:06d}.vtp"
         write_particles_vtp(self.frames_dir / name, position, velocity, radius, material_id, world_id,
                             particle_id, time, extra, self.encoding)
@@ -560,6 +684,84 @@ def open_frames(run_dir) -> Frames:
     if bodies is not None and len(bodies) != len(particles):
         raise WarpDEMError(f"{bodies_pvd} lists {len(bodies)} frames but {pvd} lists {len(particles)}")
     return Frames(particles, bodies)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# ParaView state script
+# --------------------------------------------------------------------------------------------------------------
+
+PARAVIEW_SCRIPT = "paraview_state.py"
+
+_PARAVIEW_TEMPLATE = '''"""ParaView state of a warpdem run: the particles as spheres of their radius coloured by speed, the geometry
+(plates, wheel, housing) translucent grey, both following the time slider.
+
+Open with:  paraview --script={name}   (or in ParaView: View > Python Shell > Run Script)
+Written by warpdem {version}; speed colour range 0 to {top:.6g} m/s (the top speed of the whole series).
+"""
+import os
+
+from paraview.simple import (ColorBy, GetActiveViewOrCreate, GetAnimationScene, GetColorTransferFunction, Glyph,
+                             Hide, PVDReader, Render, Show)
+
+HERE = os.path.dirname(os.path.abspath(__file__)) if "__file__" in globals() else {run_dir!r}
+FRAMES = os.path.join(HERE, {frames!r})
+TOP_SPEED = {top!r}
+
+view = GetActiveViewOrCreate("RenderView")
+particles = PVDReader(registrationName="particles", FileName=os.path.join(FRAMES, {particles!r}))
+spheres = Glyph(registrationName="spheres (radius, speed)", Input=particles, GlyphType="Sphere")
+spheres.ScaleArray = ["POINTS", "radius"]
+spheres.ScaleFactor = 2.0  # ParaView's sphere glyph has radius 0.5: scaled by 2 r it has the particle's radius
+spheres.OrientationArray = ["POINTS", "No orientation array"]
+spheres.GlyphMode = "All Points"
+spheres.GlyphType.ThetaResolution = 16
+spheres.GlyphType.PhiResolution = 16
+Hide(particles, view)
+shown = Show(spheres, view)
+ColorBy(shown, ("POINTS", "speed"))
+speed = GetColorTransferFunction("speed")
+speed.ApplyPreset("Jet", True)
+speed.RescaleTransferFunction(0.0, TOP_SPEED)
+speed.AutomaticRescaleRangeMode = "Never"
+shown.SetScalarBarVisibility(view, True)
+
+geometry_file = os.path.join(FRAMES, {bodies!r})
+if os.path.exists(geometry_file):
+    geometry = PVDReader(registrationName="geometry", FileName=geometry_file)
+    surface = Show(geometry, view)
+    ColorBy(surface, None)
+    surface.DiffuseColor = [0.75, 0.75, 0.75]
+    surface.Opacity = 0.3
+
+GetAnimationScene().UpdateAnimationUsingDataTimeSteps()
+view.ResetCamera()
+Render()
+'''
+
+
+def series_top_speed(frames: "Frames") -> float:
+    """Top particle speed [m/s] over every frame of a series (0 when no frame holds a particle)."""
+    top = 0.0
+    for _time_s, path in frames.particles:
+        speed = np.asarray(read_vtp(path).point_data.get("speed", np.zeros(0)), dtype=np.float64)
+        if speed.size:
+            top = max(top, float(speed.max()))
+    return top
+
+
+def write_paraview_script(run_dir) -> Path:
+    """Write ``run_dir/paraview_state.py``: a ParaView Python script that opens ``frames/particles.pvd`` as
+    spheres glyphed by ``radius`` and coloured by ``speed`` (0 to the series' top speed, "Jet" like the renders)
+    and ``frames/bodies.pvd`` (the geometry) translucent. Paths are relative to the script's own folder, so the
+    run folder can be moved. Returns the path."""
+    import warpdem
+
+    run_dir = Path(run_dir)
+    top = series_top_speed(open_frames(run_dir))
+    text = _PARAVIEW_TEMPLATE.format(name=PARAVIEW_SCRIPT, version=warpdem.__version__, top=top if top > 0 else 1.0,
+                                     run_dir=str(run_dir.resolve()), frames=FRAMES_DIR,
+                                     particles=f"{PARTICLES_PREFIX}.pvd", bodies=f"{BODIES_PREFIX}.pvd")
+    return write_text_safely(run_dir / PARAVIEW_SCRIPT, text)
 
 
 # --------------------------------------------------------------------------------------------------------------

@@ -301,11 +301,21 @@ class ParamSet:
                 raise ParameterError(key, m, accepted, did_you_mean(m, self.materials))
         return a, b, prop
 
-    def format_table(self) -> str:
-        """The parameter table printed by ``--list-params``: name, default, unit, accepted range, help."""
-        rows = [("name", "default", "unit", "accepted", "help")]
+    def format_table(self, values: Mapping[str, Any] | None = None, title: str = "value") -> str:
+        """The parameter table printed by ``--list-params``: name, value, unit, accepted range, help. The value
+        column shows ``values`` (a :meth:`ResolvedParams.as_dict`, e.g. a preset's effective values, headed
+        ``title``) where given, else the defaults; a changed value gets its default in the help column."""
+        rows = [("name", title if values is not None else "default", "unit", "accepted", "help")]
         for spec in self.specs.values():
-            rows.append((spec.name, _format_value(spec.default), spec.unit or "", spec.range_text(), spec.help))
+            value = spec.default if values is None else values.get(spec.name, spec.default)
+            note = spec.help
+            if values is not None and value != spec.default:
+                note = f"(default {_format_value(spec.default)}) {note}".rstrip()
+            rows.append((spec.name, _format_value(value), spec.unit or "", spec.range_text(), note))
+        for key, value in (values or {}).items():
+            if key.startswith("pair."):
+                spec = PAIR_PROPERTY_SPECS[key.rsplit(".", 1)[1]]
+                rows.append((key, _format_value(value), spec.unit, spec.range_text(), spec.help))
         for spec in PAIR_PROPERTY_SPECS.values():
             if self.materials == ():
                 break

@@ -27,7 +27,8 @@ WINDOW_SIZE = (1280, 960)
 MOVIE_WINDOW_SIZE = (960, 720)  # multiples of 16, what H.264 encoders want
 # Colour bar placement in normalised viewport coordinates (right edge, vertical).
 SCALAR_BAR_ARGS = dict(vertical=True, position_x=0.86, position_y=0.1, width=0.1, height=0.8, color="black",
-                       title_font_size=20, label_font_size=16, n_labels=5, fmt="%.2f")
+                       title_font_size=20, label_font_size=16, n_labels=5, fmt="%.3g")
+# "%.3g": ticks read 0, 0.001, 0.002 ... on a slow series as well as 0, 0.5, 1 ... on a fast one
 WHEEL_NAMES = ("fluted_wheel", "wheel")  # body names tried, in order, for the default section
 # Debian bookworm packages for the vtk wheel's headless windows: EGL (libEGL + Mesa's EGL and software driver)
 # and OSMesa as the fallback; checked on a machine with libX11/libGL/libEGL masked.
@@ -306,7 +307,9 @@ def _resolve_section(frames: io.Frames, index: int, section) -> Section | None:
 def render_frame(run_dir, frame="last", section=None, out=None, window_size=WINDOW_SIZE,
                  scalar_bar: bool = True) -> Path:
     """PNG of one frame: particles as spheres of their radius coloured by speed [m/s] with a colour bar, bodies
-    translucent. ``section``: None, ``"wheel"`` (cut-away at the wheel's mid-plane, Fig. 14) or
+    (plates, wheel, housing) translucent. The colour scale runs from 0 to the top speed of the whole series, so
+    the frames of a run compare and a particle come to rest reads as slow, not as the top of its own scale.
+    ``section``: None, ``"wheel"`` (cut-away at the wheel's mid-plane, Fig. 14) or
     (origin [m], normal) — the half on the normal's side is removed and the camera looks along -normal.
     Writes ``DIR/renders/frame_NNNNNN.png`` (``section_NNNNNN.png`` for a cut-away) unless ``out`` is given."""
     pv = _pyvista()
@@ -314,9 +317,10 @@ def render_frame(run_dir, frame="last", section=None, out=None, window_size=WIND
     index = frames.index(frame)
     particles, bodies = frames.read_particles(index), frames.read_bodies(index)
     cut = _resolve_section(frames, index, section)
+    top = io.series_top_speed(frames)
     plotter = _plotter(pv, window_size)
     try:
-        _draw(plotter, pv, particles, bodies, _speed_range([particles]), cut, scalar_bar)
+        _draw(plotter, pv, particles, bodies, (0.0, top if top > 0.0 else 1.0), cut, scalar_bar)
         _set_camera(plotter, cut, _bounds([particles, bodies]))
         plotter.add_text(f"t = {frames.particles[index][0]:.3f} s", position="upper_left", font_size=12,
                          color="black", name="time")
@@ -357,8 +361,11 @@ def render_movie(run_dir, section=None, out=None, fps: float = 10.0, every: int 
     bounds = _bounds(particle_frames + body_frames)
     images = []
     plotter = _plotter(pv, window_size)
+    from tqdm import tqdm
+
     try:
-        for k, i in enumerate(indices):
+        # a bar on a terminal (disable=None: none in a log file)
+        for k, i in enumerate(tqdm(indices, desc="movie frames", unit="frame", disable=None, leave=False)):
             _draw(plotter, pv, particle_frames[k], body_frames[k], clim, cut, True)
             if k == 0:
                 _set_camera(plotter, cut, bounds)

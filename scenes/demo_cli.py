@@ -3,6 +3,7 @@
 
 Writes into DIR (default ``warpdem-demo``): ``summary.json``; ``cell_masses.csv`` (the sampling cells along the
 strip, g) and ``mass_flow.csv`` (outlet flow and shaft torque over time); ``frames/`` (VTP series for ParaView);
+``paraview_state.py`` (opens the frames in ParaView); ``mass_flow_torque.png``; ``run.log``;
 ``renders/``: the last frame coloured by speed, a cut-away through the wheel (the study's Fig. 14), the path and
 speed of one particle from the hopper to the ground (Fig. 15) and a movie. It prints where each one is.
 
@@ -34,27 +35,6 @@ def demo_params(preset: str = "demo"):
     return SCENE.resolve(DEMO if preset == "demo" else {}, preset="tiny" if preset == "demo" else preset)
 
 
-def write_tables(out, result, cell_length_mm: float) -> dict[str, Path]:
-    """``cell_masses.csv`` (cell, start and end along the strip [mm], mass [g]) and ``mass_flow.csv`` (window
-    centre [s], outlet flow [g/s], shaft torque [N m]) from one world's result; returns their paths."""
-    import numpy as np
-
-    from warpdem.io import write_csv
-
-    out = Path(out)
-    cells = np.asarray(result["cell_masses_g"].value, float)
-    edges = np.arange(cells.size + 1) * float(cell_length_mm)
-    paths = {"cells": write_csv(out / "cell_masses.csv", {
-        "cell": np.arange(1, cells.size + 1), "start_mm": edges[:-1], "end_mm": edges[1:], "mass_g": cells})}
-    t = np.asarray(result["flow_time_s"].value, float)
-    flow = np.asarray(result["mass_flow_g_per_s"].value, float)
-    torque = np.asarray(result["shaft_torque_over_time_N_m"].value, float)
-    k = min(t.size, flow.size, torque.size)
-    paths["flow"] = write_csv(out / "mass_flow.csv", {"time_s": t[:k], "mass_flow_g_per_s": flow[:k],
-                                                      "shaft_torque_N_m": torque[:k]})
-    return paths
-
-
 def tracked_particle(sim) -> int:
     """A particle for the trajectory picture: the first generated of those that reached the ground (else the
     first generated)."""
@@ -78,9 +58,8 @@ def render_all(out, particle_id: int) -> dict[str, Path]:
 
 
 def run(args) -> int:
-    import warp as wp
+    import json
 
-    wp.config.quiet = True
     from warpdem.builder import resolve_device
     from warpdem.scenes.base import run_scene
     from warpdem.scenes.metering import SCENE
@@ -100,7 +79,7 @@ def run(args) -> int:
     SCENE.measure = keep
     try:
         results = run_scene(SCENE, [params], [0], device, out, "demo", frame_interval=params["frame_interval_s"],
-                            progress=True)
+                            progress=True, command=getattr(args, "command_line", None))
     finally:
         SCENE.measure = measure
     r = results[0]
@@ -109,8 +88,11 @@ def run(args) -> int:
         return 1
     cells = ", ".join(f"{m:.2f}" for m in r["cell_masses_g"].value)
     print(f"cell masses [g]: {cells}; CVFU {r['cvfu_pct'].value:.1f} %; mean outlet flow "
-          f"{r['mean_mass_flow_g_per_s'].value:.1f} g/s; shaft torque {r['shaft_torque_N_m'].value:.2e} N m")
-    paths = {"summary": out / "summary.json", **write_tables(out, r, params["cell_length_mm"]), "frames": out / "frames" / "particles.pvd"}
+          f"{r['mean_mass_flow_g_per_s'].value:.1f} g/s; shaft torque {r['shaft_torque_N_m'].value:.2e} N m "
+          "(> 0: the shaft drives the wheels against the fertilizer)")
+    summary_path = out / "summary.json"
+    written = json.loads(summary_path.read_text()).get("outputs", {}) if summary_path.is_file() else {}
+    paths = {"summary": summary_path, "log": out / "run.log", **{k: Path(v) for k, v in written.items()}}
     if not args.no_render:
         paths.update(render_all(out, tracked_particle(kept["sim"])))
     for name, path in paths.items():

@@ -64,6 +64,7 @@ from warpdem.errors import ParameterError
 from warpdem.geometry import mesh_parts, metering_device_geometry
 from warpdem.insertion import FactoryFeeder, slot_capacity
 from warpdem.params import ParamSet, ParamSpec, contact_specs, register_params, time_step_spec
+from warpdem.scenes.metering_outputs import TORQUE_CONVENTION
 from warpdem.particles import BoxRegion, Factory, paper_size_distribution
 from warpdem.scenes.base import Measurement, Scene, Simulation
 from warpdem.scenes.materials import (
@@ -290,6 +291,14 @@ class MeteringScene(Scene):
         "paper": {},
     }
     headline = ("cell_masses_g", "cvfu_pct", "mean_mass_flow_g_per_s", "shaft_torque_N_m")
+
+    conventions = {"shaft_torque_N_m": TORQUE_CONVENTION, "shaft_torque_over_time_N_m": TORQUE_CONVENTION}
+
+    def write_outputs(self, out, results, worlds, seeds):
+        """cell_masses.csv, mass_flow.csv and mass_flow_torque.png (:mod:`warpdem.scenes.metering_outputs`)."""
+        from warpdem.scenes.metering_outputs import write_outputs
+
+        return write_outputs(out, results, worlds, seeds)
 
     def build(self, worlds, seeds, device=None) -> Simulation:
         for key in SHARED:

@@ -25,6 +25,9 @@ def run(args) -> int:
     from warpdem.calibration.executors import make_executor
     from warpdem.calibration.pipeline import run_pipeline
 
+    from warpdem import io
+
+    io.check_output_dir(args.out, "--out")  # before the pipeline runs, not after it
     stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
     executor = make_executor(args.executor, args.scheduler)
     try:

@@ -33,6 +33,17 @@ def test_demo_writes_summary_tables_and_frames(demo_dir, capsys):
     assert flow["mass_flow_g_per_s"].max() > 0
     assert len(io.open_frames(demo_dir)) > 5
     assert summary["mass_balance"]["closed"]
+    np.testing.assert_allclose(flow["shaft_torque_N_m"], res["shaft_torque_over_time_N_m"]["value"])
+    assert "positive" in summary["conventions"]["shaft_torque_N_m"]
+    assert None not in summary["params"].values()  # auto contact values and dt resolved
+    assert (demo_dir / "run.log").is_file() and (demo_dir / io.PARAVIEW_SCRIPT).is_file()
+
+
+def test_flow_and_torque_plot_is_drawn(demo_dir):
+    from PIL import Image
+
+    img = np.asarray(Image.open(demo_dir / "mass_flow_torque.png").convert("RGB"), float)
+    assert img.shape[0] > 400 and img.std() > 5.0
 
 
 def test_demo_renders_are_not_blank(demo_dir):

@@ -170,8 +170,11 @@ def compare(baseline: dict, current: dict, threshold: float = 0.2) -> tuple[bool
 
 
 def run(args) -> int:
-    wp.config.quiet = True
+    from warpdem import io
     from warpdem.errors import ParameterError
+
+    if args.json:
+        io.check_output_file(args.json, "--json")  # before the benchmark, not after it
 
     if args.benchmark == "compare":
         if not args.baseline or not args.current:

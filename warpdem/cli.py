@@ -51,7 +51,8 @@ def configure_warp_logging(verbose: bool = False) -> None:
     wp.config.quiet = not verbose
 
 
-def main(argv: list[str] | None = None) -> int:
+def build_parser() -> tuple[argparse.ArgumentParser, dict]:
+    """The ``warpdem`` parser with every installed command, and command name -> its module."""
     parser = argparse.ArgumentParser(prog="warpdem", description="DEM on NVIDIA Warp")
     parser.add_argument("--version", action="store_true", help="print the version and exit")
     parser.add_argument("--verbose", action="store_true", help=VERBOSE_HELP)
@@ -65,6 +66,11 @@ def main(argv: list[str] | None = None) -> int:
         # also after the command (``warpdem run drop --verbose``); SUPPRESS keeps the top-level value otherwise
         p.add_argument("--verbose", action="store_true", default=argparse.SUPPRESS, help=VERBOSE_HELP)
         modules[name] = mod
+    return parser, modules
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser, modules = build_parser()
     args = parser.parse_args(argv)
     if args.version:
         from warpdem import __version__

@@ -123,7 +123,10 @@ def check_output_file(path, field: str, min_free_bytes: int = MIN_FREE_BYTES) ->
     path = Path(path)
     if path.is_dir():
         raise OutputError(f"{field} {path}: is a folder, not a file")
-    check_output_dir(path.parent if str(path.parent) else Path("."), field, min_free_bytes)
+    base = _first_existing(path.parent)
+    if not base.is_dir():
+        raise OutputError(f"{field} {path}: cannot be made: {base} is a file")
+    check_output_dir(path.parent, field, min_free_bytes)
     if path.exists() and not os.access(path, os.W_OK):
         raise OutputError(f"{field} {path}: the file exists and is not writable")
     return path

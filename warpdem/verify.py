@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import sys
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -345,19 +346,27 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    wp.config.quiet = True
+    from tqdm import tqdm
+
+    from warpdem import io
     from warpdem.builder import resolve_device
 
     device = resolve_device(args.device)
-    results = run_cases(device, args.case)
+    if args.json:
+        io.check_output_file(args.json, "--json")  # before the cases run, not after
+    results = []
+    names = args.case or list(CASES)
+    with tqdm(names, desc="verify", unit="case", file=sys.stderr, leave=False, disable=None) as bar:
+        for name in bar:
+            bar.set_postfix_str(name)
+            results += run_cases(device, [name])
     for r in results:
         mark = "ok  " if r.passed else "FAIL"
         print(f"{mark} {r.case:24s} {r.quantity:32s} sim {r.simulated:<12.6g} ref {r.reference:<12.6g} "
               f"err {r.rel_error:.2e} (tol {r.tolerance:g})")
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"device": device.name if hasattr(device, "name") else str(device),
-                       "results": [asdict(r) for r in results]}, f, indent=2)
+        io.write_text_safely(args.json, json.dumps({"device": device.name if hasattr(device, "name") else str(device),
+                                                    "results": [asdict(r) for r in results]}, indent=2))
     failed = sum(not r.passed for r in results)
     print(f"{len(results) - failed} passed, {failed} failed")
     return 1 if failed else 0

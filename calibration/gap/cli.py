@@ -144,6 +144,9 @@ def run(args) -> int:
 
         if args.preset not in PRESETS:
             raise ParameterError("--preset", args.preset, " | ".join(PRESETS))
+        from warpdem import io
+
+        io.check_output_file(args.json, "--json")  # before the runs, not after them
         result = run_selftest(args.preset, args.device, args.seed, progress=lambda m: print(m, file=sys.stderr))
         write_json(result, args.json)
         print(json.dumps({k: result[k] for k in ("top1_rate", "group_rate", "mean_shrink", "false_alarm_rate",
@@ -184,6 +187,7 @@ def parse_heldout(text: str, count: int) -> list[int]:
 
 
 def _diagnose(args) -> int:
+    from warpdem import io
     from warpdem.calibration.gap.attribution import run_diagnosis
     from warpdem.calibration.gap.data import load_real_data, study_data
     from warpdem.calibration.gap.effects import effects_for_scene
@@ -192,6 +196,7 @@ def _diagnose(args) -> int:
 
     if args.seeds < 5:
         raise ParameterError("--seeds", args.seeds, "an integer >= 5 (the ledger needs a seed spread)")
+    io.check_output_dir(args.out, "--out")  # before the runs, not after them
     if not args.real and not args.study:
         raise ParameterError("--real", "none", "a measured data CSV (or --study for the study's data)")
     real = study_data() if args.study else None

@@ -78,7 +78,7 @@ def run(args) -> int:
           f"{params['shaft_speed_rpm']:g} r/min on {device}; writing {out}/")
     SCENE.measure = keep
     try:
-        results = run_scene(SCENE, [params], [0], device, out, "demo", frame_interval=params["frame_interval_s"],
+        results = run_scene(SCENE, [params], [0], device, out, args.preset, frame_interval=params["frame_interval_s"],
                             progress=True, command=getattr(args, "command_line", None))
     finally:
         SCENE.measure = measure

@@ -68,7 +68,7 @@ def _flow_series(result) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 def plot_flow_and_torque(path, results, seeds) -> Path:
-    """PNG of the outlet mass flow [g/s] (top) and the shaft torque [N m] (bottom, sign convention in the
+    """PNG of the outlet mass flow [g/s] (top) and the shaft torque [mN m] (bottom, sign convention in the
     caption) over time, one line per finished world. matplotlib without pyplot (no GUI backend)."""
     from matplotlib.figure import Figure
 
@@ -78,9 +78,9 @@ def plot_flow_and_torque(path, results, seeds) -> Path:
         t, flow, torque = _flow_series(r)
         label = f"seed {seed}" if len(results) > 1 else None
         top.plot(t, flow, lw=1.4, label=label)
-        bottom.plot(t, torque, lw=1.4, label=label)
+        bottom.plot(t, 1e3 * torque, lw=1.4, label=label)
     top.set_ylabel("outlet mass flow [g/s]")
-    bottom.set_ylabel("shaft torque [N m]")
+    bottom.set_ylabel("shaft torque [mN m]")
     bottom.set_xlabel("time [s]")
     bottom.axhline(0.0, color="0.5", lw=0.8)
     for ax in (top, bottom):

@@ -143,6 +143,10 @@ class ReposeScene(Scene):
     }
     headline = ("repose_angle_deg", "repose_angle_sd_deg")
 
+    def auto_values(self, sim, world):
+        """The lift height used when ``lift_height_mm`` is auto (:func:`timeline`), for summary.json."""
+        return {"lift_height_mm": 1e3 * timeline(sim.worlds[world])["lift_height"]}
+
     def build(self, worlds, seeds, device=None) -> Simulation:
         for key in SHARED:
             if len({w[key] for w in worlds}) > 1:

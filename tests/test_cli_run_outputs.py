@@ -204,6 +204,9 @@ def test_warp_is_quiet_unless_verbose():
     configure_warp_logging(True)
     assert wp.config.log_level == wp.LOG_INFO
     configure_warp_logging(False)
+    for argv in (["--verbose", "run", "drop", "--list-params"], ["run", "drop", "--list-params", "--verbose"]):
+        assert main(argv) == 0 and wp.config.log_level == wp.LOG_INFO, argv
+        assert main(["run", "drop", "--list-params"]) == 0 and wp.config.log_level == wp.LOG_WARNING
 
 
 def test_progress_shows_a_compile_phase_then_a_bar(capsys):
@@ -214,3 +217,45 @@ def test_progress_shows_a_compile_phase_then_a_bar(capsys):
     assert "compiling kernels" in err[0]
     assert "kernels ready after" in err[1] and "%" in err[1]
     assert err[-1].startswith("probe 100%")
+
+
+def test_every_auto_parameter_of_every_scene_is_resolved():
+    """No scene leaves a parameter auto that effective_params cannot fill: each auto-default is one of the
+    shared ones or answered by the scene's auto_values (checked on the scenes' declarations, no run needed)."""
+    from warpdem.materials import PAIR_PROPERTIES
+
+    shared = {"dt", "duration_s", *PAIR_PROPERTIES}
+    for name in base.SCENES:
+        scene = base.get_scene(name)
+        auto = {spec.name for spec in scene.params if spec.default is None} - shared
+        own = type(scene).auto_values is not base.Scene.auto_values
+        assert not auto or own, f"scene {name}: {sorted(auto)} stay 'auto' in summary.json"
+
+
+def test_plane_patches_meet_where_the_incline_meets_the_floor():
+    """Incline rig: the floor z = 0 and a 30° incline through the origin (normal (sin 30°, 0, cos 30°)). Each
+    patch keeps the part the other plane leaves open to particles: the floor from x = 0 on, the incline above
+    z = 0; both reach beyond the particle by the margin."""
+    import math
+
+    from warpdem.builder import ModelBuilder
+
+    b = ModelBuilder()
+    b.add_material("fertilizer", poisson_ratio=0.3, density=1500.0, youngs_modulus=1e7)
+    b.set_pair("fertilizer", "fertilizer", restitution=0.5, sliding_friction=0.5, rolling_friction=0.1)
+    th = math.radians(30.0)
+    n = (math.sin(th), 0.0, math.cos(th))
+    b.add_plane((0, 0, 0), (0, 0, 1), "fertilizer")
+    b.add_plane((0, 0, 0), n, "fertilizer")
+    b.add_particle((-0.1, 0.0, 0.06), 2e-3, "fertilizer")
+    model, state = b.finalize("cpu")
+    sim = base.Simulation(model, state, None, [], [], duration=1.0)
+    floor, incline = base.plane_bodies(sim, state.particle_q.numpy(), np.zeros(1, dtype=int))
+    assert (floor.name, incline.name) == ("plane_0", "plane_1")
+    assert floor.vertices[:, 0].min() == pytest.approx(0.0, abs=1e-12) and np.allclose(floor.vertices[:, 2], 0.0)
+    assert incline.vertices[:, 2].min() == pytest.approx(0.0, abs=1e-12)
+    assert np.allclose(incline.vertices @ np.array(n), 0.0, atol=1e-6)  # on the incline (float32 normal)
+    margin = base.PLANE_MARGIN_RADII * 2e-3
+    uphill = np.array([-math.cos(th), 0.0, math.sin(th)])  # in the incline, away from the floor
+    reach = np.array([-0.1, 0.0, 0.06]) @ uphill
+    assert (incline.vertices @ uphill).max() == pytest.approx(reach + margin, rel=1e-5)  # past it by the margin

@@ -83,8 +83,8 @@ class Scene:
     conventions: dict[str, str] = {}
     """Result name -> its sign convention or definition, copied into ``summary.json`` (e.g. a torque's sign)."""
 
-    def auto_values(self, sim: "Simulation", world: int) -> dict[str, Any]:
-        """Values the scene chose for parameters left ``auto`` (None) in ``world``, beyond those every scene
+    def auto_values(self, sim: "Simulation", params: ResolvedParams, world: int) -> dict[str, Any]:
+        """Values the scene chose for parameters left ``auto`` (None) in ``params`` of ``world``, beyond those every scene
         resolves the same way (``dt``, ``duration_s``, the main pair's contact properties): see
         :func:`effective_params`. Default: none."""
         return {}
@@ -124,7 +124,7 @@ def advance(sim: Simulation, duration: float | None = None, progress=None, frame
     if loop:  # restarted: the hooks of the interval that ended at the checkpoint have run already
         start, next_frame = loop["start"], loop["next_frame"]
         if frames is not None and "frames" in loop:
-            frames.particle_entries, frames.body_entries = (list(x) for x in loop["frames"])
+            frames.restore(*loop["frames"])
     else:
         start = sim.state.time
         next_frame = start
@@ -328,7 +328,12 @@ def run_scene(
         log.line("versions: " + ", ".join(f"{k} {v}" for k, v in versions().items()))
         log.line(f"scene {scene.name}, preset {preset or '-'}, {len(worlds)} world(s), seeds {seeds}")
     t0 = time.perf_counter()
-    sim = scene.build(worlds, seeds, device)
+    try:
+        sim = scene.build(worlds, seeds, device)
+    except WarpDEMError as err:
+        if log is not None:
+            log.line(f"FAILED in the build: {err}")
+        raise
     build_s = time.perf_counter() - t0
     if frame_interval == "auto":
         frame_interval = sim.duration / DEFAULT_FRAME_COUNT if sim.duration > 0 else None
@@ -448,8 +453,9 @@ def device_name(device) -> str:
     return platform.processor() or d.name
 
 
-def effective_params(scene: Scene, sim: Simulation, world: int) -> tuple[dict[str, Any], list[str]]:
-    """The parameters ``world`` ran with, every ``auto`` (None) replaced by the value used, and the names that
+def effective_params(scene: Scene, sim: Simulation, params: ResolvedParams, world: int
+                     ) -> tuple[dict[str, Any], list[str]]:
+    """The parameters ``params`` of ``world`` as it ran, every ``auto`` (None) replaced by the value used, and the names that
     were auto. Resolved here for every scene: ``dt`` (the solver's), ``duration_s`` (the simulated time), the
     main pair's ``restitution`` / ``sliding_friction`` / ``rolling_friction`` / ``cohesion_energy_density`` (the
     particle material against ``material``, read back from the model's pair table); then
@@ -457,7 +463,7 @@ def effective_params(scene: Scene, sim: Simulation, world: int) -> tuple[dict[st
     from warpdem.materials import PAIR_PROPERTIES
     from warpdem.scenes.materials import FERTILIZER
 
-    values = sim.worlds[world].as_dict()
+    values = params.as_dict()
     auto = sorted(k for k, v in values.items() if v is None)
     chosen: dict[str, Any] = {"dt": sim.solver.dt, "duration_s": sim.duration}
     table = sim.model.materials
@@ -466,7 +472,7 @@ def effective_params(scene: Scene, sim: Simulation, world: int) -> tuple[dict[st
     if main in names and FERTILIZER in names:
         pair = table.pair(names.index(FERTILIZER), names.index(main), world)
         chosen.update({k: float(getattr(pair, k)) for k in PAIR_PROPERTIES})
-    chosen.update(scene.auto_values(sim, world))
+    chosen.update(scene.auto_values(sim, params, world))
     resolved = {k: (_jsonable(chosen.get(k, "auto")) if v is None else _jsonable(v)) for k, v in values.items()}
     return resolved, auto
 
@@ -478,7 +484,7 @@ def run_summary(scene: Scene, sim: Simulation, worlds, seeds, results, preset: s
     a one-world run repeats its params and results at the top level."""
     per_world = []
     for w, (seed, r) in enumerate(zip(seeds, results)):
-        params, auto = effective_params(scene, sim, w)
+        params, auto = effective_params(scene, sim, worlds[w], w)
         per_world.append({"seed": seed, "params": params, "auto_params": auto,
                           "results": {k: m.as_dict() for k, m in r.items()}})
     summary = {

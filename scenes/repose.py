@@ -143,9 +143,9 @@ class ReposeScene(Scene):
     }
     headline = ("repose_angle_deg", "repose_angle_sd_deg")
 
-    def auto_values(self, sim, world):
+    def auto_values(self, sim, params, world):
         """The lift height used when ``lift_height_mm`` is auto (:func:`timeline`), for summary.json."""
-        return {"lift_height_mm": 1e3 * timeline(sim.worlds[world])["lift_height"]}
+        return {"lift_height_mm": 1e3 * timeline(params)["lift_height"]}
 
     def build(self, worlds, seeds, device=None) -> Simulation:
         for key in SHARED:

@@ -259,3 +259,22 @@ def test_plane_patches_meet_where_the_incline_meets_the_floor():
     uphill = np.array([-math.cos(th), 0.0, math.sin(th)])  # in the incline, away from the floor
     reach = np.array([-0.1, 0.0, 0.06]) @ uphill
     assert (incline.vertices @ uphill).max() == pytest.approx(reach + margin, rel=1e-5)  # past it by the margin
+
+
+def test_a_refused_build_is_in_the_run_log(tmp_path, capsys):
+    assert main(DROP + ["--set", "dt=1e-3", "--out", str(tmp_path)]) == 2
+    log = (tmp_path / "run.log").read_text()
+    assert "command: warpdem run drop" in log and "FAILED in the build: dt = 0.001" in log
+
+
+def test_a_resumed_series_keeps_only_frames_its_folder_holds(tmp_path):
+    q = np.zeros((1, 3))
+    first = io.FrameWriter(tmp_path / "a")
+    first.write(0.0, q, q, np.ones(1))
+    same = io.FrameWriter(tmp_path / "a")
+    same.restore(first.particle_entries, first.body_entries)
+    assert same.frame_count == 1 and same.write(0.1, q, q, np.ones(1)) == 1
+    elsewhere = io.FrameWriter(tmp_path / "b")  # resumed into a new folder: its own series from frame 0
+    elsewhere.restore(first.particle_entries, first.body_entries)
+    assert elsewhere.frame_count == 0 and elsewhere.write(0.1, q, q, np.ones(1)) == 0
+    assert len(io.open_frames(tmp_path / "b")) == 1

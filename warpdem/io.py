@@ -508,6 +508,16 @@ class FrameWriter:
     def frame_count(self) -> int:
         return len(self.particle_entries)
 
+    def restore(self, particle_entries, body_entries) -> None:
+        """Continue the series of a resumed run: the entries (time [s], file name) written before its checkpoint,
+        kept when their files are in this run's folder (a run resumed into a new folder starts its series
+        afresh instead of indexing files it does not hold)."""
+        particles = [tuple(e) for e in particle_entries]
+        bodies = [tuple(e) for e in body_entries]
+        held = all((self.frames_dir / name).is_file() for _t, name in particles + bodies)
+        self.particle_entries = particles if held else []
+        self.body_entries = bodies if held else []
+
     def write(self, time: float, position, velocity, radius, material_id=None, world_id=None, particle_id=None,
               extra: Mapping | None = None, bodies: Sequence[BodyMesh] | None = None) -> int:
         """Write frame number :attr:`frame_count` at ``time`` [s]; arguments as in :func:`write_particles_vtp`

@@ -38,6 +38,9 @@ def run_paper(args) -> int:
     from warpdem.scenes.base import resume_message, wall_deadline
 
     deadline = wall_deadline(args.wall_limit)
+    from warpdem import io
+
+    io.check_output_dir(args.out, "--out")  # before the pipeline runs, not after it
     stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
     executor = make_executor(args.executor, args.scheduler, args.workers, args.gpus)
     try:

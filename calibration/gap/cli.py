@@ -154,6 +154,11 @@ def run(args) -> int:
         for name in scenes:
             if name not in CASES:
                 raise ParameterError("--scene", name, " | ".join(CASES) + " | all", did_you_mean(name, CASES))
+        from warpdem import io
+
+        io.check_output_file(args.json, "--json")  # before the runs, not after them
+        if args.markdown:
+            io.check_output_file(args.markdown, "--markdown")
         results = {name: run_selftest(name, args.preset, args.device, args.seed,
                                       progress=lambda m: print(m, file=sys.stderr)) for name in scenes}
         write_json(results if len(scenes) > 1 else results[scenes[0]], args.json)
@@ -201,6 +206,7 @@ def parse_heldout(text: str, count: int) -> list[int]:
 
 
 def _diagnose(args) -> int:
+    from warpdem import io
     from warpdem.calibration.gap.attribution import run_diagnosis
     from warpdem.calibration.gap.data import load_real_data, study_data
     from warpdem.calibration.gap.effects import effects_for_scene
@@ -209,6 +215,7 @@ def _diagnose(args) -> int:
 
     if args.seeds < 5:
         raise ParameterError("--seeds", args.seeds, "an integer >= 5 (the ledger needs a seed spread)")
+    io.check_output_dir(args.out, "--out")  # before the runs, not after them
     if not args.real and not args.study:
         raise ParameterError("--real", "none", "a measured data CSV (or --study for the study's data)")
     real = study_data() if args.study else None

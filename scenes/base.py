@@ -96,6 +96,9 @@ class Simulation:
     hook_interval: float = 1e-3
     bodies: Callable | None = None
     """Returns the list of io.BodyMesh of the current pose for frames (None: no bodies)."""
+    plane_reach: Any = None
+    """Per analytic plane, the farthest in-plane distance [m] of a particle seen over it in the frames so far
+    (the frames' plane patches grow with it), or None before the first frame."""
 
 
 class Granules(NamedTuple):
@@ -345,7 +348,9 @@ def plane_bodies(sim: Simulation, position: np.ndarray, world_id: np.ndarray) ->
     normal = m.plane_normal.numpy().astype(np.float64)
     radius = m.particle_radius.numpy()
     margin = PLANE_MARGIN_RADII * (float(radius.max()) if radius.size else 1e-3)
-    reach = sim.data.setdefault("plane_reach", np.zeros(len(point)))
+    if sim.plane_reach is None or len(sim.plane_reach) != len(point):
+        sim.plane_reach = np.zeros(len(point))
+    reach = sim.plane_reach
     out = []
     for w in range(len(start) - 1):
         planes = range(int(start[w]), int(start[w + 1]))

@@ -92,6 +92,37 @@ def test_plane_gate_over_time_delivers_the_mass_that_fell_through():
     np.testing.assert_allclose(gate.flow_rate()[k], gate.mass_in[k] / 0.05)
 
 
+def test_histories_kept_on_the_device_equal_the_samples_read_one_by_one():
+    """With read=False nothing is read per sample: the bins' and the gate's histories, read once at the end, hold
+    exactly the totals that samples read one by one return (also past the first 64 rows, when the device history
+    grows)."""
+    rng = np.random.default_rng(9)
+    n, samples = 400, 150
+    mass = rng.uniform(1.0, 2.0, n).astype(np.float32)
+    world = (np.arange(n) % WORLDS).astype(np.int32)
+    active = np.ones(n, np.int32)
+    z0, v = rng.uniform(0.01, 1.0, n), rng.uniform(0.5, 2.0, n)
+    lazy_bins, eager_bins = (BinGrid((-1, -1, -1), (1, 1, 1), (1, 1, 4), world_count=WORLDS) for _ in range(2))
+    lazy_gate, eager_gate = (PlaneGate((0, 0, 0), (0, 0, -1), world_count=WORLDS) for _ in range(2))
+    eager_rows, eager_in = [], []
+    for k in range(samples):
+        t = 0.004 * k
+        pos = np.zeros((n, 3), np.float32)
+        pos[:, 2] = z0 - v * t
+        assert lazy_bins.sample(t, pos, mass, world, active, read=False) is None
+        eager_rows.append(eager_bins.sample(t, pos, mass, world, active))
+        assert lazy_gate.sample(t, pos, mass, world, active, read=False) is None
+        got = eager_gate.sample(t, pos, mass, world, active)
+        if got is not None:
+            eager_in.append(got[0])
+    np.testing.assert_array_equal(lazy_bins.mass, np.array(eager_rows))
+    np.testing.assert_array_equal(lazy_bins.count, eager_bins.count)
+    assert lazy_gate.mass_in.shape == (samples - 1, WORLDS)
+    np.testing.assert_array_equal(lazy_gate.mass_in, np.array(eager_in))
+    np.testing.assert_array_equal(lazy_gate.count_out, eager_gate.count_out)
+    assert lazy_gate.mass_in.sum() > 0.5 * mass.sum()  # most of it fell through
+
+
 def test_box_gate_counts_entering_and_leaving():
     prev, mass, world, active = random_state(seed=3)
     now, _, _, active_now = random_state(seed=4)

@@ -37,6 +37,35 @@ class _Sensor:
             raise ParameterError(name, f"length {arr.shape[0]}", f"length {count} (one entry per particle)")
         return arr
 
+    def _start_history(self, width: int) -> None:
+        """Per-sample totals of ``width`` values (``self._mass`` float64, ``self._count`` int32), kept on the
+        device and read when asked for (:meth:`_history_rows`)."""
+        import warp as wp
+
+        self._width = int(width)
+        self._history_mass = wp.zeros(64 * self._width, dtype=wp.float64, device=self.device)
+        self._history_count = wp.zeros(64 * self._width, dtype=wp.int32, device=self.device)
+        self._rows_used = 0
+
+    def _append_row(self) -> None:
+        """Copy this sample's totals into the device history (device to device; doubled when full)."""
+        import warp as wp
+
+        width = self._width
+        if self._rows_used == self._history_mass.shape[0] // width:
+            grown_mass = wp.zeros(2 * self._history_mass.shape[0], dtype=wp.float64, device=self.device)
+            grown_count = wp.zeros(2 * self._history_count.shape[0], dtype=wp.int32, device=self.device)
+            wp.copy(grown_mass, self._history_mass)
+            wp.copy(grown_count, self._history_count)
+            self._history_mass, self._history_count = grown_mass, grown_count
+        wp.copy(self._history_mass, self._mass, dest_offset=self._rows_used * width, count=width)
+        wp.copy(self._history_count, self._count, dest_offset=self._rows_used * width, count=width)
+        self._rows_used += 1
+
+    def _history_rows(self, history) -> np.ndarray:
+        """The samples' rows of a device history [samples, width] (one read)."""
+        return history.numpy()[: self._rows_used * self._width].reshape(-1, self._width).copy()
+
     def _state(self, position, mass, inv_mass, world, active):
         import warp as wp
 
@@ -73,12 +102,12 @@ class BinGrid(_Sensor):
         size = self.world_count * int(np.prod(self.shape))
         self._mass = wp.zeros(size, dtype=wp.float64, device=self.device)
         self._count = wp.zeros(size, dtype=wp.int32, device=self.device)
-        self._mass_history: list[np.ndarray] = []
-        self._count_history: list[np.ndarray] = []
+        self._start_history(size)
 
     def sample(self, t, particle_position, particle_mass=None, particle_world=None, particle_active=None,
-               particle_inv_mass=None) -> np.ndarray:
-        """Bin the current state at time ``t`` [s]; returns the cell masses [world_count, nx, ny, nz] kg."""
+               particle_inv_mass=None, read: bool = True) -> np.ndarray | None:
+        """Bin the current state at time ``t`` [s]; returns the cell masses [world_count, nx, ny, nz] kg (with
+        ``read=False`` None: nothing is read from the device, the sample stays in the device history)."""
         import warp as wp
 
         from warpdem.kernels.sensors import bin_grid_accumulate
@@ -91,20 +120,19 @@ class BinGrid(_Sensor):
             inputs=[wp.vec3(*self.lo), wp.vec3(*self.cell_size), wp.vec3i(*self.shape), self.world_count, inverse, pos, m, w, a],
             outputs=[self._mass, self._count], device=self.device,
         )
-        full = (self.world_count, *self.shape)
-        mass = self._mass.numpy().reshape(full).copy()  # numpy() aliases CPU memory
+        self._append_row()
         self.times.append(float(t))
-        self._mass_history.append(mass)
-        self._count_history.append(self._count.numpy().reshape(full).copy())
-        return mass
+        if read:
+            return self._mass.numpy().reshape(self.world_count, *self.shape).copy()  # numpy() aliases CPU memory
+        return None
 
     @property
     def mass(self) -> np.ndarray:
-        return np.array(self._mass_history).reshape(-1, self.world_count, *self.shape)
+        return self._history_rows(self._history_mass).reshape(-1, self.world_count, *self.shape)
 
     @property
     def count(self) -> np.ndarray:
-        return np.array(self._count_history).reshape(-1, self.world_count, *self.shape)
+        return self._history_rows(self._history_count).reshape(-1, self.world_count, *self.shape)
 
 
 class _Gate(_Sensor):
@@ -128,10 +156,7 @@ class _Gate(_Sensor):
         self._prev_active = None
         self._prev_time = None
         self.interval_start: list[float] = []
-        # per-interval totals [rows, world_count, 2] kept on the device, read when asked for
-        self._history_mass = wp.zeros(64 * 2 * self.world_count, dtype=wp.float64, device=self.device)
-        self._history_count = wp.zeros(64 * 2 * self.world_count, dtype=wp.int32, device=self.device)
-        self._rows_used = 0
+        self._start_history(2 * self.world_count)  # per interval [world_count, 2], on the device
 
     def _gate_inputs(self) -> list:
         raise NotImplementedError  # each gate geometry supplies its kernel's model parameters
@@ -184,40 +209,24 @@ class _Gate(_Sensor):
         self._prev_time = float(t)
         return result
 
-    def _append_row(self) -> None:
-        """Copy this interval's totals into the device history (device to device; doubled when full)."""
-        import warp as wp
-
-        width = 2 * self.world_count
-        if self._rows_used == self._history_mass.shape[0] // width:
-            grown_mass = wp.zeros(2 * self._history_mass.shape[0], dtype=wp.float64, device=self.device)
-            grown_count = wp.zeros(2 * self._history_count.shape[0], dtype=wp.int32, device=self.device)
-            wp.copy(grown_mass, self._history_mass)
-            wp.copy(grown_count, self._history_count)
-            self._history_mass, self._history_count = grown_mass, grown_count
-        wp.copy(self._history_mass, self._mass, dest_offset=self._rows_used * width, count=width)
-        wp.copy(self._history_count, self._count, dest_offset=self._rows_used * width, count=width)
-        self._rows_used += 1
-
-    def _rows(self, history, side):
-        width = 2 * self.world_count
-        return history.numpy()[: self._rows_used * width].reshape(-1, self.world_count, 2)[:, :, side].copy()
+    def _side(self, history, side: int) -> np.ndarray:
+        return self._history_rows(history).reshape(-1, self.world_count, 2)[:, :, side]
 
     @property
     def mass_in(self) -> np.ndarray:
-        return self._rows(self._history_mass, 0)
+        return self._side(self._history_mass, 0)
 
     @property
     def mass_out(self) -> np.ndarray:
-        return self._rows(self._history_mass, 1)
+        return self._side(self._history_mass, 1)
 
     @property
     def count_in(self) -> np.ndarray:
-        return self._rows(self._history_count, 0)
+        return self._side(self._history_count, 0)
 
     @property
     def count_out(self) -> np.ndarray:
-        return self._rows(self._history_count, 1)
+        return self._side(self._history_count, 1)
 
     def flow_rate(self) -> np.ndarray:
         """Net mass rate (in - out) per interval [kg/s], shape [intervals, world_count]; NaN for intervals of

@@ -249,3 +249,28 @@ def record_landings(
     landing_time_out[i] = t_land
     landing_s_out[i] = y_land + ground_speed[w] * t_land
     landing_mass_out[i] = wp.float64(particle_mass[i])
+
+
+@wp.kernel
+def count_active_particles(
+    # State in:
+    particle_active_in: wp.array(dtype=wp.int32),
+    # State out:
+    active_count_out: wp.array(dtype=wp.int32),
+):
+    """Active particles [1] (zeroed by the caller)."""
+    if particle_active_in[wp.tid()] != 0:
+        wp.atomic_add(active_count_out, 0, 1)
+
+
+@wp.kernel
+def accumulate_sphere_steps(
+    # Model:
+    steps: int,
+    # State in:
+    active_count_in: wp.array(dtype=wp.int32),
+    # State out:
+    sphere_steps_out: wp.array(dtype=wp.float64),
+):
+    """Add active particles × steps to the running sphere-step sum [1] (one thread; float64 is exact to 2^53)."""
+    sphere_steps_out[0] = sphere_steps_out[0] + wp.float64(active_count_in[0]) * wp.float64(steps)

@@ -113,6 +113,25 @@ def test_metering_reports_mesh_contacts_and_a_profile(tmp_path):
     assert stages["MeshBodiesStage.contacts"]["launches"] == 3, sorted(stages)  # the mesh contacts, timed too
 
 
+def test_active_counter_sums_active_particles_over_steps_on_the_device():
+    """Closed form: 3 active particles for 10 steps, then 5 for 4 steps: 50 sphere-steps over 14 steps."""
+    from types import SimpleNamespace
+
+    import warp as wp
+
+    from warpdem.bench_scenes import ActiveCounter
+
+    active = wp.zeros(8, dtype=wp.int32, device="cpu")
+    sim = SimpleNamespace(state=SimpleNamespace(step_count=100, particle_active=active),
+                          model=SimpleNamespace(particle_count=8))
+    counter = ActiveCounter("cpu")
+    for step, on in ((100, 3), (110, 5), (114, 2)):
+        sim.state.step_count = step
+        active.assign(np.array([1] * on + [0] * (8 - on), np.int32))
+        counter(sim)
+    assert counter.sphere_steps() == 3 * 10 + 5 * 4 and counter.steps() == 14 and counter.active_end == 2
+
+
 def test_softening_table_compares_each_scale_with_the_stiffest_within_seed_noise():
     """Closed form: three seeds a scale; the difference of means against twice the standard error of the
     difference, 2 √(SD²/3 + SD_ref²/3)."""

@@ -222,22 +222,42 @@ def bench_drum(n: int, steps: int, device=None, rpm: float = DEFAULT_RPM, settle
 
 
 class ActiveCounter:
-    """A scene hook recording (step count, active particles) at every hook interval; the active count after
-    the hooks (the factory fills slots there) holds until the next interval."""
+    """A scene hook summing, on the device, the active particles over the steps: the count taken at a hook (after
+    the factory filled slots there) holds until the next hook, so at every hook the previous count times the
+    steps since is added. Nothing is read back until :meth:`sphere_steps` / :attr:`active_end` (a benchmark that
+    read the count at every hook would wait for the device there, which a run does not)."""
 
-    def __init__(self):
-        self.samples: list[tuple[int, int]] = []
+    def __init__(self, device):
+        self.device = device
+        self.first_step = None
+        self.last_step = None
+        self._count = wp.zeros(1, dtype=wp.int32, device=device)
+        self._sum = wp.zeros(1, dtype=wp.float64, device=device)
 
     def __call__(self, sim) -> None:
-        self.samples.append((int(sim.state.step_count), int(np.count_nonzero(sim.state.particle_active.numpy()))))
+        from warpdem.kernels.sensors import accumulate_sphere_steps, count_active_particles
+
+        step = int(sim.state.step_count)
+        if self.first_step is None:
+            self.first_step = self.last_step = step
+        wp.launch(accumulate_sphere_steps, 1, inputs=[step - self.last_step, self._count], outputs=[self._sum],
+                  device=self.device)
+        self._count.zero_()
+        wp.launch(count_active_particles, sim.model.particle_count, inputs=[sim.state.particle_active],
+                  outputs=[self._count], device=self.device)
+        self.last_step = step
 
     def sphere_steps(self) -> float:
-        """Sum over the steps since the first sample of the active particles [-]."""
-        s = np.asarray(self.samples, dtype=np.float64).reshape(-1, 2)
-        return float(np.sum(s[:-1, 1] * np.diff(s[:, 0])))
+        """Sum over the steps since the first hook of the active particles [-]."""
+        return float(self._sum.numpy()[0])
 
     def steps(self) -> int:
-        return int(self.samples[-1][0] - self.samples[0][0]) if self.samples else 0
+        return 0 if self.first_step is None else int(self.last_step - self.first_step)
+
+    @property
+    def active_end(self) -> int:
+        """Active particles at the last hook."""
+        return int(self._count.numpy()[0])
 
 
 def default_preset(device) -> str:
@@ -329,7 +349,7 @@ def _timed_scene(benchmark: str, worlds, seeds, device, settle_time: float, sim_
     hooks = HookProfile(sim.model.device) if profile_steps > 0 else None
     if hooks is not None:
         hooks.install(sim)
-    counter = ActiveCounter()
+    counter = ActiveCounter(sim.model.device)
     sim.hooks.append(counter)
     wp.synchronize_device(sim.model.device)
     t0 = time.perf_counter()
@@ -341,7 +361,7 @@ def _timed_scene(benchmark: str, worlds, seeds, device, settle_time: float, sim_
     out = _result(benchmark, sim.model, sim.state, sim.solver, round(sphere_steps / max(1, steps)), steps, wall,
                   sphere_steps)
     out.update(worlds=len(worlds), build_wall_s=build_wall, settle_wall_s=settle_wall, settle_time_s=settle_time,
-               sim_time_s=sim_time, active_particles_end=counter.samples[-1][1], **mesh_contact_fields(sim))
+               sim_time_s=sim_time, active_particles_end=counter.active_end, **mesh_contact_fields(sim))
     out["profile"] = None
     if hooks is not None:
         host = hooks.report()

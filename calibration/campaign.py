@@ -230,10 +230,11 @@ def campaign_from_dict(data: dict, default_name: str = "campaign") -> Campaign:
     fixed: dict = {}
     _flatten("", data.get("fixed", {}), fixed)
     preset = data.get("preset", "tiny")
-    from warpdem.scenes.base import PRESETS
+    from warpdem.scenes.base import get_scene
 
-    if preset not in PRESETS:
-        raise ParameterError("preset", preset, " | ".join(PRESETS))
+    presets = get_scene(data["scene"]).presets  # the scene's own (the metering scene adds paper-soft-*)
+    if preset not in presets:
+        raise ParameterError("preset", preset, " | ".join(presets))
     return Campaign(name=data.get("name", default_name), scene=data["scene"], factors=factors, design_spec=dict(design),
                     responses=tuple(responses), preset=preset, seeds_per_row=data.get("seeds_per_row", 1),
                     seed=data.get("seed", 0), fixed=fixed, device=data.get("device"), batch_size=data.get("batch_size"))

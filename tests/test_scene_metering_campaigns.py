@@ -33,3 +33,19 @@ def test_campaign_is_the_studys_design_as_one_paper_batch(name, table):
     # every row resolves at the preset (names and ranges accepted)
     for t in tasks:
         SCENE.resolve(t.params, preset=campaign.preset)
+
+
+def test_a_campaign_may_use_the_scenes_own_presets():
+    """A DOE campaign accepts every preset its scene declares (the reduced paper-soft-* ones too) and refuses
+    another by name, listing the scene's presets."""
+    from warpdem.calibration.campaign import campaign_from_dict
+    from warpdem.errors import ParameterError
+
+    base = {"scene": "metering", "design": {"kind": "bbd", "center_points": 1}, "responses": ["cvfu_pct"],
+            "factors": [{"name": "grooves", "levels": [5, 6, 7], "integer": True},
+                        {"name": "lead_angle_deg", "low": 60.0, "high": 70.0},
+                        {"name": "shaft_speed_rpm", "low": 25.0, "high": 45.0}]}
+    for preset in SCENE.presets:
+        assert campaign_from_dict({**base, "preset": preset}).preset == preset
+    with pytest.raises(ParameterError, match="preset.*paper-soft-0.1"):
+        campaign_from_dict({**base, "preset": "paper-soft"})

@@ -81,12 +81,13 @@ def _response_value(name: str, results: dict, scene: str):
 
 
 def run_batch(spec: dict, tasks: list[Task], device: str | None = None, deadline: float | None = None,
-              checkpoints: str | Path | None = None):
+              checkpoints: str | Path | None = None, worker: str | None = None):
     """Run ``tasks`` as ONE simulation (one world per task) and return (row, seed, responses, provenance) per task.
 
     Responses are floats keyed by the campaign's response names; provenance: warpdem version, device, seed,
     dt [s], simulated time [s], batch wall time [s] (of the command that finished it), the simulated time it
-    resumed from [s], worlds in the batch, host. With ``checkpoints`` (a root folder), a batch resumes from the
+    resumed from [s], worlds in the batch, its sphere-steps, host, and the ``worker`` that ran it (default the
+    :data:`WORKER_ENV` of this process, else ``local``). With ``checkpoints`` (a root folder), a batch resumes from the
     newest valid checkpoint in its :func:`batch_folder` — bitwise where an uninterrupted run would be — and a
     passed ``deadline`` (epoch seconds) checkpoints it there and returns a :class:`BatchInterrupted`.
     """
@@ -128,7 +129,7 @@ def run_batch(spec: dict, tasks: list[Task], device: str | None = None, deadline
         prov = {"warpdem_version": warpdem.__version__, "device": str(dev), "seed": t.seed, "dt": float(sim.solver.dt),
                 "simulated_time_s": float(sim.state.time), "wall_time_s": wall, "resumed_at_s": resumed_at,
                 "batch_worlds": len(tasks), "batch_sphere_steps": sphere_steps, "host": platform.node(),
-                "worker": os.environ.get(WORKER_ENV, "local")}
+                "worker": worker or os.environ.get(WORKER_ENV, "local")}
         out.append((t.row, t.seed, responses, prov))
     return out
 
@@ -218,9 +219,11 @@ def _run_on_worker(spec, tasks, device, deadline=None, checkpoints=None):
     """Task body on a Dask worker: pick this worker's device, then run the batch."""
     from distributed import get_worker
 
+    name = get_worker().name
     pinned = os.environ.get(DEVICE_ENV)
-    dev = batch_device(device, pinned, get_worker().name, 0 if pinned else _cuda_count())
-    return run_batch(spec, tasks, dev, deadline, checkpoints)
+    dev = batch_device(device, pinned, name, 0 if pinned else _cuda_count())
+    # a worker of another cluster is named by Dask's name for it (its address unless it was given one)
+    return run_batch(spec, tasks, dev, deadline, checkpoints, os.environ.get(WORKER_ENV) or str(name))
 
 
 def batch_cost(spec: dict, tasks: list[Task], probes: dict | None = None) -> float:

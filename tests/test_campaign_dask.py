@@ -135,3 +135,21 @@ def test_worker_killed_mid_batch_loses_and_repeats_no_row(tmp_path):
     assert sum(p["batches_done"] for p in progress.values()) == 2
     assert sum(p["worlds_done"] for p in progress.values()) == 17
     assert all(p["device"] == "cpu" and p["sphere_steps_per_s"] > 0 for p in progress.values())
+
+
+def test_scheduler_address_joins_an_existing_cluster(tmp_path):
+    """--scheduler ADDR: the batches run on the workers of a cluster started elsewhere (here one CPU worker
+    process), named in the progress by Dask's name for them."""
+    from distributed import LocalCluster
+
+    from warpdem.calibration.executors import DaskExecutor
+
+    c = drop_campaign(design={"kind": "table", "rows": [[10.0, 0.5, 0.1], [12.0, 0.5, 0.1]]}, batch_size=1)
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        with DaskExecutor(scheduler=cluster.scheduler_address) as ex:
+            assert ex.worker_count() == 1
+            result = cp.run_campaign(c, tmp_path / "s.sqlite", ex)
+        worker = next(iter(cluster.workers.values())).name
+    assert result.complete and {r.provenance["worker"] for r in result.rows} == {str(worker)}
+    with CampaignStore(tmp_path / "s.sqlite") as st:
+        assert st.value("drop-bbd", f"progress.{worker}")["batches_done"] == 2

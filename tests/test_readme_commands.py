@@ -59,9 +59,18 @@ def tiny(argv: list[str]) -> list[str]:
     return args
 
 
+HARDWARE = ("--gpus", "--scheduler")
+"""Options that need GPUs or a running Dask cluster: such commands are parsed (and their files checked) only."""
+
+
+def parse_only(argv: list[str]) -> bool:
+    """Whether a README command is checked by parsing only (too long for CI, or needs GPUs / a cluster)."""
+    return tuple(argv[1:3]) in LONG or any(a in HARDWARE for a in argv)
+
+
 ALL = commands(README.read_text())
-RUN = [c for c in ALL if c[0][0] == "warpdem" and tuple(c[0][1:3]) not in LONG]
-PARSE = [c for c in ALL if c[0][0] == "warpdem" and tuple(c[0][1:3]) in LONG]
+RUN = [c for c in ALL if c[0][0] == "warpdem" and not parse_only(c[0])]
+PARSE = [c for c in ALL if c[0][0] == "warpdem" and parse_only(c[0])]
 
 
 def test_readme_has_commands_and_nothing_unknown():
@@ -96,13 +105,18 @@ def test_readme_commands_run_in_order(fresh, capsys):
     assert (fresh / "runs" / "drop" / "renders").is_dir() and (fresh / "runs" / "metering" / "mass_flow.csv").is_file()
 
 
-@pytest.mark.parametrize("argv,name,body", [c for c in RUN if c[0][1] == "doe"])
-def test_readme_doe_campaign_runs(argv, name, body, fresh, capsys):
-    code, err = _run(argv, name, body, fresh, capsys)
-    if code != 0 and ("does not exist" in err or "existing folder" in err):
-        pytest.xfail("the DOE store/export folders are created by the campaign helper's change: " + err[-300:])
-    assert code == 0, err[-2000:]
-    assert (fresh / "runs" / "drop.csv").is_file()
+def test_readme_doe_campaigns_run_in_order(fresh, capsys):
+    """The README's DOE commands in order in one folder: the campaign file its TOML block defines, then the same
+    file on two Dask workers (each command's store and export appear)."""
+    doe = [c for c in RUN if c[0][1] == "doe"]
+    assert doe
+    for argv, name, body in doe:
+        code, err = _run(argv, name, body, fresh, capsys)
+        assert code == 0, f"{shlex.join(argv)} failed:\n{err[-2000:]}"
+        store = argv[argv.index("--store") + 1]
+        assert (fresh / store).is_file()
+        if "--export" in argv:
+            assert (fresh / argv[argv.index("--export") + 1]).is_file()
 
 
 def test_readme_python_blocks_run(fresh):

@@ -1,4 +1,4 @@
-"""The shipped GPU campaigns of the metering device (campaigns/*.toml): the study's structural and operating
+"""The shipped GPU campaigns of the metering device (calibration/campaigns/*.toml): the study's structural and operating
 Box–Behnken designs at the `paper` preset, each 17 rows (12 edge midpoints + 5 centre points with their own seeds)
 as one batch, at the levels of Tables 14 and 15 (the project's copy, calibration/data). Nothing is run here."""
 
@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.mark.parametrize("name, table", [("metering_structural_bbd_paper.toml", 14),
                                          ("metering_operating_bbd_paper.toml", 15)])
 def test_campaign_is_the_studys_design_as_one_paper_batch(name, table):
-    campaign = load_campaign(ROOT / "campaigns" / name)
+    campaign = load_campaign(ROOT / "calibration" / "campaigns" / name)
     assert campaign.scene == "metering" and campaign.preset == "paper" and campaign.batch_size == 17
     tasks = campaign.tasks()
     assert len(tasks) == 17 and len({t.seed for t in tasks}) == 17  # replicated centres differ by seed

@@ -208,7 +208,7 @@ def campaign_from_dict(data: dict, default_name: str = "campaign") -> Campaign:
     """A :class:`Campaign` from the parsed TOML table (see the module docstring)."""
     for key in data:
         if key not in _TOP_KEYS:
-            from warpdem.params import did_you_mean
+            from warpdem.scenes.params import did_you_mean
 
             raise ParameterError("campaign key", key, ", ".join(_TOP_KEYS), did_you_mean(key, _TOP_KEYS))
     for key in ("scene", "design", "factors", "responses"):
@@ -228,7 +228,7 @@ def campaign_from_dict(data: dict, default_name: str = "campaign") -> Campaign:
     responses = data["responses"]
     if isinstance(responses, str):
         responses = [responses]
-    from warpdem.config import _flatten
+    from warpdem.cli.config import _flatten
 
     fixed: dict = {}
     _flatten("", data.get("fixed", {}), fixed)
@@ -245,7 +245,7 @@ def campaign_from_dict(data: dict, default_name: str = "campaign") -> Campaign:
 
 def load_campaign(path: str | Path) -> Campaign:
     """Read a campaign TOML file; syntax errors name the file, line and column."""
-    from warpdem.config import ConfigError, _syntax_message, _toml_module
+    from warpdem.cli.config import ConfigError, _syntax_message, _toml_module
 
     path = Path(path)
     if not path.is_file():
@@ -285,7 +285,7 @@ def check_campaign(campaign: Campaign) -> list:
     of the scene, every response a scalar result of it, and every design point (row) resolves within the
     parameters' accepted ranges. Errors name the factor, response or row, the value as typed and a did-you-mean.
     Returns the resolved parameters of the first task of each design row."""
-    from warpdem.params import did_you_mean
+    from warpdem.scenes.params import did_you_mean
     from warpdem.scenes.base import get_scene
 
     scene = get_scene(campaign.scene)
@@ -345,7 +345,7 @@ def _array_bytes(obj) -> int:
 def world_bytes(campaign: Campaign, device=None) -> tuple[int, int]:
     """(particle capacity of one world, device bytes per particle) from a one-world probe build of the first row:
     the bytes of every array of its model, state and solver (contact slots included) over its capacity."""
-    from warpdem.builder import resolve_device
+    from warpdem.engine.builder import resolve_device
     from warpdem.scenes.base import get_scene
 
     scene = get_scene(campaign.scene)
@@ -365,7 +365,7 @@ def auto_batch_size(campaign: Campaign, task_count: int, device=None) -> int:
     ``CPU_BATCH_CAP``; never more than ``task_count``."""
     if campaign.batch_size is not None:
         return max(1, min(campaign.batch_size, task_count))
-    from warpdem.builder import resolve_device
+    from warpdem.engine.builder import resolve_device
 
     dev = resolve_device(device)
     if not dev.is_cuda:

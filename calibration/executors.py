@@ -94,7 +94,7 @@ def run_batch(spec: dict, tasks: list[Task], device: str | None = None, deadline
     import warp as wp
 
     import warpdem
-    from warpdem.builder import resolve_device
+    from warpdem.engine.builder import resolve_device
     from warpdem.scenes.base import WallLimitReached, _jsonable, advance, get_scene
 
     wp.config.quiet = True
@@ -106,7 +106,7 @@ def run_batch(spec: dict, tasks: list[Task], device: str | None = None, deadline
     sim = scene.build(worlds, seeds, dev)
     control = None
     if checkpoints is not None:
-        from warpdem.checkpoint import Checkpointer, checkpoint_files, latest_checkpoint
+        from warpdem.engine.checkpoint import Checkpointer, checkpoint_files, latest_checkpoint
 
         folder = batch_folder(checkpoints, [(t.row, t.seed) for t in tasks])
         run = {"scene": spec["scene"], "params": [_jsonable(w.as_dict()) for w in worlds], "seeds": seeds}

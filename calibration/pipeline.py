@@ -313,7 +313,7 @@ def run_pipeline(preset: str = "tiny", device=None, out: str | Path = "calibrati
                     p.results[stage] = getattr(p, stage)()
                 except NoFit as err:
                     p.results[stage] = {"skipped": str(err)}
-    from warpdem.builder import resolve_device
+    from warpdem.engine.builder import resolve_device
 
     results = {"preset": preset, "device": str(resolve_device(device)), "warpdem_version": warpdem.__version__,
                "wall_time_s": time.perf_counter() - t0, "stages": p.results, "plots": p.plots}

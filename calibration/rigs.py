@@ -234,7 +234,7 @@ def _variant_values(name: str, preset: str) -> dict:
     from warpdem.scenes.repose import SCENE
 
     if name not in REPOSE_VARIANTS:
-        from warpdem.params import did_you_mean
+        from warpdem.scenes.params import did_you_mean
 
         raise ParameterError("variant", name, ", ".join(REPOSE_VARIANTS), did_you_mean(name, REPOSE_VARIANTS))
     values = dict(REPOSE_VARIANTS[name][1])
@@ -459,7 +459,7 @@ def rig_plots(result: dict, out: Path) -> dict:
 
 
 def run_cli(args) -> int:
-    """``warpdem calibrate rigs`` (arguments in :mod:`warpdem.calibration.pipeline_cli`): the rig report, or with
+    """``warpdem calibrate rigs`` (arguments in :mod:`warpdem.cli.calibrate`): the rig report, or with
     ``--variants`` the repose factor study (``OUT/repose_factors.json``, rewritten after every batch)."""
     import warp as wp
 

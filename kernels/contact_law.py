@@ -7,7 +7,7 @@ contact kind obeys exactly the same physics. The laws compose as LIGGGHTS' sub-m
 tangential law, a rolling law and cohesion, each a pure ``@wp.func`` in its own file.
 
 Adding a law: write it in a new file, add its value to the enum below and a branch here, and give
-:class:`warpdem.contact_model.ContactModel` its damping mapping and contact time.
+:class:`warpdem.engine.contact_model.ContactModel` its damping mapping and contact time.
 """
 
 import enum
@@ -73,7 +73,7 @@ class ContactLaws:
 @wp.struct
 class ContactTables:
     """The laws of a model and its per-pair tables [world_count · material_count²], index
-    :func:`pair_index`; built on the host by :meth:`warpdem.contact_model.ContactModel.tables`."""
+    :func:`pair_index`; built on the host by :meth:`warpdem.engine.contact_model.ContactModel.tables`."""
 
     laws: ContactLaws
     material_count: int

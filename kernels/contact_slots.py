@@ -1,7 +1,7 @@
 """The history slots every contact kernel shares.
 
 Each particle owns ``count`` slots of a slot array; slot s of particle i is at i·particle_stride + s·slot_stride
-(particle- or slot-major, see :attr:`warpdem.types.Model.contact_slot_major`). A slot holds a key (the partner
+(particle- or slot-major, see :attr:`warpdem.engine.types.Model.contact_slot_major`). A slot holds a key (the partner
 particle, plane or body; −1 = free) and the contact's history. A slot keeps its place while its contact lasts;
 a new contact takes a free slot (its history zeroed); a slot not touched in a step is freed and zeroed (history
 zeroed explicitly on separation, as DEM-Engine does). More contacts than slots count as an overflow, which the

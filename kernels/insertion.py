@@ -41,7 +41,7 @@ def mesh_point_clearance(
 
 
 # ---------------------------------------------------------------------------------------------------------
-# Placement of factory particles on the device (warpdem.insertion.DeviceFeeder)
+# Placement of factory particles on the device (warpdem.engine.insertion.DeviceFeeder)
 # ---------------------------------------------------------------------------------------------------------
 #
 # Each world with a factory has a dense grid of cubic cells over its factories' regions (one margin cell on
@@ -60,7 +60,7 @@ REGION_CYLINDER = wp.constant(1)
 @wp.struct
 class SphereSlots:
     """What activating a particle slot writes: the slot's size and mass (Model) and its motion, active flag and
-    contact history (State); the arrays of :class:`warpdem.types.Model` / ``State`` of the same names."""
+    contact history (State); the arrays of :class:`warpdem.engine.types.Model` / ``State`` of the same names."""
 
     particle_radius: wp.array(dtype=float)
     particle_mass: wp.array(dtype=float)

@@ -1,6 +1,6 @@
 """Kinematic rigid bodies: pose and twist of every body from the device step counter (graph capturable).
 
-Body motion law (``warpdem.bodies.Kinematics``), with X a point in the body frame (the mesh as given, t = 0):
+Body motion law (``warpdem.engine.bodies.Kinematics``), with X a point in the body frame (the mesh as given, t = 0):
 
     x(t) = R(t) (X − c) + c + d(t)
 

@@ -22,7 +22,7 @@ def hertz_normal(
 
     Args: overlap δ [m] (> 0), approach_speed v_n [m/s] (positive when the bodies approach), effective Young's
     modulus E* [Pa], effective radius R* [m], effective mass m* [kg], damping |β| from
-    :meth:`warpdem.contact_model.ContactModel.damping` (which makes the restitution exactly e).
+    :meth:`warpdem.engine.contact_model.ContactModel.damping` (which makes the restitution exactly e).
     Returns (F_n ≥ 0 [N], repulsive; S_n [N/m], the normal tangent stiffness).
 
     References: Hertz (1882); Tsuji, Tanaka & Ishida (1992) for the δ^¼ damping; the sqrt(5/6) factor as in the

@@ -12,7 +12,7 @@ def linear_normal(overlap: float, approach_speed: float, stiffness: float, mass_
     """Linear spring–dashpot normal force: F_n = k_n δ + 2 ζ sqrt(k_n m*) v_n.
 
     Args: overlap δ [m] (> 0), approach_speed v_n [m/s] (positive when the bodies approach), stiffness k_n [N/m],
-    effective mass m* [kg], damping ratio ζ from :meth:`warpdem.contact_model.ContactModel.damping`.
+    effective mass m* [kg], damping ratio ζ from :meth:`warpdem.engine.contact_model.ContactModel.damping`.
     Returns (F_n [N], repulsive; k_n [N/m], the normal tangent stiffness).
 
     The impact is a damped oscillator, so it has closed forms (the verification case): it lasts

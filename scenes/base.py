@@ -19,7 +19,7 @@ from typing import Any, Callable, NamedTuple
 import numpy as np
 
 from warpdem.errors import ParameterError, SimulationError, WarpDEMError
-from warpdem.params import ParamSet, ResolvedParams, did_you_mean
+from warpdem.scenes.params import ParamSet, ResolvedParams, did_you_mean
 
 PRESETS = ("tiny", "small", "paper")
 
@@ -56,14 +56,14 @@ class SceneOutputs:
     """What a built scene publishes for its hooks, its ``measure``, sensors, effects and tools — typed fields
     in place of string keys. A scene with more to record subclasses it in its own module (a dataclass).
 
-    Checkpoints carry it (:mod:`warpdem.checkpoint`), and the particle accounting finds the factories in it."""
+    Checkpoints carry it (:mod:`warpdem.engine.checkpoint`), and the particle accounting finds the factories in it."""
 
     factories: list = field(default_factory=list)
-    """The factories (:class:`warpdem.particles.Factory`) filling the worlds, any number per world."""
+    """The factories (:class:`warpdem.engine.particles.Factory`) filling the worlds, any number per world."""
     feeder: Any = None
-    """The :class:`warpdem.insertion.FactoryFeeder` that runs them (a hook of the simulation), or None."""
+    """The :class:`warpdem.engine.insertion.FactoryFeeder` that runs them (a hook of the simulation), or None."""
     mesh_stage: Any = None
-    """The scene's :class:`warpdem.bodies.MeshBodiesStage` (its walls, wheels, cylinders), or None."""
+    """The scene's :class:`warpdem.engine.bodies.MeshBodiesStage` (its walls, wheels, cylinders), or None."""
     rotating_bodies: tuple[str, ...] = ()
     """Names of the mesh bodies the scene turns about an axis (the same in every world)."""
     outlets: list | None = None
@@ -71,11 +71,11 @@ class SceneOutputs:
     ground_height: list[float] | None = None
     """Per world, the height z [m] of the ground the granules land on, or None."""
     advice: Any = None
-    """The :class:`warpdem.timestep.TimeStepAdvice` the time step was chosen from, or None (the solver's)."""
+    """The :class:`warpdem.engine.timestep.TimeStepAdvice` the time step was chosen from, or None (the solver's)."""
     effects: list | None = None
     """Per world, the gap effects it was built with (``build_with_effects``), or None."""
     accounting: Any = None
-    """The particle ledger of :func:`warpdem.accounting.start_accounting` (None before it starts)."""
+    """The particle ledger of :func:`warpdem.engine.accounting.start_accounting` (None before it starts)."""
 
 
 @dataclass
@@ -118,7 +118,7 @@ class Granules(NamedTuple):
 
 def world_granules(model, state) -> Granules:
     """The granules of every world, whatever an effect replaced a scene's spheres with (:class:`Granules`)."""
-    from warpdem.clump_stage import ClumpStage
+    from warpdem.engine.clump_stage import ClumpStage
 
     W = model.world_count
     free = (state.particle_active.numpy() != 0) & (model.particle_body.numpy() < 0)
@@ -253,7 +253,7 @@ def advance(sim: Simulation, duration: float | None = None, progress=None, frame
     """Run ``sim`` for ``duration`` (default: the scene's) calling its hooks every ``hook_interval`` and writing
     frames every ``frame_interval`` [s]. ``progress(done_fraction)`` is called after every hook interval.
 
-    ``control`` (robustness hook, :class:`warpdem.checkpoint.Checkpointer`): ``control.resume(sim)`` may restore
+    ``control`` (robustness hook, :class:`warpdem.engine.checkpoint.Checkpointer`): ``control.resume(sim)`` may restore
     a checkpoint and return the loop position to continue from; ``control.after_interval(sim, loop)`` runs at
     the end of every interval (checkpoints). ``deadline`` (epoch seconds, :func:`wall_deadline`): once it has
     passed, the end of the current interval is checkpointed through ``control.save`` and
@@ -338,7 +338,7 @@ def plane_bodies(sim: Simulation, position: np.ndarray, world_id: np.ndarray) ->
     particle seen over it so far (it grows, never shrinks), cut where the world's other planes close the
     particles' space (an incline meeting the floor, the walls of a box). ``position`` [m] (n, 3) and
     ``world_id`` (n,) are the frame's active particles."""
-    from warpdem.io import BodyMesh
+    from warpdem.io.frames import BodyMesh
 
     m = sim.model
     start = m.world_plane_start.numpy()
@@ -461,13 +461,13 @@ def run_scene(
     ``renders``, a picture of the last frame. ``out`` is created and checked before the build, so a folder that
     cannot be written fails at once; a summary that still cannot be written goes to a fallback file.
 
-    Robustness (warpdem.checkpoint / watchdog / accounting): ``checkpoint_every`` [s] writes checkpoints to
+    Robustness (warpdem.engine.checkpoint / watchdog / accounting): ``checkpoint_every`` [s] writes checkpoints to
     ``out/checkpoints/``; ``resume`` (a checkpoint file or a run folder) continues from the newest valid one;
     ``watchdog`` (True, False or Watchdog keyword arguments) stops a blown-up run, or fails only that world of a
     batch; the summary's ``mass_balance`` must close (else AccountingError). ``deadline`` (epoch seconds, see
     :func:`wall_deadline`) checkpoints into ``out/checkpoints/`` and raises :class:`WallLimitReached` once it has
     passed; ``resume=out`` continues bitwise."""
-    from warpdem import io
+    from warpdem.io import frames as io
 
     seeds = list(range(len(worlds))) if seeds is None else list(seeds)
     if len(seeds) != len(worlds):
@@ -509,7 +509,7 @@ def run_scene(
     finally:
         bar.close()
     results = scene.measure(sim)
-    from warpdem.accounting import mass_balance
+    from warpdem.engine.accounting import mass_balance
 
     balance = mass_balance(sim, check=False)
     failed = {f.world: f.message for f in dog.failures} if dog is not None else {}
@@ -544,7 +544,7 @@ def _write_run_outputs(scene, sim, worlds, seeds, results, out, frames, renders,
     a failure of one (a missing OpenGL library for the render) is logged and printed, never fatal."""
     import sys
 
-    from warpdem import io
+    from warpdem.io import frames as io
 
     written = {}
     try:
@@ -556,7 +556,7 @@ def _write_run_outputs(scene, sim, worlds, seeds, results, out, frames, renders,
         written["paraview"] = io.write_paraview_script(out)
         if renders:
             try:
-                from warpdem.render import render_frame
+                from warpdem.io.frames.render import render_frame
 
                 written["render"] = render_frame(out)
             except (OSError, WarpDEMError) as err:
@@ -615,7 +615,7 @@ def effective_params(scene: Scene, sim: Simulation, params: ResolvedParams, worl
     main pair's ``restitution`` / ``sliding_friction`` / ``rolling_friction`` / ``cohesion_energy_density`` (the
     particle material against ``material``, read back from the model's pair table); then
     :meth:`Scene.auto_values`. A value still unknown is reported as the string ``"auto"``."""
-    from warpdem.materials import PAIR_PROPERTIES
+    from warpdem.engine.materials import PAIR_PROPERTIES
     from warpdem.scenes.materials import FERTILIZER
 
     values = params.as_dict()
@@ -668,9 +668,9 @@ def _robustness(sim, scene, worlds, seeds, out, checkpoint_every, resume, watchd
     """Watchdog, particle accounting and checkpointing of a run (the robustness hooks of :func:`run_scene`)."""
     import sys
 
-    from warpdem.accounting import start_accounting
-    from warpdem.checkpoint import CHECKPOINT_DIR, Checkpointer, latest_checkpoint
-    from warpdem.watchdog import install_watchdog
+    from warpdem.engine.accounting import start_accounting
+    from warpdem.engine.checkpoint import CHECKPOINT_DIR, Checkpointer, latest_checkpoint
+    from warpdem.engine.watchdog import install_watchdog
 
     dog = None
     if watchdog:

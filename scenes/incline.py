@@ -70,14 +70,14 @@ from importlib import resources
 
 import numpy as np
 
-from warpdem.builder import ModelBuilder
+from warpdem.engine.builder import ModelBuilder
 from warpdem.errors import ParameterError
-from warpdem.params import ParamSet, ParamSpec, contact_specs, register_params, time_step_spec
+from warpdem.scenes.params import ParamSet, ParamSpec, contact_specs, register_params, time_step_spec
 from warpdem.scenes.base import Measurement, Scene, SceneOutputs, Simulation, world_granules
 from warpdem.scenes.materials import (EQUIVALENT_DIAMETER, FERTILIZER, MACHINE_MATERIALS, MATERIAL_NAMES,
                                       add_paper_materials, pair_defaults)
 from warpdem.scenes.measure import rolling_distance
-from warpdem.solver import Solver
+from warpdem.engine.solver import Solver
 
 G = 9.81
 ROLLING_CHOICES = ("standard", "epsd", "none")

@@ -7,9 +7,9 @@ machine materials never touch in the scenes and carry no properties.
 
 from __future__ import annotations
 
-from warpdem.builder import ModelBuilder
-from warpdem.materials import Material
-from warpdem.params import ResolvedParams
+from warpdem.engine.builder import ModelBuilder
+from warpdem.engine.materials import Material
+from warpdem.scenes.params import ResolvedParams
 
 FERTILIZER = "fertilizer"
 MACHINE_MATERIALS = ("PA", "PC", "PLA")

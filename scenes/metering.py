@@ -8,9 +8,9 @@ The model, as the study sets it up in EDEM:
 * **device**: :func:`warpdem.geometry.metering_device_geometry` (hopper and housing PC, fluted wheel PLA with
   D, Z, θ, L, blocking wheel, flap at α and baffle PA; its docstring gives the layout) as mesh bodies; the
   fluted wheel and the blocking wheel turn with the shaft about +x at n r/min from t = 0, the rest is fixed.
-* **fertilizer**: a Factory (:mod:`warpdem.particles`) in a box inside the hopper generates ``fertilizer_mass_g``
+* **fertilizer**: a Factory (:mod:`warpdem.engine.particles`) in a box inside the hopper generates ``fertilizer_mass_g``
   at ``generation_rate_kg_per_s`` (paper: 2 kg at 5 kg/s) with the 15 / 80 / 5 % size classes
-  (:func:`~warpdem.particles.paper_size_distribution`), into slots reserved per world; the box spans the
+  (:func:`~warpdem.engine.particles.paper_size_distribution`), into slots reserved per world; the box spans the
   hopper (``factory_span="hopper"``) or only the fluted wheel's length (``"wheel"``, the ``tiny`` preset: no
   fertilizer parked over the blocking wheel).
 * **ground**: an analytic plane ``ground_drop_mm`` below the outlet whose surface moves at
@@ -64,15 +64,15 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
-from warpdem.bodies import Kinematics, add_mesh_body
-from warpdem.builder import ModelBuilder
-from warpdem.contact_model import ContactModel
+from warpdem.engine.bodies import Kinematics, add_mesh_body
+from warpdem.engine.builder import ModelBuilder
+from warpdem.engine.contact_model import ContactModel
 from warpdem.errors import ParameterError
 from warpdem.geometry import mesh_parts, metering_device_geometry
-from warpdem.insertion import DeviceFeeder, slot_capacity
-from warpdem.params import ParamSet, ParamSpec, contact_specs, register_params, time_step_spec
+from warpdem.engine.insertion import DeviceFeeder, slot_capacity
+from warpdem.scenes.params import ParamSet, ParamSpec, contact_specs, register_params, time_step_spec
 from warpdem.scenes.metering_outputs import TORQUE_CONVENTION
-from warpdem.particles import BoxRegion, Factory, paper_size_distribution
+from warpdem.engine.particles import BoxRegion, Factory, paper_size_distribution
 from warpdem.scenes.base import Measurement, Scene, SceneOutputs, Simulation, check_shared, softened_fertilizer
 from warpdem.scenes.materials import (
     FERTILIZER,
@@ -84,9 +84,9 @@ from warpdem.scenes.materials import (
     add_paper_materials,
 )
 from warpdem.scenes.measure import cvfu
-from warpdem.sensors import PlaneGate
-from warpdem.solver import Solver
-from warpdem.timestep import (
+from warpdem.engine.sensors import PlaneGate
+from warpdem.engine.solver import Solver
+from warpdem.engine.timestep import (
     DEFAULT_RAYLEIGH_FRACTION,
     MAX_HERTZ_FRACTION,
     TimeStepAdvice,
@@ -297,7 +297,7 @@ class LandingRecorder:
 @dataclass
 class MeteringOutputs(SceneOutputs):
     """The device's sensors and geometry beside the shared outputs: ``landing`` (:class:`LandingRecorder`),
-    ``gate`` (the :class:`warpdem.sensors.PlaneGate` under the outlets at height ``gate_z`` [m]) and the
+    ``gate`` (the :class:`warpdem.engine.sensors.PlaneGate` under the outlets at height ``gate_z`` [m]) and the
     per-world ``geometries`` (:func:`warpdem.geometry.metering_device_geometry`)."""
 
     landing: object = None
@@ -526,8 +526,8 @@ def shaft_torque(stage, world: int) -> tuple[np.ndarray, np.ndarray]:
 
 def body_meshes(stage, bodies, time: float):
     """io.BodyMesh of every body of every world at ``time`` [s] (the wheel turned by its kinematics)."""
-    from warpdem.clumps import rotation_to_quaternion
-    from warpdem.io import BodyMesh
+    from warpdem.engine.clumps import rotation_to_quaternion
+    from warpdem.io.frames import BodyMesh
 
     out = []
     for w, world_bodies in enumerate(bodies):

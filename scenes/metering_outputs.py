@@ -28,7 +28,7 @@ def write_tables(out, results, worlds, seeds) -> dict[str, Path]:
     """``cell_masses.csv`` (cell, start and end along the strip [mm], mass [g]) and ``mass_flow.csv`` (window
     centre [s], outlet flow [g/s], shaft torque [N m]) of every finished world; with more than one world both
     start with ``world`` and ``seed`` columns. Returns ``{"cells": path, "flow": path}``."""
-    from warpdem.io import write_csv
+    from warpdem.io.frames import write_csv
 
     out = Path(out)
     rows = _world_columns(results, seeds)

@@ -5,8 +5,8 @@ measure the angle of the pile that forms.
     warpdem run repose --preset tiny --set pair.fertilizer.fertilizer.sliding_friction=0.6 --out runs/repose_hi
 
 The rig, as the study sets it up in EDEM: a bottomless PA cylinder (``cylinder_diameter_mm`` 100 inner ×
-``cylinder_height_mm`` 200, :func:`warpdem.geometry.tube`, a kinematic mesh body of :mod:`warpdem.bodies`)
-stands on a bottom plate (an analytic plane, z = 0) of ``material`` (PA). A factory (:mod:`warpdem.particles`,
+``cylinder_height_mm`` 200, :func:`warpdem.geometry.tube`, a kinematic mesh body of :mod:`warpdem.engine.bodies`)
+stands on a bottom plate (an analytic plane, z = 0) of ``material`` (PA). A factory (:mod:`warpdem.engine.particles`,
 the study's 15 / 80 / 5 % size classes) generates ``fill_mass_g`` (≈ 60 % of the cylinder; paper 1000 g) at
 ``fill_rate_g_per_s`` (paper 2000 g/s) in the cylinder's upper part, poured at ``pour_speed_m_per_s``. After the
 fill, ``settle_s`` of rest; then the cylinder rises at ``lift_speed_mm_per_s`` (paper 1000 mm/min) by
@@ -80,18 +80,18 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from warpdem.bodies import Kinematics, add_mesh_body
-from warpdem.builder import ModelBuilder
+from warpdem.engine.bodies import Kinematics, add_mesh_body
+from warpdem.engine.builder import ModelBuilder
 from warpdem.errors import ParameterError
 from warpdem.geometry import tube
-from warpdem.insertion import FactoryFeeder, slot_capacity
-from warpdem.params import ParamSet, ParamSpec, contact_specs, register_params, time_step_spec
-from warpdem.particles import CylinderRegion, Factory, paper_size_distribution
+from warpdem.engine.insertion import FactoryFeeder, slot_capacity
+from warpdem.scenes.params import ParamSet, ParamSpec, contact_specs, register_params, time_step_spec
+from warpdem.engine.particles import CylinderRegion, Factory, paper_size_distribution
 from warpdem.scenes.base import (Measurement, Scene, SceneOutputs, Simulation, check_shared, softened_fertilizer,
                                  world_granules)
 from warpdem.scenes.materials import FERTILIZER, MATERIAL_NAMES, MATERIALS, add_paper_materials
 from warpdem.scenes.measure import repose_angle
-from warpdem.solver import Solver
+from warpdem.engine.solver import Solver
 
 G = 9.81
 PACKING_FRACTION = 0.58
@@ -341,7 +341,7 @@ def settle(sim) -> float:
 def _body_meshes(stage, meshes, time: float):
     """The cylinder of every world (``meshes``: (vertices [v, 3] m, faces [t, 3]) per world) at its pose at
     ``time`` [s], for frames (io.BodyMesh list; the lift is a pure translation)."""
-    from warpdem.io import BodyMesh
+    from warpdem.io.frames import BodyMesh
 
     out = []
     for w, (verts, faces) in enumerate(meshes):

@@ -50,7 +50,7 @@ def test_drum_lattice_inside_walls(n):
     """Every start site is 0.1 R clear of the bore, the end caps and every other sphere (no initial overlap);
     the drum is the size that the bed fills to DRUM_FILL, larger only when the walls' clearance leaves too few
     sites (a few spheres)."""
-    from warpdem.bench_scenes import DRUM_RADIUS, drum_layout, drum_size
+    from warpdem.tools.bench_scenes import DRUM_RADIUS, drum_layout, drum_size
 
     d, length, pos = drum_layout(n)
     assert pos.shape == (n, 3)
@@ -69,7 +69,7 @@ def test_drum_lattice_inside_walls(n):
 def test_drum_mesh_closes_the_bore():
     """The bore is the tube builder's circumscribed polygon (facets tangent to the inner circle), from x = 0 to L,
     and each end cap covers it."""
-    from warpdem.bench_scenes import drum_mesh
+    from warpdem.tools.bench_scenes import drum_mesh
 
     d, length, segments = 0.1, 0.05, 32
     v, f = drum_mesh(d, length, segments)
@@ -119,7 +119,7 @@ def test_active_counter_sums_active_particles_over_steps_on_the_device():
 
     import warp as wp
 
-    from warpdem.bench_scenes import ActiveCounter
+    from warpdem.tools.bench_scenes import ActiveCounter
 
     active = wp.zeros(8, dtype=wp.int32, device="cpu")
     sim = SimpleNamespace(state=SimpleNamespace(step_count=100, particle_active=active),
@@ -135,7 +135,7 @@ def test_active_counter_sums_active_particles_over_steps_on_the_device():
 def test_softening_table_compares_each_scale_with_the_stiffest_within_seed_noise():
     """Closed form: three seeds a scale; the difference of means against twice the standard error of the
     difference, 2 √(SD²/3 + SD_ref²/3)."""
-    from warpdem.bench_scenes import SOFTENING_SCALARS, softening_table
+    from warpdem.tools.bench_scenes import SOFTENING_SCALARS, softening_table
 
     def summary(flows):
         worlds = [{"seed": seed, "results": {**{k: {"value": 1.0} for k in SOFTENING_SCALARS},
@@ -196,7 +196,7 @@ def test_batch_is_the_17_row_operating_design(tmp_path):
 
 
 def _args(*argv):
-    from warpdem import bench
+    from warpdem.tools import bench
 
     parser = argparse.ArgumentParser()
     bench.register(parser)
@@ -213,7 +213,7 @@ def _args(*argv):
     (("batch", "--sim-time", "nan"), "--sim-time"),
 ])
 def test_bad_flags_name_the_flag(argv, flag):
-    from warpdem import bench
+    from warpdem.tools import bench
 
     with pytest.raises(ParameterError) as err:
         bench.run(_args(*argv))

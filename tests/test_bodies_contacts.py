@@ -11,13 +11,13 @@ import math
 import numpy as np
 import pytest
 
-from warpdem.bodies import MeshBodies, add_mesh_body
-from warpdem.builder import ModelBuilder
+from warpdem.engine.bodies import MeshBodies, add_mesh_body
+from warpdem.engine.builder import ModelBuilder
 from warpdem.geometry import chute, plate, tube
-from warpdem.contact_model import ContactModel
-from warpdem.materials import Material
-from warpdem.solver import Solver
-from warpdem.verify import _impact
+from warpdem.engine.contact_model import ContactModel
+from warpdem.engine.materials import Material
+from warpdem.engine.solver import Solver
+from warpdem.tools.verify import _impact
 
 SOFT = Material("soft", poisson_ratio=0.3, density=2500.0, youngs_modulus=1.0e7)
 R = 0.01

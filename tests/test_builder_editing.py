@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from warpdem.bodies import Kinematics, add_mesh_body
-from warpdem.builder import ModelBuilder
-from warpdem.clumps import Clump
+from warpdem.engine.bodies import Kinematics, add_mesh_body
+from warpdem.engine.builder import ModelBuilder
+from warpdem.engine.clumps import Clump
 from warpdem.errors import ParameterError
 from warpdem.geometry.primitives import plate
 
@@ -95,7 +95,7 @@ def test_mesh_kinematics_per_world_splits_an_all_world_body():
 
 
 def test_factories_are_listed_per_world():
-    from warpdem.particles import BoxRegion, Factory, paper_size_distribution
+    from warpdem.engine.particles import BoxRegion, Factory, paper_size_distribution
 
     b = _builder()
     sizes = paper_size_distribution()

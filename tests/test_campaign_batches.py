@@ -215,7 +215,7 @@ def test_bad_names_and_ranges_fail_before_the_store_is_written(tmp_path):
 
 
 def test_load_campaign_file_errors(tmp_path):
-    from warpdem.config import ConfigError
+    from warpdem.cli.config import ConfigError
 
     bad = tmp_path / "bad.toml"
     bad.write_text('scene = "drop"\n[design\n')

@@ -79,7 +79,7 @@ def test_advance_stopped_twice_then_finished_equals_uninterrupted_state(tmp_path
     """Engine level, every dynamic array and the scene's results compared: the incline rig (tangential and
     rolling history on two planes) and the metering device while its factories fill it and the wheel turns
     (meshes, factory RNG, sensors), each stopped twice by a passed deadline and resumed from its checkpoints."""
-    from warpdem.checkpoint import Checkpointer, latest_checkpoint
+    from warpdem.engine.checkpoint import Checkpointer, latest_checkpoint
     from warpdem.scenes.base import WallLimitReached, advance, get_scene
 
     scene = get_scene(scene_name)

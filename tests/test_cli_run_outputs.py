@@ -12,7 +12,7 @@ import types
 import numpy as np
 import pytest
 
-from warpdem import io
+from warpdem.io import frames as io
 from warpdem.cli import configure_warp_logging, main
 from warpdem.errors import OutputError
 from warpdem.scenes import base
@@ -222,7 +222,7 @@ def test_progress_shows_a_compile_phase_then_a_bar(capsys):
 def test_every_auto_parameter_of_every_scene_is_resolved():
     """No scene leaves a parameter auto that effective_params cannot fill: each auto-default is one of the
     shared ones or answered by the scene's auto_values (checked on the scenes' declarations, no run needed)."""
-    from warpdem.materials import PAIR_PROPERTIES
+    from warpdem.engine.materials import PAIR_PROPERTIES
 
     shared = {"dt", "duration_s", *PAIR_PROPERTIES}
     for name in base.SCENES:
@@ -238,7 +238,7 @@ def test_plane_patches_meet_where_the_incline_meets_the_floor():
     z = 0; both reach beyond the particle by the margin."""
     import math
 
-    from warpdem.builder import ModelBuilder
+    from warpdem.engine.builder import ModelBuilder
 
     b = ModelBuilder()
     b.add_material("fertilizer", poisson_ratio=0.3, density=1500.0, youngs_modulus=1e7)

@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from warpdem.builder import ModelBuilder
-from warpdem.clump_stage import add_clump, clump_stage
-from warpdem.clumps import Clump
+from warpdem.engine.builder import ModelBuilder
+from warpdem.engine.clump_stage import add_clump, clump_stage
+from warpdem.engine.clumps import Clump
 from warpdem.errors import ParameterError
-from warpdem.solver import Solver
+from warpdem.engine.solver import Solver
 
 mm = 1e-3
 RHO = 1500.0

@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from warpdem.builder import ModelBuilder
-from warpdem.clump_stage import ClumpStage, add_clump, clump_stage
-from warpdem.clumps import Clump
-from warpdem.io import quaternion_to_matrix
-from warpdem.solver import Solver
+from warpdem.engine.builder import ModelBuilder
+from warpdem.engine.clump_stage import ClumpStage, add_clump, clump_stage
+from warpdem.engine.clumps import Clump
+from warpdem.io.frames import quaternion_to_matrix
+from warpdem.engine.solver import Solver
 
 mm = 1e-3
 RHO = 1500.0

@@ -3,8 +3,8 @@ trajectories as separate runs (DESIGN §6)."""
 
 import numpy as np
 
-from warpdem.builder import ModelBuilder
-from warpdem.solver import Solver
+from warpdem.engine.builder import ModelBuilder
+from warpdem.engine.solver import Solver
 
 PAIRS = [(0.3, 0.2, 0.05), (0.5, 0.4, 0.1), (0.7, 0.6, 0.2), (0.9, 0.1, 0.0)]
 

@@ -4,8 +4,8 @@ clouds, negative coordinates, far-apart particles, several worlds sharing the sa
 import numpy as np
 import pytest
 
-from warpdem.builder import ModelBuilder
-from warpdem.solver import Solver
+from warpdem.engine.builder import ModelBuilder
+from warpdem.engine.solver import Solver
 
 
 def _cloud(seed, n, worlds):
@@ -65,7 +65,7 @@ def test_worlds_in_the_same_place_never_touch():
 def test_skin_keeps_near_pairs_and_gives_the_same_motion():
     """With a neighbour skin the slots also hold pairs closer than R_i + R_j + skin, the grid search runs only
     when a particle moved more than skin / 2, and the motion equals the every-step search to float rounding."""
-    from warpdem.bench import build_settle
+    from warpdem.tools.bench import build_settle
 
     finals, searches, slots_used = [], [], []
     for skin in (0.0, 5e-4):
@@ -92,7 +92,7 @@ def test_skin_keeps_near_pairs_and_gives_the_same_motion():
 def test_pairs_computed_once_equal_pairs_gathered_twice():
     """newton3 (each pair once, reaction added to the partner; the CPU default) gives the motion of the gather
     form (each particle computes its own contacts) to float rounding, for standard and EPSD rolling."""
-    from warpdem.bench import build_settle
+    from warpdem.tools.bench import build_settle
 
     for rolling in ("standard", "epsd"):
         finals = []

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 import warp as wp
 
-from warpdem.builder import ModelBuilder
-from warpdem.contact_model import ContactModel, hertz_damping_ratio
+from warpdem.engine.builder import ModelBuilder
+from warpdem.engine.contact_model import ContactModel, hertz_damping_ratio
 from warpdem.errors import ParameterError
 from warpdem.kernels.contact_law import NormalLaw, RollingLaw, TangentialLaw
-from warpdem.materials import Material
-from warpdem.solver import Solver
+from warpdem.engine.materials import Material
+from warpdem.engine.solver import Solver
 
 GLASS = Material("glass", poisson_ratio=0.2, density=2800.0, youngs_modulus=4.8e10)
 KERNELS = Path(__file__).resolve().parents[1] / "kernels"

@@ -5,10 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from warpdem.builder import ModelBuilder, resolve_device
+from warpdem.engine.builder import ModelBuilder, resolve_device
 from warpdem.errors import CapacityError, ParameterError, SimulationError
-from warpdem.materials import Material
-from warpdem.solver import Solver
+from warpdem.engine.materials import Material
+from warpdem.engine.solver import Solver
 
 
 def _builder():

@@ -7,11 +7,11 @@ import types
 import numpy as np
 import pytest
 
-from warpdem.builder import ModelBuilder
-from warpdem.checkpoint import restore, snapshot, write_checkpoint
+from warpdem.engine.builder import ModelBuilder
+from warpdem.engine.checkpoint import restore, snapshot, write_checkpoint
 from warpdem.errors import ParameterError
-from warpdem.insertion import activate_particles
-from warpdem.solver import Solver
+from warpdem.engine.insertion import activate_particles
+from warpdem.engine.solver import Solver
 
 
 def _bed(layout, newton3):

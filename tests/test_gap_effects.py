@@ -5,12 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from warpdem.builder import ModelBuilder
+from warpdem.engine.builder import ModelBuilder
 from warpdem.calibration.gap.effects import EFFECTS, build_with_effects
 from warpdem.calibration.gap.hook import builder_hook
 from warpdem.errors import ParameterError
 from warpdem.scenes.base import advance, get_scene
-from warpdem.solver import Solver
+from warpdem.engine.solver import Solver
 
 G = 9.81
 
@@ -78,14 +78,14 @@ def test_particle_shape_keeps_volume_and_turns_spheres_into_clumps():
     body = model.particle_body.numpy()
     assert active[:20].all() and not active[20:40].any()  # world 1's spheres stay as inactive slots
     assert (body[40:] >= 0).all() and len(body) == 40 + 40  # two members per clump
-    from warpdem.clump_stage import clump_stage
+    from warpdem.engine.clump_stage import clump_stage
 
     masses = clump_stage(model).clump_mass
     assert masses == pytest.approx(1580.0 * 4 / 3 * math.pi * r0[20:40] ** 3, rel=5e-3)
 
 
 def test_size_width_widens_the_factory_fill_and_keeps_the_mean_particle_mass():
-    from warpdem.particles import BoxRegion, Factory, paper_size_distribution
+    from warpdem.engine.particles import BoxRegion, Factory, paper_size_distribution
 
     base = paper_size_distribution()
     b = _builder_with_spheres(2, 1)
@@ -105,7 +105,7 @@ def test_size_width_widens_the_factory_fill_and_keeps_the_mean_particle_mass():
 
 
 def _rotating_body_builder():
-    from warpdem.bodies import Kinematics, add_mesh_body
+    from warpdem.engine.bodies import Kinematics, add_mesh_body
     from warpdem.geometry.primitives import plate
 
     b = ModelBuilder(2)

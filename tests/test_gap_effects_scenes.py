@@ -60,7 +60,7 @@ INCLINE = [None, {"cohesion": _middle("cohesion")}, {"air_drag": _middle("air_dr
 def test_clumps_start_seated_on_the_incline_like_the_sphere():
     """The clump that replaces the sphere touches the incline (gap 0 to 1 µm, as the sphere does) with its long
     axis in the plate, neither overlapping it (the issue: up to 0.35 mm) nor hovering."""
-    from warpdem.clump_stage import clump_stage
+    from warpdem.engine.clump_stage import clump_stage
 
     scene = get_scene("incline")
     worlds = [scene.resolve({}, preset="tiny") for _ in INCLINE]
@@ -128,7 +128,7 @@ def _short(scene_name, duration):
 def test_factory_scenes_start_with_every_effect(scene_name, duration):
     sim = _short(scene_name, duration)
     if "particle_shape" in PAIRS[scene_name]:  # the fill is clumps: no free sphere left, one clump per granule
-        from warpdem.clump_stage import clump_stage
+        from warpdem.engine.clump_stage import clump_stage
 
         w = 1 + PAIRS[scene_name].index("particle_shape")
         m, s = sim.model, sim.state
@@ -172,7 +172,7 @@ def test_metering_with_each_effect(metering):
 
 
 def test_a_clump_fill_resumes_from_a_checkpoint_as_if_never_stopped(tmp_path):
-    from warpdem.checkpoint import restore, save_checkpoint
+    from warpdem.engine.checkpoint import restore, save_checkpoint
 
     scene = get_scene("repose")
 

@@ -18,7 +18,7 @@ from warpdem.geometry.metering import (
     mesh_parts,
     metering_device_geometry,
 )
-from warpdem.particles import paper_size_distribution
+from warpdem.engine.particles import paper_size_distribution
 
 SIZES = paper_size_distribution()
 D_MIN, D_MAX = SIZES.diameter_min, SIZES.diameter_max  # 3.6 and 5.4 mm

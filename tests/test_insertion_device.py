@@ -1,4 +1,4 @@
-"""Factory placement on the device (warpdem.insertion.DeviceFeeder, issue 13): one set of launches for every world
+"""Factory placement on the device (warpdem.engine.insertion.DeviceFeeder, issue 13): one set of launches for every world
 places what the host factory (FactoryFeeder) places — the same size distribution, the same delivered mass and
 rate, never an overlap, every sphere inside its region — and a world of a batch places exactly as it does alone.
 Tiny sizes on the CPU (the same kernels run on CUDA)."""
@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 import warp as wp
 
-from warpdem.builder import ModelBuilder
+from warpdem.engine.builder import ModelBuilder
 from warpdem.errors import CapacityError, ParameterError
-from warpdem.insertion import DeviceFeeder, FactoryFeeder, slot_capacity
-from warpdem.materials import Material
-from warpdem.particles import BoxRegion, CylinderRegion, Factory, MeshRegion, paper_size_distribution
+from warpdem.engine.insertion import DeviceFeeder, FactoryFeeder, slot_capacity
+from warpdem.engine.materials import Material
+from warpdem.engine.particles import BoxRegion, CylinderRegion, Factory, MeshRegion, paper_size_distribution
 
 SIZES = paper_size_distribution()
 DENSITY = 1580.0
@@ -164,9 +164,9 @@ def test_device_feeder_refuses_what_it_cannot_place():
 def test_placement_and_sensor_kernels_generate_cuda_code(tmp_path):
     """The same kernels run on CUDA: the placement, activation and device-sensor modules compile to sm_90 PTX
     (NVRTC, no GPU needed)."""
-    import warpdem.insertion
+    import warpdem.engine.insertion
     from warpdem.kernels import insertion, sensors
 
-    for module in (insertion, sensors, warpdem.insertion):
+    for module in (insertion, sensors, warpdem.engine.insertion):
         paths = wp.compile_aot_module(module, arch=90, use_ptx=True, module_dir=tmp_path)
         assert paths and all(Path(p).stat().st_size > 0 for p in paths)

@@ -1,4 +1,4 @@
-"""warpdem.io: VTP/PVD frames, npz and CSV. Checks exact round trips, the pose transform of body meshes against
+"""warpdem.io.frames: VTP/PVD frames, npz and CSV. Checks exact round trips, the pose transform of body meshes against
 the axis-angle rotation formula, and that pyvista (VTK's own XML reader) opens the frames with every field."""
 
 import math
@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from warpdem import io
+from warpdem.io import frames as io
 from warpdem.errors import ParameterError, WarpDEMError
 
 

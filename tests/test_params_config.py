@@ -2,9 +2,9 @@
 
 import pytest
 
-from warpdem.config import ConfigError, load_run_config, parse_run_config
+from warpdem.cli.config import ConfigError, load_run_config, parse_run_config
 from warpdem.errors import ParameterError, WarpDEMError
-from warpdem.params import ParamSet, ParamSpec, contact_specs
+from warpdem.scenes.params import ParamSet, ParamSpec, contact_specs
 
 GOOD = """
 scene = "metering"

@@ -3,7 +3,7 @@
 import pytest
 
 from warpdem.errors import ParameterError
-from warpdem.params import (
+from warpdem.scenes.params import (
     PAIR_PROPERTY_SPECS,
     ParamSet,
     ParamSpec,
@@ -213,6 +213,6 @@ def test_did_you_mean_case_slip():
 
 
 def test_pair_properties_match_the_material_table():
-    from warpdem.materials import PAIR_PROPERTIES
+    from warpdem.engine.materials import PAIR_PROPERTIES
 
     assert tuple(PAIR_PROPERTY_SPECS) == PAIR_PROPERTIES

@@ -8,7 +8,7 @@ import pytest
 import trimesh
 
 from warpdem.errors import ParameterError
-from warpdem.particles import (
+from warpdem.engine.particles import (
     BoxRegion, CellGrid, CylinderRegion, Factory, InsertionWarning, MeshRegion, SizeClass, SizeDistribution,
     paper_size_distribution,
 )

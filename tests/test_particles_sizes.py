@@ -7,7 +7,7 @@ import pytest
 from scipy import stats
 
 from warpdem.errors import ParameterError
-from warpdem.particles import SizeClass, SizeDistribution, paper_size_distribution
+from warpdem.engine.particles import SizeClass, SizeDistribution, paper_size_distribution
 
 mm = 1e-3
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from warpdem.errors import ParameterError, WarpDEMError
-from warpdem.peers import run as peers
-from warpdem.peers.scene import settle_scene
+from warpdem.tools.peers import run as peers
+from warpdem.tools.peers.scene import settle_scene
 
 R = 2.145e-3
 A = 2.2 * R

@@ -5,13 +5,13 @@ import numpy as np
 import pytest
 from test_robust_helpers import assert_same_state, box_sim, state_of
 
-from warpdem.accounting import AccountingError, mass_balance, remove_particles, start_accounting
-from warpdem.builder import ModelBuilder
-from warpdem.clump_stage import add_clump
-from warpdem.clumps import Clump
+from warpdem.engine.accounting import AccountingError, mass_balance, remove_particles, start_accounting
+from warpdem.engine.builder import ModelBuilder
+from warpdem.engine.clump_stage import add_clump
+from warpdem.engine.clumps import Clump
 from warpdem.errors import ParameterError
 from warpdem.scenes.base import Simulation, advance
-from warpdem.solver import Solver
+from warpdem.engine.solver import Solver
 
 
 def _run(**kw):

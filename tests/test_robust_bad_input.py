@@ -7,13 +7,13 @@ functions the device scenes call (load_mesh, hopper, tube, set_pair, finalize, S
 
 import pytest
 
-from warpdem.builder import ModelBuilder
+from warpdem.engine.builder import ModelBuilder
 from warpdem.cli import main
 from warpdem.geometry import hopper, load_mesh, tube
-from warpdem.params import ParamSet, ParamSpec
+from warpdem.scenes.params import ParamSet, ParamSpec
 from warpdem.scenes import base
 from warpdem.scenes.base import Measurement, Scene, Simulation
-from warpdem.solver import Solver
+from warpdem.engine.solver import Solver
 
 PROBE = ParamSet("probe", (
     ParamSpec("mesh_path", "", kind="str", help="a wall mesh to load"),

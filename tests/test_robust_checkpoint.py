@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 from test_robust_helpers import assert_same_state, box_sim, state_of
 
-from warpdem.accounting import mass_balance, start_accounting
-from warpdem.checkpoint import (CheckpointError, Checkpointer, checkpoint_files, latest_checkpoint,
+from warpdem.engine.accounting import mass_balance, start_accounting
+from warpdem.engine.checkpoint import (CheckpointError, Checkpointer, checkpoint_files, latest_checkpoint,
                                 load_checkpoint, save_checkpoint)
 from warpdem.cli import main
 from warpdem.scenes.base import SceneOutputs, advance
-from warpdem.watchdog import install_watchdog
+from warpdem.engine.watchdog import install_watchdog
 
 
 def _box(**kw):
@@ -156,7 +156,7 @@ def test_host_objects_come_back_with_their_types(tmp_path):
     b = _box(factory=False)
     kept = []
     b.outputs = HostOutputs(marker=Marker("x", np.zeros(2)), history=kept, rng=np.random.default_rng(0))
-    from warpdem.checkpoint import restore
+    from warpdem.engine.checkpoint import restore
 
     restore(b, path)
     assert isinstance(b.outputs.marker, Marker) and b.outputs.marker.name == "outlet"

@@ -5,10 +5,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from warpdem.builder import ModelBuilder
-from warpdem.particles import BoxRegion, Factory, SizeClass, SizeDistribution
+from warpdem.engine.builder import ModelBuilder
+from warpdem.engine.particles import BoxRegion, Factory, SizeClass, SizeDistribution
 from warpdem.scenes.base import SceneOutputs, Simulation
-from warpdem.solver import Solver
+from warpdem.engine.solver import Solver
 
 RADIUS = 2.0e-3
 DENSITY = 1580.0

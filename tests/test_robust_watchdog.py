@@ -7,13 +7,13 @@ import numpy as np
 import pytest
 from test_robust_helpers import box_sim
 
-from warpdem.accounting import mass_balance, start_accounting
-from warpdem.builder import ModelBuilder
+from warpdem.engine.accounting import mass_balance, start_accounting
+from warpdem.engine.builder import ModelBuilder
 from warpdem.errors import SimulationError
-from warpdem.params import ParamSet, ParamSpec
+from warpdem.scenes.params import ParamSet, ParamSpec
 from warpdem.scenes.base import Measurement, Scene, Simulation, advance, run_scene
-from warpdem.solver import Solver
-from warpdem.watchdog import Watchdog, install_watchdog
+from warpdem.engine.solver import Solver
+from warpdem.engine.watchdog import Watchdog, install_watchdog
 
 T_R = 4.408e-5  # Rayleigh time of the 2 mm fertilizer sphere [s] (checked below against the solver's advice)
 

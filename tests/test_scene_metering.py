@@ -9,16 +9,16 @@ import math
 import numpy as np
 import pytest
 
-from warpdem import io
-from warpdem.builder import ModelBuilder
+from warpdem.io import frames as io
+from warpdem.engine.builder import ModelBuilder
 from warpdem.errors import ParameterError
-from warpdem.insertion import activate_particles, slot_capacity
-from warpdem.materials import Material
-from warpdem.particles import paper_size_distribution
+from warpdem.engine.insertion import activate_particles, slot_capacity
+from warpdem.engine.materials import Material
+from warpdem.engine.particles import paper_size_distribution
 from warpdem.scenes import metering
 from warpdem.scenes.base import run_scene
 from warpdem.scenes.measure import cvfu
-from warpdem.solver import Solver, advise_time_step
+from warpdem.engine.solver import Solver, advise_time_step
 
 SPEEDS = (90.0, 60.0)  # rpm: the tiny preset's, and a slower shaft
 

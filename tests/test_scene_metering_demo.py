@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from warpdem import io
+from warpdem.io import frames as io
 from warpdem.cli import main
 from warpdem.scenes import demo_cli
 

@@ -6,8 +6,8 @@ in the straight run's state with the same cell masses, flow and generated mass."
 import numpy as np
 from test_robust_helpers import assert_same_state, state_of
 
-from warpdem.accounting import start_accounting
-from warpdem.checkpoint import Checkpointer, checkpoint_files, load_checkpoint
+from warpdem.engine.accounting import start_accounting
+from warpdem.engine.checkpoint import Checkpointer, checkpoint_files, load_checkpoint
 from warpdem.scenes import metering
 from warpdem.scenes.base import advance
 

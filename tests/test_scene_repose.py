@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from warpdem.accounting import mass_balance, start_accounting
+from warpdem.engine.accounting import mass_balance, start_accounting
 from warpdem.errors import ParameterError
 from warpdem.scenes.base import advance, get_scene
 from warpdem.scenes.repose import SCENE, lift_kinematics, timeline

@@ -6,7 +6,7 @@ import warp as wp
 
 from warpdem.errors import ParameterError
 from warpdem.scenes.measure import cvfu
-from warpdem.sensors import BinGrid, BoxGate, ParticleProbe, PlaneGate
+from warpdem.engine.sensors import BinGrid, BoxGate, ParticleProbe, PlaneGate
 
 WORLDS = 3
 

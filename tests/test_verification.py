@@ -3,7 +3,7 @@
 
 import pytest
 
-from warpdem.verify import CASES
+from warpdem.tools.verify import CASES
 
 
 @pytest.mark.parametrize("name", sorted(CASES))

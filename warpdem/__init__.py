@@ -10,12 +10,12 @@ Importing warpdem imports Warp and NumPy only; trimesh, scipy, pyvista and matpl
 
 __version__ = "0.1.0"
 
-from warpdem.builder import ModelBuilder, resolve_device
-from warpdem.contact_model import ContactModel
+from warpdem.engine.builder import ModelBuilder, resolve_device
+from warpdem.engine.contact_model import ContactModel
 from warpdem.errors import CapacityError, ParameterError, SimulationError, WarpDEMError
-from warpdem.materials import Material, PairProperties
-from warpdem.solver import Solver, Stage, advise_time_step
-from warpdem.types import Model, State
+from warpdem.engine.materials import Material, PairProperties
+from warpdem.engine.solver import Solver, Stage, advise_time_step
+from warpdem.engine.types import Model, State
 
 
 def get_scene(name: str):

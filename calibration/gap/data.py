@@ -48,7 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from warpdem.errors import ParameterError, WarpDEMError
-from warpdem.params import did_you_mean
+from warpdem.scenes.params import did_you_mean
 
 REQUIRED = ("scene", "observable", "replicate", "value", "unit")
 OPTIONAL = ("sd", "n", "condition")

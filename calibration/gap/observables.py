@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from warpdem.errors import ParameterError, WarpDEMError
-from warpdem.params import did_you_mean
+from warpdem.scenes.params import did_you_mean
 from warpdem.scenes.base import Measurement
 
 HARMONICS = 3

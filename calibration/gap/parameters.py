@@ -28,7 +28,7 @@ import numpy as np
 
 from warpdem.calibration.gap.effects import EFFECTS, EffectParam
 from warpdem.errors import ParameterError
-from warpdem.params import did_you_mean
+from warpdem.scenes.params import did_you_mean
 
 PRIOR_FACTOR = (0.7, 1.3)
 """Prior of a contact-pair parameter: this factor range × the value the runs use."""

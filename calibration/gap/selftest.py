@@ -43,7 +43,7 @@ from warpdem.calibration.gap.data import Observation, RealData
 from warpdem.calibration.gap.ledger import holm
 from warpdem.calibration.gap.parameters import catalogue
 from warpdem.errors import ParameterError
-from warpdem.params import did_you_mean
+from warpdem.scenes.params import did_you_mean
 
 TARGETS = {"ledger_false_alarm_rate": ("<=", 0.10), "attribution_false_alarm_rate": ("<=", 0.10),
            "top1_rate": (">=", 0.90), "mean_shrink": (">=", 0.70), "parameter_rate": (">=", 0.90)}

@@ -7,7 +7,7 @@ One effect per module of this package, beside the solver stage it needs (its ker
 scene is refused naming both.
 
 :func:`build_with_effects` builds any Scene with a per-world choice of effects and magnitudes: the effects edit
-the scene's :class:`warpdem.builder.ModelBuilder` through its public editing API as ``finalize`` starts
+the scene's :class:`warpdem.engine.builder.ModelBuilder` through its public editing API as ``finalize`` starts
 (:func:`warpdem.calibration.gap.hook.builder_hook`), and may add a stage that needs the built scene's typed
 outputs (:class:`warpdem.scenes.base.SceneOutputs`).
 """
@@ -19,7 +19,7 @@ import pkgutil
 
 from warpdem.calibration.gap.effects.base import Effect, EffectParam
 from warpdem.errors import ParameterError
-from warpdem.params import did_you_mean
+from warpdem.scenes.params import did_you_mean
 
 
 def _discover() -> dict[str, Effect]:
@@ -90,8 +90,8 @@ def build_with_effects(scene, worlds, seeds, device=None, settings=None):
 
 
 def mesh_stage(model):
-    """The model's :class:`warpdem.bodies.MeshBodiesStage` (the scene's own, the first), or None."""
-    from warpdem.bodies import MeshBodiesStage
+    """The model's :class:`warpdem.engine.bodies.MeshBodiesStage` (the scene's own, the first), or None."""
+    from warpdem.engine.bodies import MeshBodiesStage
 
     return next((e for e in model.extensions if isinstance(e, MeshBodiesStage)), None)
 

@@ -6,7 +6,7 @@ import numpy as np
 import warp as wp
 
 from warpdem.calibration.gap.effects.base import Effect, EffectParam
-from warpdem.solver import Stage
+from warpdem.engine.solver import Stage
 
 
 class AirDrag(Effect):

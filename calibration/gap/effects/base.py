@@ -3,7 +3,7 @@
 An effect has one or two parameters with physical prior ranges (:class:`EffectParam`) and acts through two
 hooks, both per world so a prior sweep is one batched simulation:
 
-- ``before_finalize(builder, world, values)`` — edits the scene's :class:`warpdem.builder.ModelBuilder` just
+- ``before_finalize(builder, world, values)`` — edits the scene's :class:`warpdem.engine.builder.ModelBuilder` just
   before ``finalize``, only through the builder's public editing API (``spheres``, ``replace_sphere_with_clump``,
   ``world_planes`` / ``set_plane_material``, ``pair`` / ``set_pair``, ``mesh_bodies`` / ``set_mesh_kinematics``,
   ``world_factories``, ``find_stage`` / ``add_stage``);
@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from warpdem.errors import ParameterError
-from warpdem.params import did_you_mean
+from warpdem.scenes.params import did_you_mean
 
 
 @dataclass(frozen=True)
@@ -93,5 +93,5 @@ class Effect:
 
 
 def rotating(kinematics) -> bool:
-    """Whether a mesh body's :class:`warpdem.bodies.Kinematics` turns it about an axis."""
+    """Whether a mesh body's :class:`warpdem.engine.bodies.Kinematics` turns it about an axis."""
     return float(np.linalg.norm(kinematics.axis_direction)) > 0.0 and kinematics.angular_speed != 0.0

@@ -27,7 +27,7 @@ class DeliveryTube(Effect):
     observables = ("flow_harmonics", "cvfu_pct")
 
     def after_build(self, sim, values_by_world):
-        from warpdem.bodies import MeshBodies
+        from warpdem.engine.bodies import MeshBodies
         from warpdem.geometry.primitives import tube
 
         out = sim.outputs

@@ -30,7 +30,7 @@ class GroundBounce(Effect):
         return super().check({"soil_friction": 0.5, **values})
 
     def before_finalize(self, builder, world, values):
-        from warpdem.materials import Material
+        from warpdem.engine.materials import Material
 
         if "soil" not in [m.name for m in builder.materials.materials]:
             builder.add_material(Material("soil", **self.SOIL))

@@ -9,7 +9,7 @@ from warpdem.errors import ParameterError
 class HousingVibration(Effect):
     """The housing and hopper shake (tractor engine, soil-bin carriage): a vertical sinusoidal vibration.
 
-    Physics: every mesh body that does not rotate is given x(t) += A (sin 2π f t) ẑ (warpdem.bodies.Kinematics
+    Physics: every mesh body that does not rotate is given x(t) += A (sin 2π f t) ẑ (warpdem.engine.bodies.Kinematics
     oscillate). Measured frame vibration on tractor-mounted seeders: A ≈ 0.05–0.5 mm at f ≈ 10–40 Hz
     (peak accelerations up to ~2 g). Prior A ∈ [0, 0.5] mm, f ∈ [10, 40] Hz. Moves: the outlet mass-flow
     spectrum at f (a line of its own), the packing in the grooves (cell masses).
@@ -24,7 +24,7 @@ class HousingVibration(Effect):
     observables = ("flow_harmonics", "cell_masses_g")
 
     def before_finalize(self, builder, world, values):
-        from warpdem.bodies import Kinematics
+        from warpdem.engine.bodies import Kinematics
 
         bodies = builder.mesh_bodies(world)
         if not bodies:

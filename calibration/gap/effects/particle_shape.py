@@ -8,7 +8,7 @@ import math
 import numpy as np
 
 from warpdem.calibration.gap.effects.base import Effect, EffectParam
-from warpdem.solver import Stage
+from warpdem.engine.solver import Stage
 
 
 def _axis_to_quaternion(axis: np.ndarray) -> np.ndarray:
@@ -25,7 +25,7 @@ def _axis_to_quaternion(axis: np.ndarray) -> np.ndarray:
 def two_sphere_clump(radius: float, aspect_ratio: float, density: float):
     """Two equal spheres on the body x axis, centres 2a(λ − 1) apart, scaled so that the union has the volume of
     a sphere of ``radius`` [m] (length / width = λ = ``aspect_ratio``)."""
-    from warpdem.clumps import Clump
+    from warpdem.engine.clumps import Clump
 
     a, lam = radius, aspect_ratio
     trial = Clump([(-a * (lam - 1), 0, 0), (a * (lam - 1), 0, 0)], [a, a], density=density, resolution=96)
@@ -46,7 +46,7 @@ class ClumpFill(Stage):
     """
 
     def __init__(self, built: "ClumpFillBuilder", model, state):
-        from warpdem.clump_stage import ClumpStage
+        from warpdem.engine.clump_stage import ClumpStage
 
         self.clumps = next(e for e in model.extensions if isinstance(e, ClumpStage))
         self.sphere_slots = np.concatenate([np.asarray(s, np.int64) for s in built.sphere_slots])
@@ -57,9 +57,9 @@ class ClumpFill(Stage):
         self.converted = np.zeros(self.sphere_slots.size, bool)
 
     def __call__(self, sim) -> None:
-        from warpdem.clumps import rotation_to_quaternion
-        from warpdem.insertion import activate_particles
-        from warpdem.io import quaternion_to_matrix
+        from warpdem.engine.clumps import rotation_to_quaternion
+        from warpdem.engine.insertion import activate_particles
+        from warpdem.io.frames import quaternion_to_matrix
 
         model, state, c = sim.model, sim.state, self.clumps
         vertical = quaternion_to_matrix(_axis_to_quaternion(np.array([0.0, 0.0, 1.0])))
@@ -133,7 +133,7 @@ class ParticleShape(Effect):
     Physics: the study's granules have sphericity 0.97 but are irregular; an elongated clump resists rolling by
     its shape (it must lift its centre to roll) instead of by a rolling-friction coefficient. Aspect ratio
     λ = length / width of the clump, λ ∈ [1.05, 1.6] (3-D scans of organic fertilizer granules); the two
-    spheres keep the volume of the original sphere (warpdem.clumps.Clump, exact union volume).
+    spheres keep the volume of the original sphere (warpdem.engine.clumps.Clump, exact union volume).
     A sphere a scene places (the incline's granule) becomes a clump at build time: resting on a plate, it lies
     on it (long axis in the plate, at an azimuth drawn per world) with the sphere's gap to it, so it starts
     neither overlapping nor hovering (ModelBuilder.replace_sphere_with_clump); a free sphere gets a random
@@ -173,7 +173,7 @@ class ParticleShape(Effect):
 
     @staticmethod
     def _fill_with_clumps(builder, world, lam):
-        from warpdem.clump_stage import add_clump
+        from warpdem.engine.clump_stage import add_clump
 
         reserved = builder.spheres(world, active=False)
         if len(reserved) == 0:

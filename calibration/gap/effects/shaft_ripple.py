@@ -9,7 +9,7 @@ import warp as wp
 
 from warpdem.calibration.gap.effects.base import Effect, EffectParam, rotating
 from warpdem.errors import ParameterError
-from warpdem.solver import Stage
+from warpdem.engine.solver import Stage
 
 
 class ShaftRipple(Effect):
@@ -53,7 +53,7 @@ class RippleStageBuilder:
         self.values_by_world: dict[int, dict] = {}
 
     def finalize(self, model, state) -> "RippleStage":
-        from warpdem.bodies import MeshBodiesStage
+        from warpdem.engine.bodies import MeshBodiesStage
 
         bodies = next(e for e in model.extensions if isinstance(e, MeshBodiesStage))
         amp = np.zeros(max(bodies.body_count, 1), np.float32)

@@ -16,7 +16,7 @@ class WidenedSizes:
     ``base`` (so the scene's time step, chosen for its smallest particle, and its slots, reserved for its largest,
     stay valid) and c chosen so that the mean particle volume E[d'³] equals E[d³]: the same mass is the same
     expected particle count, so the slots the scene reserved suffice. Samples like
-    :meth:`warpdem.particles.SizeDistribution.sample`."""
+    :meth:`warpdem.engine.particles.SizeDistribution.sample`."""
 
     def __init__(self, base, width_factor: float):
         self.base = base

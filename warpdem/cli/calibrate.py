@@ -1,0 +1,69 @@
+"""``warpdem calibrate paper [--preset tiny|small|paper] [--device D] [--out DIR] [--stages ...]
+[--wall-limit SECONDS]``: the study's calibration and optimisation pipeline with our simulations; writes
+DIR/report.md, DIR/pipeline.json, plots, and resumes from DIR/pipeline.sqlite (after a crash, or after its
+wall-time limit stopped it)."""
+
+from __future__ import annotations
+
+from warpdem.cli.doe import add_batch_options
+
+
+def register(parser) -> None:
+    parser.add_argument("target", choices=tuple(TARGETS), help="'paper' = the fluted-wheel EDEM study; 'rigs' = its "
+                        "three calibration rigs at its parameters (warpdem.calibration.rigs)")
+    parser.add_argument("--preset", default="small", help="tiny | small | paper (default small)")
+    parser.add_argument("--device", default=None, help="cpu or cuda:N (default: CUDA if present, else CPU)")
+    parser.add_argument("--out", default="calibration_run", help="output folder (report.md, pipeline.json, plots/, pipeline.sqlite)")
+    parser.add_argument("--stages", default="rolling,repose,metering",
+                        help="comma-separated stages to run (default all: rolling,repose,metering)")
+    add_batch_options(parser)
+    parser.add_argument("--seeds", type=int, default=3, help="rigs: seeds per rig and variant (default 3)")
+    parser.add_argument("--rigs", default="drop,incline,repose", help="rigs: which rigs (default all)")
+    parser.add_argument("--variants", default=None,
+                        help="rigs: run the repose factor study on these variants ('all' or comma-separated) instead")
+
+
+def run(args) -> int:
+    return TARGETS[args.target](args)
+
+
+def run_paper(args) -> int:
+    """``calibrate paper``: the study's pipeline (rolling friction, repose, metering BBDs)."""
+    import sys
+    from pathlib import Path
+
+    from warpdem.calibration.campaign import CampaignInterrupted
+    from warpdem.calibration.executors import make_executor
+    from warpdem.calibration.pipeline import run_pipeline
+    from warpdem.scenes.base import resume_message, wall_deadline
+
+    deadline = wall_deadline(args.wall_limit)
+    from warpdem.io import frames as io
+
+    io.check_output_dir(args.out, "--out")  # before the pipeline runs, not after it
+    stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
+    executor = make_executor(args.executor, args.scheduler, args.workers, args.gpus)
+    try:
+        results = run_pipeline(args.preset, args.device, args.out, executor, stages, progress=not args.quiet,
+                               deadline=deadline)
+    except CampaignInterrupted as stop:
+        print(resume_message(stop, getattr(args, "argv", sys.argv[1:])))
+        return 0
+    finally:
+        if hasattr(executor, "close"):
+            executor.close()
+    for stage, r in results["stages"].items():
+        print(f"{stage}: " + (f"skipped ({r['skipped']})" if "skipped" in r else "done"))
+    print(f"wall time {results['wall_time_s']:.1f} s on {results['device']}; wrote {Path(args.out) / 'report.md'}")
+    return 0
+
+
+def run_rigs(args) -> int:
+    """``calibrate rigs``: the drop, incline and repose rigs at the study's parameters."""
+    from warpdem.calibration.rigs import run_cli
+
+    return run_cli(args)
+
+
+TARGETS = {"paper": run_paper, "rigs": run_rigs}
+"""``calibrate TARGET`` -> the function (args -> exit code) that runs it; a new target is one more entry."""

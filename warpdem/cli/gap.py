@@ -1,0 +1,271 @@
+"""``warpdem gap``: sim-to-real gap diagnosis.
+
+    warpdem gap diagnose --real DATA.csv --heldout 2 --effects cohesion,ground_bounce --preset small --out runs/gap
+    warpdem gap diagnose --study --scene metering --preset paper --out runs/gap-table20  # the study's Table 20
+    warpdem gap selftest --scene drop --preset tiny --json selftest.json    # or --scene all
+    warpdem gap effects                                                     # the effect library and priors
+    warpdem gap observables metering                                        # names and units for a CSV
+
+``diagnose`` reads measurements (CSV format: warpdem.calibration.gap.data), simulates the scene of each
+condition over seeds, ranks the candidates — unmodelled effects and re-fits of the model's own calibrated
+parameters (warpdem.calibration.gap.parameters) — by held-out shrink, and writes report.md / report.json /
+waterfall.png. ``--predict key=value ...`` adds a prediction (cell masses, CVFU or any result, mean and 90 %
+interval over seeds) at that condition with the best effect, e.g. the study's operating optimum.
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import sys
+import time
+
+import numpy as np
+
+from warpdem.errors import ParameterError
+from warpdem.scenes.params import did_you_mean
+
+STUDY_OPTIMUM = {"working_length_mm": 31.0, "shaft_speed_rpm": 28.0, "flap_angle_deg": -1.0,
+                 "inscribed_diameter_mm": 38.0, "grooves": 6, "lead_angle_deg": 65.0}
+"""The study's operating optimum (L 31 mm, n 28 rpm, α −1°) on the centre wheel (D 38 mm, Z 6, θ 65°)."""
+
+
+DIAGNOSE_HELP = """Compare measured data with simulations of the scene that reproduces the test, locate
+the gap and rank candidate effects by how far each closes it.
+
+Every measured condition is simulated over --seeds seeds, unmodified and over each candidate's
+prior (a coarse grid, then runs at the surrogate's minimum, all with the same seeds); each
+candidate — an effect, or a re-fit of one of the model's calibrated parameters — is recalibrated
+on the training conditions and judged on the --heldout ones (in-sample when none is held out)."""
+
+DIAGNOSE_OUTPUTS = """writes into --out:
+  report.md      the report: verdict, definitions, ledger, where the gap is, ranking, prediction
+  report.json    the same content for scripts (warpdem.calibration.gap.report.rerender re-renders report.md)
+  waterfall.png  bar chart of the rms gap without and with each effect (not with --no-plot)
+
+real-data CSV format: python -m pydoc warpdem.calibration.gap.data
+observable names and units of a scene: warpdem gap observables SCENE"""
+
+
+def register(parser) -> None:
+    import argparse
+
+    sub = parser.add_subparsers(dest="gap_command", required=True)
+    d = sub.add_parser("diagnose", help="ledger, localisation and ranking of effects against measured data",
+                       description=DIAGNOSE_HELP, epilog=DIAGNOSE_OUTPUTS,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    d.add_argument("--real", action="append", default=[], metavar="CSV", help="measured data CSV (repeatable)")
+    d.add_argument("--study", action="store_true",
+                   help="use the study's shipped measurements (three scenes: give --scene)")
+    d.add_argument("--scene", default=None,
+                   help="diagnose this scene only (default: the data's scene, when they hold one)")
+    d.add_argument("--preset", default="small", help="tiny | small | paper (default: %(default)s)")
+    d.add_argument("--seeds", type=int, default=5, help="simulation seeds per condition, >= 5 (default: %(default)s)")
+    d.add_argument("--heldout", default="", metavar="N[,N...]",
+                   help="condition numbers held out to judge the effects (from 1, in file order; default: none, "
+                        "the shrink is then in-sample)")
+    d.add_argument("--effects", default="", metavar="NAME[,NAME...]",
+                   help="candidate effects (default: all the scene offers; list: warpdem gap effects)")
+    d.add_argument("--parameters", default=None, metavar="KEY[,KEY...]",
+                   help="calibrated parameters to try as re-fits (default: all the scene offers at the data's "
+                        "conditions, e.g. pair.fertilizer.PA.restitution; 'none': effects only)")
+    d.add_argument("--grid", type=int, default=4,
+                   help="prior grid points per one-parameter effect (two-parameter: at least 7; default: %(default)s)")
+    d.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="scene parameter for every run, over the preset and the conditions (repeatable)")
+    d.add_argument("--predict", nargs="*", default=None, metavar="KEY=VALUE",
+                   help="also predict this condition with the accepted effect; no value or 'optimum': the study's "
+                        "operating optimum")
+    d.add_argument("--device", default=None, help="Warp device, e.g. cpu or cuda:0 (default: Warp's default)")
+    d.add_argument("--out", default="gap-report", metavar="DIR",
+                   help="output folder for report.md, report.json, waterfall.png (default: %(default)s)")
+    d.add_argument("--no-plot", action="store_true", help="do not draw waterfall.png (no matplotlib needed)")
+    s = sub.add_parser("selftest", help="withheld-cause check on synthetic data (nulls, effects, parameter errors)")
+    s.add_argument("--scene", default="drop", help="drop | incline | repose | metering | all (default: %(default)s)")
+    s.add_argument("--preset", default="tiny", help="tiny | small | paper (default: %(default)s)")
+    s.add_argument("--json", required=True, help="output JSON path")
+    s.add_argument("--markdown", default=None, metavar="PATH", help="also write a markdown summary here")
+    s.add_argument("--device", default=None, help="Warp device, e.g. cpu or cuda:0 (default: Warp's default)")
+    s.add_argument("--seed", type=int, default=2026, help="seed of the hidden magnitudes (default: %(default)s)")
+    sub.add_parser("effects", help="list the effect library: parameters, units and prior ranges")
+    o = sub.add_parser("observables", help="the observables (names, units) a scene reports, for a real-data CSV")
+    o.add_argument("scene", help="drop | incline | repose | metering")
+
+
+def _parse_sets(items) -> dict:
+    from warpdem.scenes.params import parse_assignment
+    from warpdem.calibration.gap.data import _coerce
+
+    return {k: _coerce(v) for k, v in (parse_assignment(t) for t in items)}
+
+
+def predict(scene, preset, condition: dict, seeds, effect_setting, device=None, overrides=None) -> dict:
+    """Mean and 5–95 % spread over seeds of the compared results at ``condition`` (with ``effect_setting``).
+
+    A seed whose value is undefined (e.g. CVFU with an empty cell) is left out of that quantity and counted."""
+    from warpdem.calibration.gap.attribution import simulate
+
+    res = simulate(scene, preset, [condition], seeds, [effect_setting], device, overrides)[0][0]
+    names = sorted({n for r in res for n in r}, key=lambda n: (n.split("[")[0], len(n), n))
+    out = []
+    for n in names:
+        v = np.array([r[n][0] for r in res if n in r], float)
+        unit = next(r[n][1] for r in res if n in r)
+        ok = v[np.isfinite(v)]
+        out.append({"name": n, "unit": unit, "mean": float(ok.mean()) if ok.size else float("nan"),
+                    "lo": float(np.percentile(ok, 5)) if ok.size else float("nan"),
+                    "hi": float(np.percentile(ok, 95)) if ok.size else float("nan"),
+                    "seeds": int(ok.size)})
+    model = "no candidate effect applied (none was accepted)" if not effect_setting else "with " + ", ".join(
+        f"{e} ({', '.join(f'{k}={x:.3g}' for k, x in vals.items())})" for e, vals in effect_setting.items())
+    return {"condition": ", ".join(f"{k}={v}" for k, v in condition.items()), "model": model,
+            "seeds": len(seeds), "quantities": out}
+
+
+def run_settings(scene, preset: str, overrides: dict | None) -> dict:
+    """What the runs changed from the scene's defaults: the preset's overrides and the ``--set`` values."""
+    defaults = scene.params.defaults() if callable(scene.params.defaults) else dict(scene.params.defaults)
+    return {"preset_overrides": {k: {"value": v, "default": defaults.get(k)} for k, v in scene.presets[preset].items()
+                                 if defaults.get(k, object()) != v},
+            "set": dict(overrides or {})}
+
+
+def run(args) -> int:
+    if args.gap_command == "effects":
+        from warpdem.calibration.gap.effects import EFFECTS
+
+        for e in EFFECTS.values():
+            print(f"{e.name:18s} {e.title}; scenes: {', '.join(e.scenes)}")
+            print(f"{'':18s}   {e.description}")
+            for p in e.params:
+                print(f"{'':18s}   {p.name} in [{p.lo:g}, {p.hi:g}] {p.unit}: {p.help}")
+        return 0
+    if args.gap_command == "observables":
+        from warpdem.calibration.gap.observables import describe
+
+        lines = describe(args.scene)
+        print(f"Observables of scene {args.scene!r} (a real-data CSV names these, in these units; '-': no unit):")
+        print("\n".join(lines))
+        return 0
+    if args.gap_command == "selftest":
+        from warpdem.calibration.gap.selftest import CASES, markdown, run_selftest, write_json
+
+        scenes = list(CASES) if args.scene == "all" else [args.scene]
+        for name in scenes:
+            if name not in CASES:
+                raise ParameterError("--scene", name, " | ".join(CASES) + " | all", did_you_mean(name, CASES))
+        from warpdem.io import frames as io
+
+        io.check_output_file(args.json, "--json")  # before the runs, not after them
+        if args.markdown:
+            io.check_output_file(args.markdown, "--markdown")
+        results = {name: run_selftest(name, args.preset, args.device, args.seed,
+                                      progress=lambda m: print(m, file=sys.stderr)) for name in scenes}
+        write_json(results if len(scenes) > 1 else results[scenes[0]], args.json)
+        if args.markdown:
+            with open(args.markdown, "w") as f:
+                f.write(markdown(results))
+        keys = ("ledger_false_alarm_rate", "attribution_false_alarm_rate", "top1_rate", "group_rate",
+                "parameter_rate", "mean_shrink", "null_redraws", "detectable_effect_cases",
+                "detectable_parameter_cases", "wall_time_s")
+        print(json.dumps({name: {k: r[k] for k in keys} for name, r in results.items()}, indent=1))
+        return 0
+    return _diagnose(args)
+
+
+def command_line(args) -> str:
+    """The ``warpdem gap diagnose`` command line of ``args`` (the report shows it, to rerun the diagnosis)."""
+    words = ["warpdem", "gap", "diagnose"] + (["--study"] if args.study else [])
+    words += [w for path in args.real for w in ("--real", path)]
+    for flag, value in (("--scene", args.scene), ("--preset", args.preset), ("--seeds", args.seeds),
+                        ("--heldout", args.heldout), ("--effects", args.effects),
+                        ("--parameters", args.parameters), ("--grid", args.grid),
+                        ("--device", args.device)):
+        if value not in (None, ""):
+            words += [flag, str(value)]
+    words += [w for item in args.set for w in ("--set", item)]
+    words += ["--predict", *args.predict] if args.predict is not None else []
+    words += ["--out", args.out] + (["--no-plot"] if args.no_plot else [])
+    return shlex.join(words)
+
+
+def parse_heldout(text: str, count: int) -> list[int]:
+    """``--heldout`` "2,3" as 0-based condition indices (numbers from 1, in file order), at least one left to train."""
+    try:
+        numbers = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ParameterError("--heldout", text, f"comma-separated condition numbers in [1, {count}]") from None
+    for n in numbers:
+        if not 1 <= n <= count:
+            raise ParameterError("--heldout", n, f"condition numbers in [1, {count}] (the data's conditions, in "
+                                 "file order)")
+    if len(set(numbers)) >= count:
+        raise ParameterError("--heldout", text, f"at most {count - 1} of the {count} conditions (one must remain "
+                             "to recalibrate the effects)")
+    return [n - 1 for n in numbers]
+
+
+def _diagnose(args) -> int:
+    from warpdem.io import frames as io
+    from warpdem.calibration.gap.attribution import run_diagnosis
+    from warpdem.calibration.gap.data import load_real_data, study_data
+    from warpdem.calibration.gap.effects import effects_for_scene
+    from warpdem.calibration.gap.report import summary, write_report
+    from warpdem.scenes.base import get_scene
+
+    if args.seeds < 5:
+        raise ParameterError("--seeds", args.seeds, "an integer >= 5 (the ledger needs a seed spread)")
+    io.check_output_dir(args.out, "--out")  # before the runs, not after them
+    if not args.real and not args.study:
+        raise ParameterError("--real", "none", "a measured data CSV (or --study for the study's data)")
+    real = study_data() if args.study else None
+    for path in args.real:
+        d = load_real_data(path)
+        real = d if real is None else real.merge(d)
+    scenes = real.scenes()
+    scene_name = args.scene or (scenes[0] if len(scenes) == 1 else None)
+    if scene_name is None:
+        raise ParameterError("--scene", "none", "one of the data's scenes: " + ", ".join(scenes))
+    if scene_name not in scenes:
+        raise ParameterError("--scene", scene_name, "one of the data's scenes: " + ", ".join(scenes),
+                             did_you_mean(scene_name, scenes))
+    scene = get_scene(scene_name)
+    if args.preset not in scene.presets:
+        raise ParameterError("--preset", args.preset, " | ".join(scene.presets),
+                             did_you_mean(args.preset, scene.presets))
+    conditions = [c for s, c in real.conditions() if s == scene_name]
+    heldout = parse_heldout(args.heldout, len(conditions))
+    offered = effects_for_scene(scene_name)
+    effects = [e.strip() for e in args.effects.split(",") if e.strip()] or offered
+    for e in effects:
+        if e not in offered:
+            raise ParameterError("--effects", e, f"effects of scene {scene_name!r}: " + ", ".join(offered),
+                                 did_you_mean(e, offered))
+    overrides = _parse_sets(args.set) or None
+    parameters = None
+    if args.parameters is not None:
+        parameters = [] if args.parameters.strip() == "none" else [p.strip() for p in args.parameters.split(",")
+                                                                   if p.strip()]
+    from warpdem.calibration.gap.parameters import catalogue
+
+    catalogue(scene, args.preset, conditions, effects, parameters, overrides)  # a bad key fails before the runs
+    target = None
+    if args.predict is not None:
+        target = dict(STUDY_OPTIMUM) if args.predict in ([], ["optimum"]) else _parse_sets(args.predict)
+        scene.resolve({**target, **(overrides or {})}, preset=args.preset)  # a bad key fails before the runs
+    t0 = time.perf_counter()
+    diag, raw = run_diagnosis(scene, args.preset, conditions, real, heldout, effects, list(range(args.seeds)),
+                              args.grid, args.device, overrides, parameters=parameters)
+    prediction = None
+    if target is not None:
+        best = next((c for c in diag.candidates if c.name == diag.best), None)
+        setting = {best.name: best.best} if best else None
+        prediction = predict(scene, args.preset, target, list(range(args.seeds)), setting, args.device, overrides)
+    content = {**summary(diag, conditions, prediction, raw["catalogue"]), "command": command_line(args)}
+    content["settings"] = {**run_settings(scene, args.preset, overrides), "seeds": args.seeds, "grid": args.grid,
+                           "effects": effects, "parameters": [n for n in raw["catalogue"] if n not in effects],
+                           "heldout": [h + 1 for h in heldout], "worlds_simulated": raw["runner"].runs,
+                           "wall_time_s": time.perf_counter() - t0}
+    path = write_report(content, args.out, scene_name, args.preset, real.source, plot=not args.no_plot)
+    print(f"{diag.verdict}; report: {path}")
+    return 0

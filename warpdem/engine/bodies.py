@@ -1,0 +1,526 @@
+"""Triangle-mesh walls on kinematic rigid bodies: motion laws, body specs and the particle–mesh stage.
+
+Example (a fluted wheel turning at n = 30 r/min about the y axis, in every world)::
+
+    from warpdem.engine.bodies import Kinematics, add_mesh_body
+    bodies = add_mesh_body(builder, wheel_mesh, "PLA", name="wheel",
+                           kinematics=Kinematics.rotate((0, 0, 0), (0, 1, 0), 30 * 2 * math.pi / 60, ramp_time=0.1))
+    model, state = builder.finalize()
+    solver = Solver(model, state)
+    stage = bodies.stage
+    solver.run(2.0, callback=stage.record, callback_interval=0.01)
+    torque = stage.history("wheel")["torque_mean"][:, 1]      # shaft torque [N m] over each 10 ms
+
+The pose of every body is computed on the device from a device step counter each step (no host work inside
+a step, so the step stays CUDA-graph capturable); the BVH of each mesh is built once in the body frame and
+particles are moved into it. Meshes used by several bodies or worlds are uploaded once.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass, field, replace
+from types import SimpleNamespace
+
+import numpy as np
+import warp as wp
+
+from warpdem.errors import CapacityError, ParameterError, check_range
+from warpdem.geometry.mesh_io import warp_mesh_arrays
+from warpdem.geometry.primitives import unit_vector, vector3
+from warpdem.kernels.kinematics import advance_step_counter, update_body_poses
+from warpdem.kernels.contact_slots import ContactSlots
+from warpdem.kernels.mesh_contacts import MeshBodyModel, MeshBodyState, particle_mesh_contacts
+from warpdem.engine.solver import Stage, warp_struct
+
+ZERO3 = (0.0, 0.0, 0.0)
+
+
+def _rotation_matrix(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rodrigues rotation [3, 3] by ``angle`` [rad] about the unit ``axis``."""
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + math.sin(angle) * k + (1 - math.cos(angle)) * k @ k
+
+
+@dataclass(frozen=True)
+class Kinematics:
+    """Prescribed motion of a rigid body: x(t) = R(t) (X − c) + c + d(t) for a point X of the mesh as given.
+
+    Build with :meth:`fixed`, :meth:`rotate`, :meth:`translate`, :meth:`translate_table`, :meth:`oscillate`, and
+    compose with ``+`` (at most one rotation, one table and one oscillation; constant velocities add), e.g. a
+    shaking wheel ``Kinematics.rotate(...) + Kinematics.oscillate(...)``.
+
+    Fields: ``axis_point`` c [m], ``axis_direction`` a (unit; zero = no rotation), ``angular_speed`` ω [rad/s]
+    (positive = right-handed about a), ``ramp_time`` T [s] of the linear start-up from rest, ``velocity`` [m/s],
+    ``table_times`` [k] s (first 0, increasing) and ``table_velocities`` [k, 3] m/s of a piecewise-linear v(t)
+    held at its last value, ``oscillation_amplitude`` A [m], ``oscillation_frequency`` f [Hz],
+    ``oscillation_direction`` (unit), ``oscillation_phase`` φ [rad]; the oscillation is
+    A (sin(2π f t + φ) − sin φ), so at t = 0 the mesh is where it was given.
+    """
+
+    axis_point: tuple = ZERO3
+    axis_direction: tuple = ZERO3
+    angular_speed: float = 0.0
+    ramp_time: float = 0.0
+    velocity: tuple = ZERO3
+    table_times: tuple = ()
+    table_velocities: tuple = ()
+    oscillation_amplitude: float = 0.0
+    oscillation_frequency: float = 0.0
+    oscillation_direction: tuple = (0.0, 0.0, 1.0)
+    oscillation_phase: float = 0.0
+
+    # -- constructors ------------------------------------------------------------------------------------------
+    @classmethod
+    def fixed(cls) -> "Kinematics":
+        """A body that does not move."""
+        return cls()
+
+    @classmethod
+    def rotate(cls, axis_point, axis_direction, angular_speed: float, ramp_time: float = 0.0) -> "Kinematics":
+        """Rotation about the axis through ``axis_point`` [m] along ``axis_direction`` at ``angular_speed``
+        [rad/s] (a shaft speed n in r/min is n·2π/60), reached linearly from rest over ``ramp_time`` [s]."""
+        return cls(
+            axis_point=tuple(vector3("kinematics.axis_point", axis_point)),
+            axis_direction=tuple(unit_vector("kinematics.axis_direction", axis_direction)),
+            angular_speed=check_range("kinematics.angular_speed", angular_speed, -1e6, 1e6),
+            ramp_time=check_range("kinematics.ramp_time", ramp_time, 0.0, 1e6),
+        )
+
+    @classmethod
+    def translate(cls, velocity) -> "Kinematics":
+        """Translation at the constant ``velocity`` [m/s], shape [3]."""
+        return cls(velocity=tuple(vector3("kinematics.velocity", velocity)))
+
+    @classmethod
+    def translate_table(cls, times, velocities) -> "Kinematics":
+        """Translation at a velocity v(t) interpolated linearly in the table (``times`` [k] s starting at 0 and
+        strictly increasing, ``velocities`` [k, 3] m/s), held at the last value after the last time."""
+        t = np.asarray(times, dtype=np.float64).reshape(-1)
+        try:
+            v = np.asarray(velocities, dtype=np.float64).reshape(len(t), 3)
+        except ValueError:
+            raise ParameterError("kinematics.table_velocities", np.shape(velocities),
+                                 f"shape [{len(t)}, 3] (one velocity per time)") from None
+        if len(t) == 0 or not np.all(np.isfinite(t)) or t[0] != 0.0 or np.any(np.diff(t) <= 0):
+            raise ParameterError("kinematics.table_times", t.tolist(), "times [s] starting at 0, strictly increasing")
+        if not np.all(np.isfinite(v)):
+            raise ParameterError("kinematics.table_velocities", "non-finite value", "finite velocities [m/s]")
+        return cls(table_times=tuple(t.tolist()), table_velocities=tuple(map(tuple, v.tolist())))
+
+    @classmethod
+    def oscillate(cls, amplitude: float, frequency: float, direction, phase: float = 0.0) -> "Kinematics":
+        """Sinusoidal translation A (sin(2π f t + φ) − sin φ) along ``direction``: ``amplitude`` A [m] ≥ 0,
+        ``frequency`` f [Hz] > 0, ``phase`` φ [rad]."""
+        return cls(
+            oscillation_amplitude=check_range("kinematics.amplitude", amplitude, 0.0, None),
+            oscillation_frequency=check_range("kinematics.frequency", frequency, 0.0, 1e7, lo_open=True),
+            oscillation_direction=tuple(unit_vector("kinematics.direction", direction)),
+            oscillation_phase=check_range("kinematics.phase", phase, -1e6, 1e6),
+        )
+
+    def __add__(self, other: "Kinematics") -> "Kinematics":
+        if not isinstance(other, Kinematics):
+            return NotImplemented
+        out = replace(self, velocity=tuple(np.add(self.velocity, other.velocity).tolist()))
+        for part, fields in (("rotation", ("axis_point", "axis_direction", "angular_speed", "ramp_time")),
+                             ("velocity table", ("table_times", "table_velocities")),
+                             ("oscillation", ("oscillation_amplitude", "oscillation_frequency",
+                                              "oscillation_direction", "oscillation_phase"))):
+            if other._has(part):
+                if self._has(part):
+                    raise ParameterError("kinematics", f"two {part}s", f"at most one {part} in a composition")
+                out = replace(out, **{f: getattr(other, f) for f in fields})
+        return out
+
+    def _has(self, part: str) -> bool:
+        if part == "rotation":
+            return any(self.axis_direction)
+        if part == "velocity table":
+            return len(self.table_times) > 0
+        return self.oscillation_frequency > 0.0
+
+    # -- host evaluation (the device kernel kinematics.update_body_poses computes the same) ----------------------
+    def angle(self, t: float) -> float:
+        """Rotation angle θ(t) [rad] (unreduced)."""
+        w, ramp = self.angular_speed, self.ramp_time
+        if t < ramp:
+            return w * t * t / (2.0 * ramp)
+        return w * (t - ramp / 2.0)
+
+    def angular_velocity(self, t: float) -> np.ndarray:
+        """ω(t) a [rad/s], shape [3]."""
+        rate = self.angular_speed * (min(t / self.ramp_time, 1.0) if self.ramp_time > 0 else 1.0)
+        return rate * np.asarray(self.axis_direction, float)
+
+    def translation(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Displacement d(t) [m] and velocity d'(t) [m/s] of the body, shapes [3]."""
+        d = np.asarray(self.velocity, float) * t
+        v = np.asarray(self.velocity, float).copy()
+        if self.table_times:
+            tt = np.asarray(self.table_times)
+            vv = np.asarray(self.table_velocities)
+            k = int(np.searchsorted(tt, t, side="right") - 1)
+            knots = self.table_displacements()
+            tau = t - tt[k]
+            slope = (vv[k + 1] - vv[k]) / (tt[k + 1] - tt[k]) if k + 1 < len(tt) else np.zeros(3)
+            d = d + knots[k] + vv[k] * tau + 0.5 * slope * tau * tau
+            v = v + vv[k] + slope * tau
+        if self.oscillation_frequency > 0:
+            a = self.oscillation_amplitude * np.asarray(self.oscillation_direction, float)
+            arg = 2 * math.pi * self.oscillation_frequency * t + self.oscillation_phase
+            d = d + a * (math.sin(arg) - math.sin(self.oscillation_phase))
+            v = v + a * 2 * math.pi * self.oscillation_frequency * math.cos(arg)
+        return d, v
+
+    def table_displacements(self) -> np.ndarray:
+        """∫₀^{t_k} v dt [m] at the table's knots (trapezoids of the linear velocity), shape [k, 3]."""
+        tt = np.asarray(self.table_times)
+        vv = np.asarray(self.table_velocities).reshape(-1, 3)
+        if len(tt) == 0:
+            return np.zeros((0, 3))
+        return np.concatenate([np.zeros((1, 3)), np.cumsum(0.5 * (vv[1:] + vv[:-1]) * np.diff(tt)[:, None], 0)])
+
+    def pose(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """(R [3, 3], s [3] m) with x = R X + s for a body point X given at t = 0."""
+        c = np.asarray(self.axis_point, float)
+        rot = _rotation_matrix(np.asarray(self.axis_direction, float), self.angle(t)) if self._has("rotation") \
+            else np.eye(3)
+        d, _ = self.translation(t)
+        return rot, c + d - rot @ c
+
+    def point_velocity(self, x, t: float) -> np.ndarray:
+        """Velocity [m/s] of the body point that is at world position ``x`` [m] at time t, shape [3]."""
+        d, v = self.translation(t)
+        return v + np.cross(self.angular_velocity(t), np.asarray(x, float) - np.asarray(self.axis_point) - d)
+
+
+@dataclass
+class MeshBody:
+    """One mesh wall: ``mesh`` (a trimesh.Trimesh, or (vertices [V, 3] m, faces [T, 3]) arrays), its
+    ``material`` name, ``world`` (None = every world), ``kinematics``, ``name`` and ``reference_point`` [m]
+    (body frame, i.e. at t = 0) about which the reaction torque is reported; by default the rotation axis point."""
+
+    mesh: object
+    material: str
+    world: int | None = None
+    kinematics: Kinematics = field(default_factory=Kinematics)
+    name: str = ""
+    reference_point: tuple | None = None
+
+
+def _mesh_arrays(mesh, field_name: str) -> tuple[np.ndarray, np.ndarray]:
+    if isinstance(mesh, (tuple, list)) and len(mesh) == 2:
+        try:
+            verts = np.asarray(mesh[0], dtype=np.float64).reshape(-1, 3)
+            faces = np.asarray(mesh[1], dtype=np.int64).reshape(-1, 3)
+        except ValueError:
+            raise ParameterError(field_name, "arrays of the wrong shape", "(vertices [V, 3], faces [T, 3])") from None
+        if faces.size and (faces.min() < 0 or faces.max() >= len(verts)):
+            raise ParameterError(field_name, f"face index {int(faces.max())}", f"indices in [0, {len(verts) - 1}]")
+        mesh = SimpleNamespace(vertices=verts, faces=faces)
+    elif not (hasattr(mesh, "vertices") and hasattr(mesh, "faces")):
+        raise ParameterError(field_name, type(mesh).__name__, "a trimesh.Trimesh or (vertices, faces) arrays")
+    return warp_mesh_arrays(mesh, field=field_name)
+
+
+class MeshBodies:
+    """Stage builder of mesh walls; register with ``builder.add_stage(bodies)`` (or use :func:`add_mesh_body`).
+
+    ``merge_angle_deg``: survivors of one body whose normals differ by less than this are one contact (a
+    tessellated smooth concave wall); more is a crease or corner with a contact per wall.
+    ``slot_count``: history slots per particle for mesh contacts (all bodies together).
+    After ``builder.finalize`` the stage is ``bodies.stage`` (a :class:`MeshBodiesStage`).
+    """
+
+    def __init__(self, merge_angle_deg: float = 15.0, slot_count: int = 8):
+        self.merge_angle_deg = check_range("merge_angle_deg", merge_angle_deg, 0.0, 90.0, lo_open=True, hi_open=True)
+        if isinstance(slot_count, bool) or not isinstance(slot_count, int) or not 1 <= slot_count <= 32:
+            raise ParameterError("slot_count", slot_count, "an integer in [1, 32]")
+        self.slot_count = slot_count
+        self.bodies: list[MeshBody] = []
+        self.stage: MeshBodiesStage | None = None
+
+    def add(self, mesh, material: str, world: int | None = None, kinematics: Kinematics | None = None,
+            name: str | None = None, reference_point=None) -> str:
+        """Add a mesh body (see :class:`MeshBody`); returns its name (default ``body<k>``)."""
+        kin = Kinematics() if kinematics is None else kinematics
+        if not isinstance(kin, Kinematics):
+            raise ParameterError("kinematics", type(kin).__name__, "a warpdem.engine.bodies.Kinematics")
+        name = f"body{len(self.bodies)}" if name is None else str(name)
+        if world is not None and (isinstance(world, bool) or not isinstance(world, (int, np.integer)) or world < 0):
+            raise ParameterError("world", world, "None (every world) or an integer ≥ 0")
+        taken = {(b.name, b.world) for b in self.bodies}
+        if any(n == name and (w is None or world is None or w == world) for n, w in taken):
+            raise ParameterError("name", name, "a body name not used before in the same world")
+        ref = None if reference_point is None else tuple(vector3("reference_point", reference_point))
+        _mesh_arrays(mesh, f"mesh ({name})")  # checked now, so the error points at the call that added it
+        self.bodies.append(MeshBody(mesh, material, None if world is None else int(world), kin, name, ref))
+        return name
+
+    def finalize(self, model, state) -> "MeshBodiesStage":
+        self.stage = MeshBodiesStage(model, state, self.bodies, self.merge_angle_deg, self.slot_count)
+        return self.stage
+
+
+def add_mesh_body(builder, mesh, material: str, world: int | None = None, kinematics: Kinematics | None = None,
+                  name: str | None = None, reference_point=None, **stage_options) -> MeshBodies:
+    """Add a mesh body to ``builder`` (a :class:`warpdem.engine.builder.ModelBuilder`), registering a
+    :class:`MeshBodies` stage on first use; returns that stage builder (its ``stage`` after finalize).
+    ``stage_options`` (merge_angle_deg, slot_count) apply when the stage is created."""
+    bodies = next((s for s in builder.stages if isinstance(s, MeshBodies)), None)
+    if bodies is None:
+        bodies = MeshBodies(**stage_options)
+        builder.add_stage(bodies)
+    bodies.add(mesh, material, world, kinematics, name, reference_point)
+    return bodies
+
+
+def _mesh_key(vertices: np.ndarray, indices: np.ndarray) -> str:
+    return hashlib.sha1(vertices.tobytes() + indices.tobytes()).hexdigest()
+
+
+class MeshBodiesStage(Stage):
+    """The particle–mesh stage of one model: body arrays, pose kernel, contact kernel, reaction outputs.
+
+    Per-body arrays (index order: by world, then in the order added; see :meth:`index`):
+    ``body_force`` / ``body_torque`` — reaction of the particles on each body in the last step [N], [N m] about
+    its reference point (world axes), shape [body_count], vec3; ``body_impulse`` / ``body_angular_impulse`` —
+    their time integrals since the start [N s], [N m s], vec3d, for means over any interval (:meth:`record`).
+    """
+
+    def __init__(self, model, state, specs: list[MeshBody], merge_angle_deg: float, slot_count: int):
+        W = model.world_count
+        device = model.device
+        particle_world = model.particle_world.numpy()
+        particle_material = model.particle_material.numpy()
+        entries = []
+        for k, spec in enumerate(specs):
+            mat = model.materials.index(spec.material)
+            if spec.world is not None and spec.world >= W:
+                raise ParameterError(f"world ({spec.name})", spec.world, f"an integer in [0, {W - 1}]")
+            for w in range(W) if spec.world is None else [spec.world]:
+                for m in np.unique(particle_material[particle_world == w]):
+                    model.materials.pair(int(m), mat, w)  # a missing pair is a ParameterError naming it
+                entries.append((w, k, mat))
+        entries.sort(key=lambda e: (e[0], e[1]))
+        self.model = model
+        self.device = device
+        self.specs = specs
+        self.body_count = len(entries)
+        self.body_world = np.array([e[0] for e in entries], np.int32)
+        self.body_names = [specs[e[1]].name for e in entries]
+        self.kinematics = [specs[e[1]].kinematics for e in entries]
+        self.merge_cos = math.cos(math.radians(merge_angle_deg))
+        self.slot_count = slot_count
+
+        # one wp.Mesh per distinct geometry, shared by every body and world that uses it
+        self.meshes: dict[str, wp.Mesh] = {}
+        mesh_ids, centers, radii = [], [], []
+        for w, k, _ in entries:
+            v, idx = _mesh_arrays(specs[k].mesh, f"mesh ({specs[k].name})")
+            key = _mesh_key(v, idx)
+            if key not in self.meshes:
+                # the SAH tree is built on the host for every device, so CPU and CUDA query the same tree (the
+                # CUDA default, an LBVH built on the GPU, hung the metering scene's wheel queries on an H100)
+                self.meshes[key] = wp.Mesh(points=wp.array(v, dtype=wp.vec3, device=device),
+                                           indices=wp.array(idx, dtype=wp.int32, device=device),
+                                           bvh_constructor="sah")
+            mesh_ids.append(self.meshes[key].id)
+            lo, hi = v.min(axis=0).astype(np.float64), v.max(axis=0).astype(np.float64)
+            centers.append((lo + hi) / 2)
+            radii.append(float(np.linalg.norm(v - (lo + hi) / 2, axis=1).max()) * (1 + 1e-5) + 1e-9)
+        counts = np.bincount(self.body_world, minlength=W) if entries else np.zeros(W, int)
+
+        table_start, times, vels, disps = [0], [], [], []
+        for kin in self.kinematics:
+            times += list(kin.table_times)
+            vels += list(kin.table_velocities)
+            disps += kin.table_displacements().tolist()
+            table_start.append(table_start[-1] + len(kin.table_times))
+
+        def vec(rows):
+            return wp.array(np.asarray(rows, np.float32).reshape(-1, 3), dtype=wp.vec3, device=device)
+
+        def f32(rows):
+            return wp.array(np.asarray(rows, np.float32).reshape(-1), dtype=float, device=device)
+
+        kin = self.kinematics
+        self.world_body_start = wp.array(np.concatenate([[0], np.cumsum(counts)]).astype(np.int32), dtype=wp.int32,
+                                         device=device)
+        self.body_mesh = wp.array(np.array(mesh_ids, np.uint64), dtype=wp.uint64, device=device)
+        self.body_material = wp.array(np.array([e[2] for e in entries], np.int32), dtype=wp.int32, device=device)
+        self.body_bound_center = vec(centers)
+        self.body_bound_radius = f32(radii)
+        refs = [specs[e[1]].reference_point or specs[e[1]].kinematics.axis_point for e in entries]
+        self.body_reference_point = vec(refs)
+        self.body_axis_point = vec([k.axis_point for k in kin])
+        self.body_axis_direction = vec([k.axis_direction for k in kin])
+        self.body_angular_speed = f32([k.angular_speed for k in kin])
+        self.body_ramp_time = f32([k.ramp_time for k in kin])
+        self.body_velocity = vec([k.velocity for k in kin])
+        self.body_oscillation_amplitude = vec([np.multiply(k.oscillation_amplitude, k.oscillation_direction)
+                                               for k in kin])
+        self.body_oscillation_frequency = f32([k.oscillation_frequency for k in kin])
+        self.body_oscillation_phase = f32([k.oscillation_phase for k in kin])
+        self.body_table_start = wp.array(np.array(table_start, np.int32), dtype=wp.int32, device=device)
+        self.table_time = f32(times if times else [0.0])
+        self.table_velocity = vec(vels if vels else [ZERO3])
+        self.table_displacement = vec(disps if disps else [ZERO3])
+
+        B = max(self.body_count, 1)
+        zeros3 = lambda: wp.zeros(B, dtype=wp.vec3, device=device)  # noqa: E731
+        self.body_transform = wp.zeros(B, dtype=wp.transform, device=device)
+        self.body_center = zeros3()
+        self.body_linear_velocity = zeros3()
+        self.body_angular_velocity = zeros3()
+        self.body_force = zeros3()
+        self.body_torque = zeros3()
+        self.body_impulse = wp.zeros(B, dtype=wp.vec3d, device=device)
+        self.body_angular_impulse = wp.zeros(B, dtype=wp.vec3d, device=device)
+        n = model.particle_count
+        self.slot_body = wp.full(n * slot_count, -1, dtype=wp.int32, device=device)
+        self.slot_normal = wp.zeros(n * slot_count, dtype=wp.vec3, device=device)
+        self.slot_tangential_spring = wp.zeros(n * slot_count, dtype=wp.vec3, device=device)
+        self.slot_rolling_spring = wp.zeros(n * slot_count, dtype=wp.vec3, device=device)
+        self.overflow = wp.zeros(1, dtype=wp.int32, device=device)
+        self._contact_args = None  # (solver, launch inputs), built at the first step of a solver
+        self.step_counter = wp.array([int(state.step_count)], dtype=wp.int32, device=device)
+        self.step_count = int(state.step_count)
+        """Host mirror of the device step counter."""
+        self._samples: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        self._sample_origin = (float(state.time), np.zeros((B, 3)), np.zeros((B, 3)))
+
+    # -- stage protocol -------------------------------------------------------------------------------------------
+    def before_contacts(self, solver) -> None:
+        self._dt = solver.dt
+        if self.body_count == 0:
+            return
+        wp.launch(
+            update_body_poses,
+            self.body_count,
+            inputs=[wp.float64(solver.dt), self.body_axis_point, self.body_axis_direction, self.body_angular_speed,
+                    self.body_ramp_time, self.body_velocity, self.body_oscillation_amplitude,
+                    self.body_oscillation_frequency, self.body_oscillation_phase, self.body_table_start,
+                    self.table_time, self.table_velocity, self.table_displacement, self.step_counter],
+            outputs=[self.body_transform, self.body_center, self.body_linear_velocity, self.body_angular_velocity,
+                     self.body_force, self.body_torque],
+            device=self.device,
+        )
+
+    def contacts(self, solver) -> None:
+        if self.body_count == 0:
+            return
+        m, s = self.model, solver.state
+        if self._contact_args is None or self._contact_args[0] is not solver:
+            bodies = warp_struct(MeshBodyModel, world_body_start=self.world_body_start, mesh=self.body_mesh,
+                                 material=self.body_material, bound_center=self.body_bound_center,
+                                 bound_radius=self.body_bound_radius, reference_point=self.body_reference_point,
+                                 merge_cos=self.merge_cos)
+            body_state = warp_struct(MeshBodyState, transform=self.body_transform, center=self.body_center,
+                                     linear_velocity=self.body_linear_velocity,
+                                     angular_velocity=self.body_angular_velocity)
+            slots = warp_struct(ContactSlots, count=self.slot_count, particle_stride=self.slot_count, slot_stride=1,
+                                key=self.slot_body, tangential_spring=self.slot_tangential_spring,
+                                rolling_spring=self.slot_rolling_spring)
+            self._contact_args = (solver, [solver.particle_model, solver.contact_tables, bodies,
+                                           solver.particle_state, body_state, slots, self.slot_normal])
+        wp.launch(
+            particle_mesh_contacts,
+            m.particle_count,
+            inputs=self._contact_args[1],
+            outputs=[s.particle_force, s.particle_torque, s.particle_contact_count, self.body_force, self.body_torque,
+                     self.body_impulse, self.body_angular_impulse, self.overflow],
+            device=self.device,
+        )
+
+    def after_integrate(self, solver) -> None:
+        wp.launch(advance_step_counter, 1, inputs=[self.step_counter], device=self.device)
+
+    def advance_clock(self, solver, steps: int) -> None:
+        self.step_count += steps
+
+    def check(self, solver) -> None:
+        overflow = int(self.overflow.numpy()[0])
+        if overflow:
+            raise CapacityError(
+                f"particle-mesh contacts overflowed {overflow} times by t = {solver.state.time:.6g} s: a particle "
+                f"touched more than {self.slot_count} mesh surfaces (slot_count) or more than 8 distinct surfaces "
+                f"of one body; raise MeshBodies(slot_count=...), or check for particles pushed through a wall"
+            )
+
+    def wall_materials(self, model) -> set[tuple[int, int]]:
+        """(world, material) of every body, for the time-step advice (``ContactModel.advise``)."""
+        return {(int(w), int(mat)) for w, mat in zip(self.body_world, self.body_material.numpy())}
+
+    # -- user outputs ---------------------------------------------------------------------------------------------
+    def index(self, name: str, world: int = 0) -> int:
+        """Index of the body called ``name`` in ``world``."""
+        for b, (n, w) in enumerate(zip(self.body_names, self.body_world)):
+            if n == name and w == world:
+                return b
+        known = sorted({f"{n} (world {w})" for n, w in zip(self.body_names, self.body_world)})
+        raise ParameterError("body", f"{name} (world {world})", "one of " + ", ".join(known))
+
+    def _body(self, body) -> int:
+        if isinstance(body, str):
+            return self.index(body)
+        if isinstance(body, tuple):
+            return self.index(*body)
+        if not isinstance(body, (int, np.integer)) or not 0 <= body < self.body_count:
+            raise ParameterError("body", body, f"a name, (name, world) or an index in [0, {self.body_count - 1}]")
+        return int(body)
+
+    def force(self, body) -> np.ndarray:
+        """Reaction force on the body in the last step [N], shape [3]."""
+        return self.body_force.numpy()[self._body(body)].astype(np.float64)
+
+    def torque(self, body) -> np.ndarray:
+        """Reaction torque on the body about its reference point in the last step [N m], shape [3]."""
+        return self.body_torque.numpy()[self._body(body)].astype(np.float64)
+
+    def pose(self, body, time: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(R [3, 3], s [3] m) of the body at ``time`` [s] (default: the stage clock, host side)."""
+        b = self._body(body)
+        t = self.step_count * self._dt if time is None else float(time)
+        return self.kinematics[b].pose(t)
+
+    def record(self, solver) -> None:
+        """Sample the reactions (a ``Solver.run`` callback: ``callback=stage.record``): device copies, no host read;
+        :meth:`history` reads them."""
+        self._samples.append((solver.state.time, wp.clone(self.body_impulse), wp.clone(self.body_angular_impulse),
+                              wp.clone(self.body_force), wp.clone(self.body_torque)))
+
+    def _host_samples(self) -> list:
+        """The samples with their arrays on the host (float64), converted once."""
+        for k, s in enumerate(self._samples):
+            if isinstance(s[1], wp.array):
+                self._samples[k] = (s[0], *(a.numpy().astype(np.float64) for a in s[1:]))
+        return self._samples
+
+    def history(self, body) -> dict[str, np.ndarray]:
+        """Time history of the samples taken by :meth:`record` for one body: ``time`` [k] s, ``force_mean`` [k, 3]
+        N and ``torque_mean`` [k, 3] N m averaged over each interval since the previous sample (from the
+        time integrals, so no step is missed), ``force_last`` / ``torque_last`` [k, 3] of the sampled step."""
+        b = self._body(body)
+        t0, i0, a0 = self._sample_origin
+        samples = self._host_samples()
+        times = np.array([t0] + [s[0] for s in samples])
+        imp = np.stack([i0[b]] + [s[1][b] for s in samples])
+        ang = np.stack([a0[b]] + [s[2][b] for s in samples])
+        span = np.diff(times)[:, None]
+        span[span <= 0] = np.nan
+        return dict(time=times[1:], force_mean=np.diff(imp, axis=0) / span, torque_mean=np.diff(ang, axis=0) / span,
+                    force_last=np.array([s[3][b] for s in samples]).reshape(-1, 3),
+                    torque_last=np.array([s[4][b] for s in samples]).reshape(-1, 3))
+
+    _dt = 0.0
+
+    def sync_clock(self, state) -> None:
+        """Set the device clock to ``state.step_count`` (after restoring a checkpoint into ``state``)."""
+        self.step_count = int(state.step_count)
+        self.step_counter.assign(np.array([self.step_count], np.int32))
+
+
+__all__ = ["Kinematics", "MeshBody", "MeshBodies", "MeshBodiesStage", "add_mesh_body"]

@@ -1,0 +1,212 @@
+"""Benchmarks writing JSON (``warpdem bench …``). Speed is measured here, never in timed tests.
+
+``settle``: N monodisperse spheres (R 2.145 mm, fertilizer of the study's Table 13: E 9.8e7 Pa, ν 0.314,
+1580 kg/m³; e 0.421, μ_s 0.413, μ_r 0.181, EPSD rolling) on a simple-cubic lattice of spacing 2.2 R, about 14
+layers high, in a square box of planes of the same material, dt 1e-5 s; settled under gravity for 0.3 s of
+simulated time (untimed), then timed over S steps in the settled bed. The same scene exists for LIGGGHTS and Yade
+in warpdem/peers/, for side-by-side ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+
+import numpy as np
+import warp as wp
+
+from warpdem.tools import bench_scenes
+from warpdem.engine.builder import ModelBuilder, resolve_device
+from warpdem.scenes.base import device_name
+from warpdem.engine.solver import Solver
+
+SETTLE_DT = 1e-5
+SETTLE_TIME = 0.3
+
+
+def build_settle(n: int, device=None, worlds: int = 1, contact_slots: int = 16, wall_slots: int = 8,
+                 jitter: float = 0.0, seed: int = 0, contact_layout: str | None = None):
+    """The settle scene of :mod:`warpdem.tools.peers.scene` (the one definition shared with LIGGGHTS and Yade)."""
+    from warpdem.tools.peers.scene import settle_scene
+    from warpdem.scenes.materials import FERTILIZER, MATERIALS, PAIRS
+
+    scene = settle_scene(n, 1, jitter=jitter, seed=seed)
+    b = ModelBuilder(worlds)
+    b.add_material(MATERIALS[FERTILIZER])
+    e, mu_s, mu_r = PAIRS[(FERTILIZER, FERTILIZER)]
+    b.set_pair(FERTILIZER, FERTILIZER, restitution=e, sliding_friction=mu_s, rolling_friction=mu_r)
+    pos = scene.positions()
+    for w in range(worlds):
+        b.add_particles(pos, scene.radius, FERTILIZER, world=w)
+    lo = (0.0, 0.0, 0.0)
+    hi = (scene.box_side, scene.box_side, scene.lattice_height + 2 * scene.lattice_spacing)
+    b.add_box(lo, hi, FERTILIZER, open_top=True)
+    b.set_domain(np.array(lo) - 0.05, np.array(hi) + 0.5)
+    return b.finalize(device, rolling_model="epsd", contact_slots=contact_slots, wall_slots=wall_slots,
+                      contact_layout=contact_layout)
+
+
+def _array_bytes(*objects) -> int:
+    total = 0
+    for obj in objects:
+        for v in vars(obj).values():
+            if isinstance(v, wp.array):
+                total += v.capacity
+    return total
+
+
+def bench_settle(n: int, steps: int, device=None, settle_time: float = SETTLE_TIME, jitter: float = 0.0,
+                 skin: float | None = None, contact_slots: int = 16, wall_slots: int = 8,
+                 profile_steps: int = 0, contact_layout: str | None = None, threads: int = 1) -> dict:
+    """Build, settle (untimed), time ``steps`` steps; with ``profile_steps`` > 0 also time each stage over that
+    many un-captured steps (:meth:`Solver.profile_steps`)."""
+    device = resolve_device(device)
+    t0 = time.perf_counter()
+    model, state = build_settle(n, device, jitter=jitter, contact_slots=contact_slots, wall_slots=wall_slots,
+                                contact_layout=contact_layout)
+    build_wall = time.perf_counter() - t0
+    # the bed settles from < 0.1 m: relative speeds stay below 2 m/s, so dt = 1e-5 s passes the Hertz check there
+    solver = Solver(model, state, dt=SETTLE_DT, impact_speed=2.0, steps_per_graph=100, skin=skin, threads=threads)
+    t0 = time.perf_counter()
+    solver.step(int(round(settle_time / SETTLE_DT)))
+    wp.synchronize_device(device)
+    settle_wall = time.perf_counter() - t0
+    if device.is_cuda:
+        solver.step(solver.steps_per_graph)  # graph captured and replayed once before timing
+    wp.synchronize_device(device)
+    t0 = time.perf_counter()
+    solver.step(steps)
+    wp.synchronize_device(device)
+    wall = time.perf_counter() - t0
+    profile = solver.profile_steps(profile_steps) if profile_steps > 0 else None
+    counts = state.particle_contact_count.numpy()
+    active = state.particle_active.numpy().astype(bool)
+    if device.is_cuda:
+        peak = int(wp.get_mempool_used_mem_high(device)) if wp.is_mempool_enabled(device) else None
+    else:
+        peak = None
+    arrays = _array_bytes(model, state, solver)
+    return {
+        "benchmark": "settle",
+        "n": n,
+        "steps": steps,
+        "jitter": jitter,
+        "skin": solver.skin,
+        "device": str(device),
+        "device_name": device_name(device),
+        "wall_s": wall,
+        "sphere_steps_per_s": n * steps / wall,
+        "contacts_per_particle": float(counts[active].mean()),
+        "peak_device_memory_bytes": peak,
+        "array_bytes": arrays,
+        "array_bytes_per_particle": arrays / n,
+        "settle_wall_s": settle_wall,
+        "build_wall_s": build_wall,
+        "contact_slots": contact_slots,
+        "wall_slots": wall_slots,
+        "contact_layout": "slot-major" if model.contact_slot_major else "particle-major",
+        "profile": profile,
+        "dt": SETTLE_DT,
+        "warp_version": wp.__version__,
+        "cpu_threads": threads if not device.is_cuda else None,
+    }
+
+
+def bench_scaling(n_values, steps: int, device=None, settle_time: float = 0.05, jitter: float = 0.0,
+                  skin: float | None = None) -> dict:
+    """``settle`` at several N: cost per sphere-step and its spread (flat within 1.5x is the target)."""
+    runs = [bench_settle(int(n), steps, device, settle_time, jitter, skin) for n in n_values]
+    cost = [1.0 / r["sphere_steps_per_s"] for r in runs]
+    return {
+        "benchmark": "scaling",
+        "device": runs[0]["device"],
+        "device_name": runs[0]["device_name"],
+        "settle_time_s": settle_time,
+        "runs": runs,
+        "n": [r["n"] for r in runs],
+        "sphere_steps_per_s": [r["sphere_steps_per_s"] for r in runs],
+        "cost_ratio_max_over_min": max(cost) / min(cost),
+    }
+
+
+BENCHMARKS = {"settle": bench_settle, "scaling": bench_scaling, **bench_scenes.BENCHMARKS}
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("benchmark", choices=sorted(BENCHMARKS) + ["compare"], help="benchmark to run, or "
+                        "'compare' to compare two JSON results (flags a slowdown > 20 %%)")
+    parser.add_argument("--n", type=int, nargs="+", default=[20000], help="particle count (several for scaling)")
+    parser.add_argument("--steps", type=int, default=200, help="timed steps")
+    parser.add_argument("--settle-time", type=float, default=SETTLE_TIME, help="untimed settling [s]")
+    parser.add_argument("--jitter", type=float, default=0.0,
+                        help="random lattice offset in radii (0: the literal lattice, which settles into columns; "
+                             "0.05 gives a dense random bed); the same as the peers' --jitter")
+    parser.add_argument("--skin", type=float, default=None, help="neighbour skin [m] (default: the solver's)")
+    parser.add_argument("--contact-slots", type=int, default=16, help="contact slots per sphere (settle)")
+    parser.add_argument("--wall-slots", type=int, default=8, help="wall contact slots per sphere (settle)")
+    parser.add_argument("--contact-layout", choices=["particle-major", "slot-major"], default=None,
+                        help="contact slot layout (settle; default: slot-major on CUDA, particle-major on the CPU)")
+    parser.add_argument("--threads", type=int, default=1,
+                        help="CPU threads for the particle stages (settle; Solver(threads=…)); 1 on CUDA")
+    parser.add_argument("--profile", type=int, default=0, metavar="STEPS",
+                        help="also time each stage over STEPS un-captured steps (settle; metering and batch: also "
+                             "every hook, device synchronised, and one frame write)")
+    parser.add_argument("--device", default=None)
+    parser.add_argument("--json", default=None, help="write the result to this JSON file")
+    parser.add_argument("--baseline", default=None, help="(compare) previous JSON")
+    parser.add_argument("--current", default=None, help="(compare) new JSON")
+    parser.add_argument("--threshold", type=float, default=0.2, help="(compare) slowdown fraction to flag")
+    bench_scenes.register(parser)  # --preset, --rpm, --sim-time
+
+
+def compare(baseline: dict, current: dict, threshold: float = 0.2) -> tuple[bool, str]:
+    """Whether ``current`` is more than ``threshold`` slower than ``baseline`` (sphere-steps/s), and a line."""
+    b, c = baseline["sphere_steps_per_s"], current["sphere_steps_per_s"]
+    ratio = c / b
+    slow = ratio < 1.0 - threshold
+    return slow, (f"{current.get('benchmark')} n={current.get('n')}: {c:.3e} vs {b:.3e} sphere-steps/s "
+                  f"({ratio:.2f}x){'  SLOWDOWN' if slow else ''}")
+
+
+def run(args) -> int:
+    from warpdem.io import frames as io
+    from warpdem.errors import ParameterError
+
+    if args.json:
+        io.check_output_file(args.json, "--json")  # before the benchmark, not after it
+
+    if args.benchmark == "compare":
+        if not args.baseline or not args.current:
+            raise ParameterError("--baseline/--current", None, "two JSON files written by warpdem bench")
+        with open(args.baseline) as f:
+            base = json.load(f)
+        with open(args.current) as f:
+            cur = json.load(f)
+        slow, line = compare(base, cur, args.threshold)
+        print(line)
+        return 0  # a slowdown is reported, not a failure
+    if min(args.n) < 1:
+        raise ParameterError("--n", min(args.n), "integers ≥ 1")
+    if args.steps < 1:
+        raise ParameterError("--steps", args.steps, "an integer ≥ 1")
+    if args.benchmark in bench_scenes.BENCHMARKS:
+        result = bench_scenes.run(args)
+    elif args.benchmark == "scaling":
+        result = bench_scaling(args.n, args.steps, args.device, args.settle_time, args.jitter, args.skin)
+    else:
+        if len(args.n) != 1:
+            raise ParameterError("--n", args.n, "one particle count for settle (several for scaling)")
+        for flag, value, lo in (("--contact-slots", args.contact_slots, 1), ("--wall-slots", args.wall_slots, 1),
+                                ("--profile", args.profile, 0)):
+            if value < lo:
+                raise ParameterError(flag, value, f"an integer ≥ {lo}")
+        result = bench_settle(args.n[0], args.steps, args.device, args.settle_time, args.jitter, args.skin,
+                              args.contact_slots, args.wall_slots, args.profile, args.contact_layout,
+                              args.threads)
+    print(json.dumps(result, indent=2))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(result, f, indent=2)
+    return 0

@@ -228,10 +228,9 @@ def campaign_from_dict(data: dict, default_name: str = "campaign") -> Campaign:
     responses = data["responses"]
     if isinstance(responses, str):
         responses = [responses]
-    from warpdem.cli.config import _flatten
+    from warpdem.scenes.params import flatten_table
 
-    fixed: dict = {}
-    _flatten("", data.get("fixed", {}), fixed)
+    fixed = flatten_table("", data.get("fixed", {}), {})
     preset = data.get("preset", "tiny")
     from warpdem.scenes.base import get_scene
 
@@ -241,25 +240,6 @@ def campaign_from_dict(data: dict, default_name: str = "campaign") -> Campaign:
     return Campaign(name=data.get("name", default_name), scene=data["scene"], factors=factors, design_spec=dict(design),
                     responses=tuple(responses), preset=preset, seeds_per_row=data.get("seeds_per_row", 1),
                     seed=data.get("seed", 0), fixed=fixed, device=data.get("device"), batch_size=data.get("batch_size"))
-
-
-def load_campaign(path: str | Path) -> Campaign:
-    """Read a campaign TOML file; syntax errors name the file, line and column."""
-    from warpdem.cli.config import ConfigError, _syntax_message, _toml_module
-
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"campaign file {str(path)!r} not found")
-    text = path.read_text(encoding="utf-8")
-    tomllib = _toml_module()
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(_syntax_message(err, text, path.name)) from None
-    try:
-        return campaign_from_dict(data, default_name=path.stem)
-    except ParameterError as err:
-        raise ParameterError(f"{path.name}: {err.field}", err.value, err.accepted) from None
 
 
 # --- checks before anything is written -------------------------------------------------------------------------

@@ -3,7 +3,7 @@ material; the rolling distance on the horizontal plate calibrates the rolling fr
 2–5).
 
     warpdem run incline --set material=PC --set rolling_friction=0.15 --out runs/incline
-    python -m warpdem.scenes.incline --preset small          # μr sweep and inversion of Table 2
+    warpdem calibrate rigs --rigs incline --preset small     # μr sweep and inversion of Table 2
 
 Rig quantities and their source (paper, "Rolling friction coefficients", Fig. 9, Tables 2–5):
 
@@ -63,7 +63,6 @@ spread came from its scanned, non-spherical particle).
 
 from __future__ import annotations
 
-import argparse
 import math
 from dataclasses import dataclass, field
 from importlib import resources
@@ -405,27 +404,3 @@ def format_inversion(result: dict) -> str:
                      f"({t['r_squared']:.3f})  {t['mu_r_linear']:11.3f}  {t['mu_r_reciprocal']:13.3f}  "
                      f"{t['paper_mu_r']:15.3f}{flag}")
     return "\n".join(lines)
-
-
-def main(argv=None) -> int:
-    """``python -m warpdem.scenes.incline [--preset small] [--device cpu] [--json FILE]``: sweep and inversion."""
-    import json
-
-    import warp as wp
-
-    parser = argparse.ArgumentParser(description="incline test: mu_r sweep and inversion of the study's Table 2")
-    parser.add_argument("--preset", default="small", choices=list(SCENE.presets))
-    parser.add_argument("--device", default=None)
-    parser.add_argument("--json", default=None, help="also write the result as JSON")
-    args = parser.parse_args(argv)
-    wp.config.quiet = True
-    result = invert_table2(args.preset, args.device)
-    print(format_inversion(result))
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(result, f, indent=2)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -384,3 +384,15 @@ def time_step_spec(default: float | None = None) -> ParamSpec:
     """The ``dt`` spec [s]: ``None`` (shown as ``auto``) lets the solver choose 0.2 of the Rayleigh time."""
     return ParamSpec("dt", default, "s", lo=0.0, lo_open=True,
                      help="time step; auto = 0.2 x Rayleigh time of the smallest particle")
+
+
+def flatten_table(prefix: str, table: Mapping, out: dict[str, Any]) -> dict[str, Any]:
+    """Nested tables (a TOML file's ``[params]``, ``[pair.a.b]``, a campaign's ``[fixed]``) as dotted parameter
+    names in ``out`` (``pair.fertilizer.PA.sliding_friction``), under ``prefix``; returns ``out``."""
+    for key, value in table.items():
+        name = f"{prefix}.{key}" if prefix else str(key)
+        if isinstance(value, Mapping):
+            flatten_table(name, value, out)
+        else:
+            out[name] = value
+    return out

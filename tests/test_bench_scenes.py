@@ -50,7 +50,7 @@ def test_drum_lattice_inside_walls(n):
     """Every start site is 0.1 R clear of the bore, the end caps and every other sphere (no initial overlap);
     the drum is the size that the bed fills to DRUM_FILL, larger only when the walls' clearance leaves too few
     sites (a few spheres)."""
-    from warpdem.tools.bench_scenes import DRUM_RADIUS, drum_layout, drum_size
+    from warpdem.scenes.drum import DRUM_RADIUS, drum_layout, drum_size
 
     d, length, pos = drum_layout(n)
     assert pos.shape == (n, 3)
@@ -69,7 +69,7 @@ def test_drum_lattice_inside_walls(n):
 def test_drum_mesh_closes_the_bore():
     """The bore is the tube builder's circumscribed polygon (facets tangent to the inner circle), from x = 0 to L,
     and each end cap covers it."""
-    from warpdem.tools.bench_scenes import drum_mesh
+    from warpdem.geometry import drum as drum_mesh
 
     d, length, segments = 0.1, 0.05, 32
     v, f = drum_mesh(d, length, segments)
@@ -196,7 +196,7 @@ def test_batch_is_the_17_row_operating_design(tmp_path):
 
 
 def _args(*argv):
-    from warpdem.tools import bench
+    from warpdem.cli import bench
 
     parser = argparse.ArgumentParser()
     bench.register(parser)
@@ -213,7 +213,7 @@ def _args(*argv):
     (("batch", "--sim-time", "nan"), "--sim-time"),
 ])
 def test_bad_flags_name_the_flag(argv, flag):
-    from warpdem.tools import bench
+    from warpdem.cli import bench
 
     with pytest.raises(ParameterError) as err:
         bench.run(_args(*argv))

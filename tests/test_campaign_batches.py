@@ -215,18 +215,18 @@ def test_bad_names_and_ranges_fail_before_the_store_is_written(tmp_path):
 
 
 def test_load_campaign_file_errors(tmp_path):
-    from warpdem.cli.config import ConfigError
+    from warpdem.cli.config import ConfigError, load_campaign
 
     bad = tmp_path / "bad.toml"
     bad.write_text('scene = "drop"\n[design\n')
     with pytest.raises(ConfigError, match="bad.toml"):
-        cp.load_campaign(bad)
+        load_campaign(bad)
     with pytest.raises(ConfigError, match="not found"):
-        cp.load_campaign(tmp_path / "missing.toml")
+        load_campaign(tmp_path / "missing.toml")
     missing = tmp_path / "m.toml"
     missing.write_text('scene = "drop"\nresponses = ["restitution"]\n[design]\nkind = "bbd"\n')
     with pytest.raises(ParameterError, match="m.toml: factors"):
-        cp.load_campaign(missing)
+        load_campaign(missing)
     (tmp_path / "file").write_text("")
     with pytest.raises(StoreError, match="cannot create folder"):
         CampaignStore(tmp_path / "file" / "s.sqlite")

@@ -8,7 +8,7 @@ import pytest
 from warpdem.engine.builder import ModelBuilder
 from warpdem.engine.clump_stage import ClumpStage, add_clump, clump_stage
 from warpdem.engine.clumps import Clump
-from warpdem.io.frames import quaternion_to_matrix
+from warpdem.engine.clumps import quaternion_to_matrix
 from warpdem.engine.solver import Solver
 
 mm = 1e-3

@@ -8,7 +8,7 @@ import trimesh
 from numpy.polynomial import polynomial as P
 
 from warpdem.engine.clumps import Clump, fill_mesh, rotation_to_quaternion, union_moments
-from warpdem.io.frames import quaternion_to_matrix
+from warpdem.engine.clumps import quaternion_to_matrix
 from warpdem.errors import ParameterError
 
 mm = 1e-3

@@ -261,9 +261,11 @@ def test_ratio_table_refuses_a_foreign_json(tmp_path):
 def test_cli_table_and_bad_input(tmp_path, capsys):
     ours = _write(tmp_path / "w.json", {"n": 10, "sphere_steps_per_s": 2.0})
     lig = _write(tmp_path / "l.json", {"peer": "liggghts", "n": 10, "sphere_steps_per_s": 1.0})
-    assert peers.main(["table", str(ours), str(lig)]) == 0
+    from warpdem.cli.peers import main as peers_main
+
+    assert peers_main(["table", str(ours), str(lig)]) == 0
     assert "2.00" in capsys.readouterr().out
-    assert peers.main(["liggghts", "--n", "0", "--json", str(tmp_path / "x.json")]) == 2
+    assert peers_main(["liggghts", "--n", "0", "--json", str(tmp_path / "x.json")]) == 2
     assert "n = 0" in capsys.readouterr().err
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from warpdem.calibration.audit import load_table
-from warpdem.calibration.campaign import load_campaign
+from warpdem.cli.config import load_campaign
 from warpdem.scenes.metering import SCENE
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 from warpdem.errors import ParameterError, WarpDEMError
-from warpdem.scenes.params import ParamSet, ResolvedParams, did_you_mean
+from warpdem.scenes.params import ParamSet, ResolvedParams, did_you_mean, flatten_table
 
 PRESETS = ("tiny", "small", "paper")
 
@@ -52,7 +52,7 @@ class ConfigError(WarpDEMError):
     """A run file that cannot be read or parsed (missing, not UTF-8, TOML syntax)."""
 
 
-def _toml_module():
+def toml_module():
     try:
         import tomllib  # Python >= 3.11
     except ImportError:  # pragma: no cover - Python 3.10
@@ -91,22 +91,13 @@ class RunConfig:
         return param_set.resolve(from_file.as_dict(), sets)
 
 
-def _flatten(prefix: str, table: dict, out: dict[str, Any]) -> None:
-    for key, value in table.items():
-        name = f"{prefix}.{key}" if prefix else str(key)
-        if isinstance(value, dict):
-            _flatten(name, value, out)
-        else:
-            out[name] = value
-
-
 def parse_run_config(text: str, name: str = "<string>") -> RunConfig:
     """Parse run-file text (``name`` is used in messages). See :func:`load_run_config`."""
-    tomllib = _toml_module()
+    tomllib = toml_module()
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
-        raise ConfigError(_syntax_message(err, text, name)) from None
+        raise ConfigError(syntax_message(err, text, name)) from None
     return _check(data, Path(name))
 
 
@@ -128,7 +119,7 @@ def load_run_config(path: str | Path) -> RunConfig:
     return config
 
 
-def _syntax_message(err, text: str, name: str) -> str:
+def syntax_message(err, text: str, name: str) -> str:
     message = str(err)
     line = getattr(err, "lineno", None)
     column = getattr(err, "colno", None)
@@ -166,8 +157,8 @@ def _check(data: dict, path: Path) -> RunConfig:
     for key in ("scene", "preset", "device", "seed", "out"):
         setattr(config, key, data.get(key))
     flat: dict[str, Any] = {}
-    _flatten("", data.get("params", {}), flat)
-    _flatten("pair", data.get("pair", {}), flat)
+    flatten_table("", data.get("params", {}), flat)
+    flatten_table("pair", data.get("pair", {}), flat)
     config.params = flat
     return config
 
@@ -178,3 +169,22 @@ def _toml_type(value) -> str:
     names = ((bool, "boolean"), (int, "integer"), (float, "float"), (str, "string"), (list, "array"),
              (dict, "table"), ((datetime.date, datetime.time), "date/time"))
     return next((name for types, name in names if isinstance(value, types)), type(value).__name__)
+
+
+def load_campaign(path: str | Path):
+    """Read a DOE campaign TOML file (:func:`warpdem.calibration.campaign.campaign_from_dict` gives its format); syntax errors name the file, line and column."""
+    from warpdem.calibration.campaign import campaign_from_dict
+
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"campaign file {str(path)!r} not found")
+    text = path.read_text(encoding="utf-8")
+    tomllib = toml_module()
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(syntax_message(err, text, path.name)) from None
+    try:
+        return campaign_from_dict(data, default_name=path.stem)
+    except ParameterError as err:
+        raise ParameterError(f"{path.name}: {err.field}", err.value, err.accepted) from None

@@ -58,8 +58,8 @@ def output_paths(paths: list[tuple[str, str, bool]]) -> None:
 def run(args) -> int:
     import sys
 
-    from warpdem.calibration.campaign import (CampaignInterrupted, check_campaign, default_model, load_campaign,
-                                              run_campaign)
+    from warpdem.calibration.campaign import CampaignInterrupted, check_campaign, default_model, run_campaign
+    from warpdem.cli.config import load_campaign
     from warpdem.calibration.executors import make_executor
     from warpdem.scenes.base import resume_message, wall_deadline
 

@@ -292,7 +292,7 @@ class ModelBuilder:
         its lowest member has the sphere's gap to it (neither overlapping the support nor hovering above it).
         The sphere's slot stays, inactive (indices the scene keeps stay valid). Returns the clump id."""
         from warpdem.engine.clump_stage import add_clump
-        from warpdem.io.frames import quaternion_to_matrix
+        from warpdem.engine.clumps import quaternion_to_matrix
 
         k, i = self._locate(index)
         if self._body[k][i] >= 0 or not self._active[k][i]:

@@ -32,7 +32,7 @@ import warp as wp
 
 from warpdem.engine.clumps import Clump, rotation_to_quaternion
 from warpdem.errors import ParameterError
-from warpdem.io.frames import quaternion_to_matrix
+from warpdem.engine.clumps import quaternion_to_matrix
 from warpdem.kernels.clump_dynamics import integrate_clumps
 from warpdem.engine.solver import Stage
 

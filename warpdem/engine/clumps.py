@@ -15,7 +15,6 @@ from __future__ import annotations
 import numpy as np
 
 from warpdem.errors import ParameterError, check_range
-from warpdem.io.frames import quaternion_to_matrix
 
 
 def union_moments(centres, radii, resolution: int = 256) -> tuple[float, np.ndarray, np.ndarray]:
@@ -70,9 +69,23 @@ def union_moments(centres, radii, resolution: int = 256) -> tuple[float, np.ndar
     return float(m0), m1, m2
 
 
+def quaternion_to_matrix(q) -> np.ndarray:
+    """Rotation matrix, shape (3, 3), of the quaternion ``q`` = (x, y, z, w), shape (4,); ``q`` is normalised.
+
+    R = I + 2 w [v]x + 2 [v]x² with v = (x, y, z) (unit quaternion).
+    """
+    q = np.asarray(q, dtype=np.float64)
+    norm = np.linalg.norm(q)
+    if q.shape != (4,) or not np.isfinite(norm) or norm == 0.0:
+        raise ParameterError("quaternion", q.tolist(), "a finite non-zero (x, y, z, w)")
+    x, y, z, w = q / norm
+    vx = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    return np.eye(3) + 2.0 * w * vx + 2.0 * vx @ vx
+
+
 def rotation_to_quaternion(rot: np.ndarray) -> np.ndarray:
     """Unit quaternion (x, y, z, w), Warp's order, of a proper rotation matrix [3, 3]; inverse of
-    :func:`warpdem.io.frames.quaternion_to_matrix`. Shepperd's method: start from the largest of 4w², 4x², 4y², 4z²
+    :func:`quaternion_to_matrix`. Shepperd's method: start from the largest of 4w², 4x², 4y², 4z²
     so that no division by a small number occurs (180° rotations included)."""
     m = np.asarray(rot, dtype=float)
     t = np.trace(m)

@@ -7,7 +7,7 @@ build or load meshes, so importing this package stays light.
 from .fluted_wheel import FlutedWheelParams, flute_area, fluted_wheel, measure_fluted_wheel, wheel_profile
 from .mesh_io import UNIT_SCALE, check_mesh, load_mesh, warp_mesh_arrays
 from .metering import Axis, MeteringDeviceParams, Outlet, Part, mesh_parts, metering_device_geometry
-from .primitives import box_container, chute, funnel, hopper, plate, tube
+from .primitives import box_container, chute, drum, funnel, hopper, plate, tube
 
 __all__ = [
     "Axis",
@@ -18,7 +18,7 @@ __all__ = [
     "UNIT_SCALE",
     "box_container",
     "check_mesh",
-    "chute",
+    "chute", "drum",
     "flute_area",
     "fluted_wheel",
     "funnel",

@@ -8,6 +8,8 @@ regions), so every mesh here is oriented on purpose.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..errors import ParameterError, check_range
@@ -208,3 +210,20 @@ def chute(length, width, wall_height, incline_deg, start=(0.0, 0.0, 0.0), divisi
     rings = np.stack([si * along + np.outer(section[:, 0], [0.0, 1.0, 0.0]) + np.outer(section[:, 1], up) for si in s])
     v, f = loft_rings(rings, closed_rings=False)
     return to_trimesh(v + vector3("start", start), f)
+
+
+def drum(inner_diameter: float, length: float, segments: int = 64):
+    """A closed drum, axis +x from x = 0 to ``length`` [m] through y = z = 0, particles inside: the :func:`tube`
+    builder's bore (inner wall only) turned from +z onto +x, closed by two square end plates that cover it.
+    Returns (vertices [V, 3] m, faces [T, 3])."""
+    bore = tube(inner_diameter, length, 0.0, segments)
+    z_to_x = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # +90° about y: +z -> +x
+    side = inner_diameter / math.cos(math.pi / segments) + 1e-3  # covers the bore's circumscribed polygon
+    parts = [(np.asarray(bore.vertices) @ z_to_x.T, np.asarray(bore.faces))]
+    for x, normal in ((0.0, (1.0, 0.0, 0.0)), (length, (-1.0, 0.0, 0.0))):
+        cap = plate(side, side, center=(x, 0.0, 0.0), normal=normal)
+        parts.append((np.asarray(cap.vertices), np.asarray(cap.faces)))
+    offsets = np.cumsum([0] + [len(v) for v, _ in parts[:-1]])
+    vertices = np.concatenate([v for v, _ in parts])
+    faces = np.concatenate([f + o for (_, f), o in zip(parts, offsets)])
+    return vertices.astype(np.float64), faces.astype(np.int64)

@@ -52,6 +52,7 @@ from pathlib import Path
 
 import numpy as np
 
+from warpdem.engine.clumps import quaternion_to_matrix
 from warpdem.errors import OutputError, ParameterError, WarpDEMError
 
 PARTICLES_PREFIX = "particles"
@@ -410,20 +411,6 @@ class BodyMesh:
     world_id: int = 0
     axis: np.ndarray | None = None
     fields: dict = dataclasses.field(default_factory=dict)
-
-
-def quaternion_to_matrix(q) -> np.ndarray:
-    """Rotation matrix, shape (3, 3), of the quaternion ``q`` = (x, y, z, w), shape (4,); ``q`` is normalised.
-
-    R = I + 2 w [v]x + 2 [v]x² with v = (x, y, z) (unit quaternion).
-    """
-    q = np.asarray(q, dtype=np.float64)
-    norm = np.linalg.norm(q)
-    if q.shape != (4,) or not np.isfinite(norm) or norm == 0.0:
-        raise ParameterError("quaternion", q.tolist(), "a finite non-zero (x, y, z, w)")
-    x, y, z, w = q / norm
-    vx = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-    return np.eye(3) + 2.0 * w * vx + 2.0 * vx @ vx
 
 
 def write_bodies_vtp(path, bodies: Sequence[BodyMesh], time: float = 0.0, encoding: str = "appended") -> Path:

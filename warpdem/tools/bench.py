@@ -4,20 +4,16 @@
 1580 kg/m³; e 0.421, μ_s 0.413, μ_r 0.181, EPSD rolling) on a simple-cubic lattice of spacing 2.2 R, about 14
 layers high, in a square box of planes of the same material, dt 1e-5 s; settled under gravity for 0.3 s of
 simulated time (untimed), then timed over S steps in the settled bed. The same scene exists for LIGGGHTS and Yade
-in warpdem/peers/, for side-by-side ratios.
+in warpdem/tools/peers/, for side-by-side ratios.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import math
 import time
 
 import numpy as np
 import warp as wp
 
-from warpdem.tools import bench_scenes
 from warpdem.engine.builder import ModelBuilder, resolve_device
 from warpdem.scenes.base import device_name
 from warpdem.engine.solver import Solver
@@ -48,7 +44,7 @@ def build_settle(n: int, device=None, worlds: int = 1, contact_slots: int = 16, 
                       contact_layout=contact_layout)
 
 
-def _array_bytes(*objects) -> int:
+def array_bytes(*objects) -> int:
     total = 0
     for obj in objects:
         for v in vars(obj).values():
@@ -87,7 +83,7 @@ def bench_settle(n: int, steps: int, device=None, settle_time: float = SETTLE_TI
         peak = int(wp.get_mempool_used_mem_high(device)) if wp.is_mempool_enabled(device) else None
     else:
         peak = None
-    arrays = _array_bytes(model, state, solver)
+    arrays = array_bytes(model, state, solver)
     return {
         "benchmark": "settle",
         "n": n,
@@ -131,36 +127,6 @@ def bench_scaling(n_values, steps: int, device=None, settle_time: float = 0.05, 
     }
 
 
-BENCHMARKS = {"settle": bench_settle, "scaling": bench_scaling, **bench_scenes.BENCHMARKS}
-
-
-def register(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("benchmark", choices=sorted(BENCHMARKS) + ["compare"], help="benchmark to run, or "
-                        "'compare' to compare two JSON results (flags a slowdown > 20 %%)")
-    parser.add_argument("--n", type=int, nargs="+", default=[20000], help="particle count (several for scaling)")
-    parser.add_argument("--steps", type=int, default=200, help="timed steps")
-    parser.add_argument("--settle-time", type=float, default=SETTLE_TIME, help="untimed settling [s]")
-    parser.add_argument("--jitter", type=float, default=0.0,
-                        help="random lattice offset in radii (0: the literal lattice, which settles into columns; "
-                             "0.05 gives a dense random bed); the same as the peers' --jitter")
-    parser.add_argument("--skin", type=float, default=None, help="neighbour skin [m] (default: the solver's)")
-    parser.add_argument("--contact-slots", type=int, default=16, help="contact slots per sphere (settle)")
-    parser.add_argument("--wall-slots", type=int, default=8, help="wall contact slots per sphere (settle)")
-    parser.add_argument("--contact-layout", choices=["particle-major", "slot-major"], default=None,
-                        help="contact slot layout (settle; default: slot-major on CUDA, particle-major on the CPU)")
-    parser.add_argument("--threads", type=int, default=1,
-                        help="CPU threads for the particle stages (settle; Solver(threads=…)); 1 on CUDA")
-    parser.add_argument("--profile", type=int, default=0, metavar="STEPS",
-                        help="also time each stage over STEPS un-captured steps (settle; metering and batch: also "
-                             "every hook, device synchronised, and one frame write)")
-    parser.add_argument("--device", default=None)
-    parser.add_argument("--json", default=None, help="write the result to this JSON file")
-    parser.add_argument("--baseline", default=None, help="(compare) previous JSON")
-    parser.add_argument("--current", default=None, help="(compare) new JSON")
-    parser.add_argument("--threshold", type=float, default=0.2, help="(compare) slowdown fraction to flag")
-    bench_scenes.register(parser)  # --preset, --rpm, --sim-time
-
-
 def compare(baseline: dict, current: dict, threshold: float = 0.2) -> tuple[bool, str]:
     """Whether ``current`` is more than ``threshold`` slower than ``baseline`` (sphere-steps/s), and a line."""
     b, c = baseline["sphere_steps_per_s"], current["sphere_steps_per_s"]
@@ -168,45 +134,3 @@ def compare(baseline: dict, current: dict, threshold: float = 0.2) -> tuple[bool
     slow = ratio < 1.0 - threshold
     return slow, (f"{current.get('benchmark')} n={current.get('n')}: {c:.3e} vs {b:.3e} sphere-steps/s "
                   f"({ratio:.2f}x){'  SLOWDOWN' if slow else ''}")
-
-
-def run(args) -> int:
-    from warpdem.io import frames as io
-    from warpdem.errors import ParameterError
-
-    if args.json:
-        io.check_output_file(args.json, "--json")  # before the benchmark, not after it
-
-    if args.benchmark == "compare":
-        if not args.baseline or not args.current:
-            raise ParameterError("--baseline/--current", None, "two JSON files written by warpdem bench")
-        with open(args.baseline) as f:
-            base = json.load(f)
-        with open(args.current) as f:
-            cur = json.load(f)
-        slow, line = compare(base, cur, args.threshold)
-        print(line)
-        return 0  # a slowdown is reported, not a failure
-    if min(args.n) < 1:
-        raise ParameterError("--n", min(args.n), "integers ≥ 1")
-    if args.steps < 1:
-        raise ParameterError("--steps", args.steps, "an integer ≥ 1")
-    if args.benchmark in bench_scenes.BENCHMARKS:
-        result = bench_scenes.run(args)
-    elif args.benchmark == "scaling":
-        result = bench_scaling(args.n, args.steps, args.device, args.settle_time, args.jitter, args.skin)
-    else:
-        if len(args.n) != 1:
-            raise ParameterError("--n", args.n, "one particle count for settle (several for scaling)")
-        for flag, value, lo in (("--contact-slots", args.contact_slots, 1), ("--wall-slots", args.wall_slots, 1),
-                                ("--profile", args.profile, 0)):
-            if value < lo:
-                raise ParameterError(flag, value, f"an integer ≥ {lo}")
-        result = bench_settle(args.n[0], args.steps, args.device, args.settle_time, args.jitter, args.skin,
-                              args.contact_slots, args.wall_slots, args.profile, args.contact_layout,
-                              args.threads)
-    print(json.dumps(result, indent=2))
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(result, f, indent=2)
-    return 0

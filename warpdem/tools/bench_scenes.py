@@ -33,7 +33,6 @@ hooks' time, a frame write and a stage-by-stage profile (:func:`_timed_scene`).
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import time
@@ -42,26 +41,11 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
-from warpdem.engine.builder import ModelBuilder, resolve_device
-from warpdem.errors import ParameterError, check_range
-from warpdem.engine.solver import Solver
+from warpdem.engine.builder import resolve_device
 
-DRUM_RADIUS = 2.145e-3
-"""Sphere radius of the drum [m] (the study's equivalent diameter 4.29 mm, as ``settle``)."""
-DRUM_FILL = 0.35
-"""Share of the drum's volume the bed fills at DRUM_PACKING [-]."""
-DRUM_PACKING = 0.6
-"""Solid fraction assumed for sizing the drum [-]."""
-DRUM_LENGTH_OVER_DIAMETER = 0.5
-"""Drum length over its inner diameter [-]."""
-DRUM_SEGMENTS = 64
-"""Facets of the drum's bore [-]."""
-DRUM_WALL = "PC"
-"""Drum material (Table 13)."""
-DEFAULT_RPM = 30.0
-"""Default drum speed [r/min]."""
-MAX_RPM = 300.0
-"""Highest accepted drum speed [r/min] (the metering scene's shaft-speed bound)."""
+from warpdem.engine.solver import Solver
+from warpdem.scenes.drum import DEFAULT_RPM, DRUM_FILL, DRUM_RADIUS, DRUM_WALL, build_drum
+
 DEFAULT_SIM_TIME = 0.1
 """Default timed simulated time of ``metering`` and ``batch`` [s]."""
 MAX_SIM_TIME = 100.0
@@ -78,7 +62,7 @@ OPERATING_CENTER_RPM = 35.0
 def _result(benchmark: str, model, state, solver, n: int, steps: int, wall: float, sphere_steps: float) -> dict:
     """The fields every benchmark writes (those of ``settle``): ``n`` spheres (active) over ``steps`` steps in
     ``wall`` [s]; ``sphere_steps`` the sum over steps of the active spheres; memory per particle slot."""
-    from warpdem.tools.bench import _array_bytes
+    from warpdem.tools.bench import array_bytes
     from warpdem.scenes.base import device_name
 
     device = model.device
@@ -87,7 +71,7 @@ def _result(benchmark: str, model, state, solver, n: int, steps: int, wall: floa
     peak = None
     if device.is_cuda and wp.is_mempool_enabled(device):
         peak = int(wp.get_mempool_used_mem_high(device))
-    arrays = _array_bytes(model, state, solver, *model.extensions)
+    arrays = array_bytes(model, state, solver, *model.extensions)
     return {
         "benchmark": benchmark,
         "n": int(n),
@@ -119,84 +103,6 @@ def _timed_steps(solver, steps: int) -> float:
 
 
 # --- drum ------------------------------------------------------------------------------------------------------
-
-
-def drum_mesh(inner_diameter: float, length: float, segments: int = DRUM_SEGMENTS):
-    """A closed drum, axis +x from x = 0 to ``length`` [m] through y = z = 0, particles inside: the tube
-    builder's bore (inner wall only) turned from +z onto +x, closed by two square end plates that cover it.
-    Returns (vertices [V, 3] m, faces [T, 3])."""
-    from warpdem.geometry import plate, tube
-
-    bore = tube(inner_diameter, length, 0.0, segments)
-    z_to_x = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])  # +90° about y: +z -> +x
-    side = inner_diameter / math.cos(math.pi / segments) + 1e-3  # covers the bore's circumscribed polygon
-    parts = [(np.asarray(bore.vertices) @ z_to_x.T, np.asarray(bore.faces))]
-    for x, normal in ((0.0, (1.0, 0.0, 0.0)), (length, (-1.0, 0.0, 0.0))):
-        cap = plate(side, side, center=(x, 0.0, 0.0), normal=normal)
-        parts.append((np.asarray(cap.vertices), np.asarray(cap.faces)))
-    offsets = np.cumsum([0] + [len(v) for v, _ in parts[:-1]])
-    vertices = np.concatenate([v for v, _ in parts])
-    faces = np.concatenate([f + o for (_, f), o in zip(parts, offsets)])
-    return vertices.astype(np.float64), faces.astype(np.int64)
-
-
-def drum_size(n: int, radius: float = DRUM_RADIUS) -> tuple[float, float]:
-    """(inner diameter, length) [m] of the drum whose volume the bed of ``n`` spheres fills to DRUM_FILL."""
-    solid = n * 4.0 / 3.0 * math.pi * radius**3
-    volume = solid / (DRUM_PACKING * DRUM_FILL)  # = pi D^2 L / 4 with L = k D
-    d = (4.0 * volume / (math.pi * DRUM_LENGTH_OVER_DIAMETER)) ** (1.0 / 3.0)
-    return d, DRUM_LENGTH_OVER_DIAMETER * d
-
-
-def drum_positions(n: int, inner_diameter: float, length: float, radius: float = DRUM_RADIUS):
-    """The ``n`` lowest sites of the settle lattice (spacing 2.2 R) that lie inside the bore with a gap of
-    0.1 R to every wall, shape [n, 3] m; None if fewer fit."""
-    from warpdem.tools.peers.scene import LATTICE_SPACING_FACTOR
-
-    a = LATTICE_SPACING_FACTOR * radius
-    clear = 1.1 * radius  # centre to wall
-    r_max = 0.5 * inner_diameter - clear
-    xs = np.arange(clear, length - clear + 1e-12, a)
-    ys = a * np.arange(-math.floor(r_max / a), math.floor(r_max / a) + 1)  # symmetric about the axis
-    grid = np.stack(np.meshgrid(xs, ys, ys, indexing="ij"), axis=-1).reshape(-1, 3)
-    sites = grid[np.hypot(grid[:, 1], grid[:, 2]) <= r_max]
-    if r_max < 0 or len(sites) < n:
-        return None
-    order = np.lexsort((sites[:, 0], sites[:, 1], sites[:, 2]))  # lowest layers first
-    return sites[order[:n]]
-
-
-def drum_layout(n: int) -> tuple[float, float, np.ndarray]:
-    """(inner diameter [m], length [m], start positions [n, 3] m) of the drum of ``n`` spheres: :func:`drum_size`,
-    grown by 10 % steps while the walls' clearance leaves too few lattice sites (a drum of a few spheres)."""
-    d, length = drum_size(n)
-    pos = drum_positions(n, d, length)
-    while pos is None:
-        d, length = 1.1 * d, 1.1 * length
-        pos = drum_positions(n, d, length)
-    return d, length, pos
-
-
-def build_drum(n: int, rpm: float = DEFAULT_RPM, device=None):
-    """The drum scene (module docstring): returns (model, state, drum dict: diameter, length [m], rpm,
-    triangles)."""
-    from warpdem.engine.bodies import Kinematics, add_mesh_body
-    from warpdem.scenes.materials import FERTILIZER, MATERIALS, pair_defaults
-
-    d, length, pos = drum_layout(n)
-    b = ModelBuilder(1)
-    for name in (FERTILIZER, DRUM_WALL):
-        b.add_material(MATERIALS[name])
-        b.set_pair(FERTILIZER, name, **pair_defaults(FERTILIZER, name))
-    b.add_particles(pos, DRUM_RADIUS, FERTILIZER)
-    mesh = drum_mesh(d, length)
-    omega = rpm * 2.0 * math.pi / 60.0
-    add_mesh_body(b, mesh, DRUM_WALL, kinematics=Kinematics.rotate((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), omega),
-                  name="drum")
-    r = 0.5 * d + 0.02
-    b.set_domain((-0.02, -r, -r), (length + 0.02, r, r))
-    model, state = b.finalize(device, rolling_model="epsd")
-    return model, state, {"drum_diameter_m": d, "drum_length_m": length, "rpm": rpm, "triangles": len(mesh[1])}
 
 
 def bench_drum(n: int, steps: int, device=None, rpm: float = DEFAULT_RPM, settle_time: float = 0.3,
@@ -551,62 +457,6 @@ def bench_softening(preset: str = "paper", device=None, scales=SOFTENING_SCALES,
     return table
 
 
-BENCHMARKS = {"drum": bench_drum, "metering": bench_metering, "batch": bench_batch, "softening": bench_softening}
 
 
 # --- command line ----------------------------------------------------------------------------------------------
-
-
-def register(parser: argparse.ArgumentParser) -> None:
-    """The flags of these benchmarks that ``settle`` lacks (``--n``, ``--steps``, ``--settle-time``, ``--skin``,
-    ``--device``, ``--json`` are :func:`warpdem.tools.bench.register`'s)."""
-    parser.add_argument("--preset", default=None,
-                        help="(metering, batch) metering scene preset tiny | small | paper (default: tiny on the "
-                             "CPU, small on CUDA); --settle-time is its untimed warm-up")
-    parser.add_argument("--rpm", type=float, default=DEFAULT_RPM,
-                        help=f"(drum) drum speed about its horizontal axis [r/min], in [0, {MAX_RPM:g}]")
-    parser.add_argument("--sim-time", type=float, default=DEFAULT_SIM_TIME,
-                        help=f"(metering, batch) timed simulated time [s], in (0, {MAX_SIM_TIME:g}]")
-    parser.add_argument("--stiffness", type=float, nargs="+", default=list(SOFTENING_SCALES),
-                        help="(softening) fertilizer stiffness scales, in (0, 1] (default 1 0.3 0.1 0.03)")
-    parser.add_argument("--seeds", type=int, default=3, help="(softening) seeds per stiffness scale")
-    parser.add_argument("--work", default="runs/softening",
-                        help="(softening) folder of each scale's run (summary.json, checkpoints); reruns resume")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="(softening) a metering parameter for every run")
-    parser.add_argument("--checkpoint-every", type=float, default=None, metavar="SECONDS",
-                        help="(softening) checkpoint each run every SECONDS of simulated time")
-    parser.add_argument("--csv", default=None, help="(softening) also write the table as CSV")
-
-
-def run(args) -> dict:
-    """Check the flags of ``args.benchmark`` (one of BENCHMARKS) and run it; returns its result."""
-    from warpdem.scenes.metering import SCENE
-
-    check_range("--settle-time", args.settle_time, 0.0, MAX_SIM_TIME)
-    if args.benchmark == "drum":
-        if len(args.n) != 1 or args.n[0] < 1:
-            raise ParameterError("--n", args.n, "one particle count ≥ 1 for drum")
-        check_range("--rpm", args.rpm, 0.0, MAX_RPM)
-        return bench_drum(args.n[0], args.steps, args.device, args.rpm, args.settle_time, args.skin)
-    if args.preset is not None and args.preset not in SCENE.presets:
-        raise ParameterError("--preset", args.preset, " | ".join(SCENE.presets))
-    check_range("--sim-time", args.sim_time, 0.0, MAX_SIM_TIME, lo_open=True)
-    if args.profile < 0:
-        raise ParameterError("--profile", args.profile, "an integer ≥ 0 (steps profiled stage by stage)")
-    if args.benchmark == "softening":
-        for scale in args.stiffness:
-            check_range("--stiffness", scale, 0.0, 1.0, lo_open=True)
-        if args.seeds < 1:
-            raise ParameterError("--seeds", args.seeds, "an integer ≥ 1")
-        def write(table):  # after every finished scale
-            if args.json:
-                with open(args.json, "w") as f:
-                    json.dump(table, f, indent=2)
-            if args.csv:
-                write_softening_csv(table, args.csv)
-
-        return bench_softening(args.preset or "paper", args.device, args.stiffness, args.seeds, args.work, args.set,
-                               args.checkpoint_every, on_scale=write)
-    return BENCHMARKS[args.benchmark](args.preset, args.device, args.settle_time, args.sim_time, args.profile)
-

@@ -59,7 +59,7 @@ class ClumpFill(Stage):
     def __call__(self, sim) -> None:
         from warpdem.engine.clumps import rotation_to_quaternion
         from warpdem.engine.insertion import activate_particles
-        from warpdem.io.frames import quaternion_to_matrix
+        from warpdem.engine.clumps import quaternion_to_matrix
 
         model, state, c = sim.model, sim.state, self.clumps
         vertical = quaternion_to_matrix(_axis_to_quaternion(np.array([0.0, 0.0, 1.0])))

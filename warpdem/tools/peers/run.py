@@ -2,9 +2,9 @@
 
 Usage::
 
-    python -m warpdem.tools.peers.run liggghts --n 8000 --steps 2000 --json liggghts-8000.json
-    python -m warpdem.tools.peers.run yade --n 8000 --steps 2000 --json yade-8000.json
-    python -m warpdem.tools.peers.run table warpdem-8000.json liggghts-8000.json yade-8000.json
+    python -m warpdem.cli.peers liggghts --n 8000 --steps 2000 --json liggghts-8000.json
+    python -m warpdem.cli.peers yade --n 8000 --steps 2000 --json yade-8000.json
+    python -m warpdem.cli.peers table warpdem-8000.json liggghts-8000.json yade-8000.json
 
 Each peer runs serially in a subprocess inside a scratch directory. Only the timed part counts, measured by
 the peer itself: LIGGGHTS' ``Loop time`` of its second ``run`` command, and a ``time.perf_counter`` around
@@ -17,21 +17,19 @@ Install the peers on Debian 12 with ``apt-get update && apt-get install -y liggg
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
 import re
 import shutil
 import subprocess
-import sys
 import tempfile
 import time
 from importlib import resources
 from pathlib import Path
 
 from warpdem.errors import ParameterError, WarpDEMError
-from warpdem.tools.peers.scene import SettleScene, settle_scene
+from warpdem.tools.peers.scene import SettleScene
 
 PEERS = ("liggghts", "yade")
 
@@ -489,50 +487,9 @@ def _serial_env(threads: int = 1) -> dict:
     return env
 
 
-def _split_table_args(paths: list[str]) -> tuple[list[str], list[str]]:
+def split_table_args(paths: list[str]) -> tuple[list[str], list[str]]:
     """Split JSON paths into warpdem records (no ``peer`` key) and peer records."""
     ours, theirs = [], []
     for p in paths:
         (theirs if "peer" in _load(p) else ours).append(p)
     return ours, theirs
-
-
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m warpdem.tools.peers.run", description=__doc__.split("\n\n")[0])
-    sub = parser.add_subparsers(dest="what", metavar="PEER|table", required=True)
-    for peer in PEERS:
-        p = sub.add_parser(peer, help=f"run the settle scene in {peer}")
-        p.add_argument("--n", type=int, required=True, help="number of spheres N")
-        p.add_argument("--steps", type=int, default=2000, help="timed steps S (default 2000)")
-        p.add_argument("--settle-time", type=float, default=0.3, help="untimed settling [s] (default 0.3)")
-        p.add_argument("--repeats", type=int, default=3, help="timed runs of S steps; the shortest counts (3)")
-        p.add_argument("--jitter", type=float, default=0.0, help="lattice jitter in radii, [0, 0.1) (default 0)")
-        p.add_argument("--seed", type=int, default=0, help="seed of the jitter (default 0)")
-        p.add_argument("--json", required=True, help="where to write the JSON record")
-        p.add_argument("--workdir", default=None, help="keep the peer's input and log in this directory")
-        if peer == "liggghts":
-            p.add_argument("--rolling", choices=LIGGGHTS_ROLLING, default="epsd2", help="rolling model")
-        if peer == "yade":
-            p.add_argument("--threads", type=int, default=1, help="Yade OpenMP threads (default 1: serial)")
-    t = sub.add_parser("table", help="print the ratio table of benchmark JSON files")
-    t.add_argument("paths", nargs="+", help="JSON records of warpdem bench settle and of the peers")
-    args = parser.parse_args(argv)
-    try:
-        if args.what == "table":
-            print(ratio_table(*_split_table_args(args.paths)))
-            return 0
-        scene = settle_scene(args.n, args.steps, args.settle_time, args.jitter, args.seed)
-        if args.what == "liggghts":
-            rec = run_liggghts(scene, workdir=args.workdir, rolling=args.rolling, repeats=args.repeats)
-        else:
-            rec = run_yade(scene, threads=args.threads, workdir=args.workdir, repeats=args.repeats)
-    except WarpDEMError as err:
-        print(f"warpdem.tools.peers.run: error: {err}", file=sys.stderr)
-        return 2
-    Path(args.json).write_text(json.dumps(rec, indent=2) + "\n")
-    print(json.dumps(rec, indent=2))
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -13,8 +13,9 @@ parameters (:mod:`warpdem.calibration.gap.parameters`); both are swept over a pr
 2. **Coarse**: each candidate's prior grid is simulated once; per row a quadratic surrogate in the coded
    parameters (x ∈ [−1, 1]) is fitted to the seed means and its minimum of Σ t² over the **training** rows
    (t with the unmodified model's standard errors as fixed weights) gives a first θ.
-3. **Fine**: θ is snapped to a lattice of step :data:`LATTICE` (coded), simulated with the same seeds, the
-   surrogate refitted with that run and searched again (:data:`FINE_ROUNDS` rounds; none when no judged row
+3. **Fine**: θ is snapped to a lattice of step :data:`LATTICE` (coded; a quarter of it each later round),
+   simulated with the same seeds, the surrogate refitted with that run and searched again
+   (:data:`FINE_ROUNDS` rounds; none when no judged row
    differs beyond noise, since the verdict cannot change); of all the runs made for the candidate, coarse and
    fine, the one with the least Σ t² on the training rows — t from the runs themselves, with **their own seed
    spread** — is the recalibrated value θ*. Nothing is ever judged with a spread pooled over the prior.
@@ -59,8 +60,9 @@ BOOTSTRAP = 100
 LATTICE = 0.1
 """Step (coded units, prior = [−1, 1]) of the lattice the fine stage runs θ on: redraws landing on the same
 point re-use its run."""
-FINE_ROUNDS = 2
-"""Rounds of the fine stage (run θ, refit the surrogate with that run, search again)."""
+FINE_ROUNDS = 3
+"""Rounds of the fine stage (run θ, refit the surrogate with that run, search again); round k snaps θ to a
+lattice of step LATTICE / 4^k, so the first rounds are shared between redraws and the last is precise."""
 VERDICTS = {
     "no significant gap": "No compared quantity differs from its measurement beyond noise (Holm over the "
                           "ledger); nothing to explain.",
@@ -225,8 +227,8 @@ def _basis(x: np.ndarray) -> np.ndarray:
 
 def _search_points(dim: int) -> np.ndarray:
     if dim == 1:
-        return np.linspace(-1, 1, 201)[:, None]
-    g = np.linspace(-1, 1, 41)
+        return np.linspace(-1, 1, 2001)[:, None]
+    g = np.linspace(-1, 1, 81)
     return np.array(list(itertools.product(g, repeat=dim)))
 
 
@@ -449,12 +451,12 @@ def diagnosis_steps(rows: Rows, catalogue: dict, grids: dict, bootstrap: int = B
 
     fine = {n: [] for n in names}  # indices into data[n] of the fine-stage runs
     # nothing to explain on the judged rows: the verdict cannot change, so no fine-stage runs are spent
-    for _ in range(FINE_ROUNDS if gap_on_judged else 0):
+    for k in range(FINE_ROUNDS if gap_on_judged else 0):
         wanted = {}
         for n in names:
             xs, arrs = data[n]
             s = Surrogate(np.array(xs), np.array([np.nanmean(a, axis=1) for a in arrs]))
-            x = _snap(s.minimum(rows.real_mean, weight, rows.train), lattice)
+            x = _snap(s.minimum(rows.real_mean, weight, rows.train), lattice / 4**k)
             if not any(np.allclose(x, xs[i]) for i in fine[n]):
                 wanted[n] = x
         if not wanted:

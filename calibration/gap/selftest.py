@@ -5,7 +5,8 @@ hidden cause switched on, with **other seeds** than the diagnosis uses, with **h
 replicate-like noise: :attr:`SelftestConfig.replicates` replicates per condition (3), each its own seed plus a
 Gaussian measurement error of relative SD :attr:`SelftestConfig.noise_cv` (5 %). The cases:
 
-- **null**: no hidden cause, :attr:`SelftestConfig.null_redraws` (≥ 20) noise redraws;
+- **null**: no hidden cause, :attr:`SelftestConfig.null_redraws` (60; cheap: a null dataset needs no fine-stage
+  runs) noise redraws;
 - **effect**: every candidate effect of the case at :attr:`SelftestConfig.magnitudes` random values of its
   prior, each redrawn :attr:`SelftestConfig.redraws` times;
 - **parameter**: a calibrated parameter off by a random factor in [0.75, 0.88] ∪ [1.12, 1.25] (the tests tune
@@ -67,7 +68,7 @@ class SelftestConfig:
     """Pairs of effects hidden together."""
     magnitudes: int = 2
     redraws: int = 2
-    null_redraws: int = 20
+    null_redraws: int = 60
     seeds: int = 5
     replicates: int = 3
     noise_cv: float = 0.05

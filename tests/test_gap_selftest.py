@@ -27,11 +27,8 @@ def test_selftest_drop_meets_the_targets_without_false_alarms(result):
     assert result["ledger_false_alarm_rate"] <= 0.10 and result["attribution_false_alarm_rate"] <= 0.10
     assert result["detectable_effect_cases"] >= 2 and result["detectable_parameter_cases"] >= 2
     assert result["top1_rate"] >= 0.9 and result["mean_shrink"] >= 0.7
-    # the target for a parameter error is 0.9; this case measures 3 of 4 (one restitution error of
-    # 1.16 x is re-fitted to R 0.6 but a held-out row stays beyond noise): reported, not met, and kept from
-    # getting worse here
-    assert result["parameter_rate"] >= 0.75
-    assert result["targets"]["parameter_rate"]["met"] == (result["parameter_rate"] >= 0.9)
+    assert result["parameter_rate"] >= 0.9  # a restitution error of 1.16-1.25 x, re-fitted as such
+    assert all(t["met"] for t in result["targets"].values() if t["measured"] is not None)
     assert set(result["targets"]) == set(TARGETS)
     for case in result["cases"]:
         if case["truth"] == "ground_bounce" and case["chosen"] == "ground_bounce":

@@ -556,7 +556,7 @@ def _write_run_outputs(scene, sim, worlds, seeds, results, out, frames, renders,
         written["paraview"] = io.write_paraview_script(out)
         if renders:
             try:
-                from warpdem.io.frames.render import render_frame
+                from warpdem.io.render import render_frame
 
                 written["render"] = render_frame(out)
             except (OSError, WarpDEMError) as err:

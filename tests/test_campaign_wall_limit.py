@@ -65,7 +65,7 @@ def test_run_wall_limit_then_resume_is_bitwise(tmp_path, capsys):
 
 def test_wall_limit_needs_an_output_folder(capsys):
     with pytest.raises(ParameterError, match="--wall-limit = 10.0 is invalid: accepted a value together with --out"):
-        from warpdem.scenes import run_cli
+        from warpdem.cli import run as run_cli
 
         run_cli.run(types.SimpleNamespace(scene="drop", list_params=False, preset="tiny", set=[], device="cpu",
                                           seed=None, seeds=1, out=None, frames=None, force_dt=False, no_render=True,

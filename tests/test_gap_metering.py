@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from warpdem.calibration.gap import attribution, cli
+from warpdem.calibration.gap import attribution
+from warpdem.cli import gap as cli
 from warpdem.calibration.gap.data import study_data
 from warpdem.calibration.gap.effects import build_with_effects, effects_for_scene, mesh_stage
 from warpdem.calibration.gap.observables import derived, flow_harmonics, groove_frequency, scene_observables

@@ -6,7 +6,8 @@ import json
 import numpy as np
 import pytest
 
-from warpdem.calibration.gap import attribution, cli
+from warpdem.calibration.gap import attribution
+from warpdem.cli import gap as cli
 from warpdem.calibration.gap.observables import selected
 from warpdem.errors import ParameterError, WarpDEMError
 

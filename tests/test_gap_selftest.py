@@ -8,7 +8,7 @@ import json
 
 import pytest
 
-from warpdem.calibration.gap import cli
+from warpdem.cli import gap as cli
 from warpdem.calibration.gap.selftest import CASES, TARGETS, run_selftest
 
 

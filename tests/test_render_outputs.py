@@ -1,4 +1,4 @@
-"""warpdem.io.frames.render and ``warpdem render``: on synthetic frames (random particles in a box housing around a
+"""warpdem.io.render and ``warpdem render``: on synthetic frames (random particles in a box housing around a
 cylinder named fluted_wheel) check the section geometry against closed forms, the trajectory against the known
 motion, and that the headless renders are non-blank, coloured by the speed colour map, carry the colour bar,
 and that the movie has one picture per frame."""
@@ -9,7 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from warpdem.io import frames as io, render, render_cli
+from warpdem.cli import render as render_cli
+from warpdem.io import frames as io, render
 from warpdem.errors import ParameterError, WarpDEMError
 
 FRAME_COUNT = 4

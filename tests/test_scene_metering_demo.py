@@ -10,7 +10,7 @@ import pytest
 
 from warpdem.io import frames as io
 from warpdem.cli import main
-from warpdem.scenes import demo_cli
+from warpdem.cli import demo as demo_cli
 
 
 @pytest.fixture(scope="module")

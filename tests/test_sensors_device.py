@@ -11,12 +11,9 @@ from warpdem.scenes import metering
 from warpdem.scenes.base import advance
 
 def _published(sim, key):
-    """An object the scene publishes for its hooks and measure: ``sim.outputs`` once scenes publish typed outputs
-    (``mesh_stage``, ``ground_height``), ``sim.data`` before."""
-    outputs = getattr(sim, "outputs", None)
-    if outputs is not None:
-        return getattr(outputs, {"stage": "mesh_stage", "ground_z": "ground_height"}.get(key, key))
-    return sim.data[key]
+    """An object the scene publishes for its hooks and measure (its typed outputs: ``mesh_stage``,
+    ``ground_height``, ``landing``, ``gate``)."""
+    return getattr(sim.outputs, {"stage": "mesh_stage", "ground_z": "ground_height"}.get(key, key))
 
 
 DURATION = 0.7  # s: the tiny preset's first fertilizer reaches the ground at about 0.45 s

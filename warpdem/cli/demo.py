@@ -48,7 +48,7 @@ def tracked_particle(sim) -> int:
 
 def render_all(out, particle_id: int) -> dict[str, Path]:
     """The demo's pictures in ``out/renders``: last frame, wheel section (Fig. 14), trajectory (Fig. 15), movie."""
-    from warpdem.io.frames.render import render_frame, render_movie, render_trajectory
+    from warpdem.io.render import render_frame, render_movie, render_trajectory
 
     paths = {"frame": render_frame(out), "section": render_frame(out, section="wheel")}
     traj = render_trajectory(out, particle_id)

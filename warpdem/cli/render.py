@@ -1,4 +1,4 @@
-"""``warpdem render DIR``: off-screen renders of a run directory into ``DIR/renders/`` (see :mod:`warpdem.io.frames.render`).
+"""``warpdem render DIR``: off-screen renders of a run directory into ``DIR/renders/`` (see :mod:`warpdem.io.render`).
 
     warpdem render DIR                       PNG of the last frame, particles coloured by speed
     warpdem render DIR --frame 10            PNG of frame 10 (negative counts from the end)

@@ -1,7 +1,7 @@
 """Output files: VTK XML PolyData frames (.vtp) with their .pvd series index, npz frames and CSV tables.
 
 NumPy only: this module never imports vtk or pyvista (the GPU machine has no vtk), so a run can always write
-its frames; :mod:`warpdem.io.frames.render` reads them back with :func:`read_vtp`.
+its frames; :mod:`warpdem.io.render` reads them back with :func:`read_vtp`.
 
 Run-directory layout (what every scene writes and ``warpdem render DIR`` reads)::
 
@@ -10,7 +10,7 @@ Run-directory layout (what every scene writes and ``warpdem render DIR`` reads):
     DIR/frames/particles_000000.vtp  particles of frame 0 (points = centres [m], one vertex cell each)
     DIR/frames/bodies.pvd            series index of the body frames (same times as the particles)
     DIR/frames/bodies_000000.vtp     all rigid bodies of frame 0 as one triangle mesh in world coordinates
-    DIR/renders/                     PNG/MP4/GIF/CSV written by warpdem.io.frames.render
+    DIR/renders/                     PNG/MP4/GIF/CSV written by warpdem.io.render
     DIR/paraview_state.py            opens the frames in ParaView (spheres by radius, coloured by speed)
     DIR/run.log                      what the run did: command line, versions, device, dt, phases, files
 

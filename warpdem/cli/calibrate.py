@@ -5,7 +5,7 @@ wall-time limit stopped it)."""
 
 from __future__ import annotations
 
-from warpdem.cli.doe import add_batch_options
+from warpdem.cli.doe import add_batch_options, run_with_executor
 
 
 def register(parser) -> None:
@@ -29,13 +29,11 @@ def run(args) -> int:
 
 def run_paper(args) -> int:
     """``calibrate paper``: the study's pipeline (rolling friction, repose, metering BBDs)."""
-    import sys
     from pathlib import Path
 
-    from warpdem.calibration.campaign import CampaignInterrupted
     from warpdem.calibration.executors import make_executor
     from warpdem.calibration.pipeline import run_pipeline
-    from warpdem.scenes.base import resume_message, wall_deadline
+    from warpdem.scenes.base import wall_deadline
 
     deadline = wall_deadline(args.wall_limit)
     from warpdem.io import frames as io
@@ -43,15 +41,10 @@ def run_paper(args) -> int:
     io.check_output_dir(args.out, "--out")  # before the pipeline runs, not after it
     stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
     executor = make_executor(args.executor, args.scheduler, args.workers, args.gpus)
-    try:
-        results = run_pipeline(args.preset, args.device, args.out, executor, stages, progress=not args.quiet,
-                               deadline=deadline)
-    except CampaignInterrupted as stop:
-        print(resume_message(stop, getattr(args, "argv", sys.argv[1:])))
+    results = run_with_executor(args, executor, lambda: run_pipeline(
+        args.preset, args.device, args.out, executor, stages, progress=not args.quiet, deadline=deadline))
+    if results is None:
         return 0
-    finally:
-        if hasattr(executor, "close"):
-            executor.close()
     for stage, r in results["stages"].items():
         print(f"{stage}: " + (f"skipped ({r['skipped']})" if "skipped" in r else "done"))
     print(f"wall time {results['wall_time_s']:.1f} s on {results['device']}; wrote {Path(args.out) / 'report.md'}")

@@ -55,13 +55,29 @@ def output_paths(paths: list[tuple[str, str, bool]]) -> None:
         (Path(value) if folder else Path(value).parent).mkdir(parents=True, exist_ok=True)
 
 
-def run(args) -> int:
+def run_with_executor(args, executor, work):
+    """``work()`` with the batches on ``executor``, closed afterwards; a wall-time stop (CampaignInterrupted)
+    prints the command that resumes and gives None (exit 0), else ``work``'s result."""
     import sys
 
-    from warpdem.calibration.campaign import CampaignInterrupted, check_campaign, default_model, run_campaign
-    from warpdem.cli.config import load_campaign
+    from warpdem.calibration.campaign import CampaignInterrupted
+    from warpdem.scenes.base import resume_message
+
+    try:
+        return work()
+    except CampaignInterrupted as stop:
+        print(resume_message(stop, getattr(args, "argv", sys.argv[1:])))
+        return None
+    finally:
+        if hasattr(executor, "close"):
+            executor.close()
+
+
+def run(args) -> int:
+    from warpdem.calibration.campaign import check_campaign, default_model, run_campaign
     from warpdem.calibration.executors import make_executor
-    from warpdem.scenes.base import resume_message, wall_deadline
+    from warpdem.cli.config import load_campaign
+    from warpdem.scenes.base import wall_deadline
 
     deadline = wall_deadline(args.wall_limit)
     campaign = load_campaign(args.campaign)
@@ -73,15 +89,10 @@ def run(args) -> int:
     check_campaign(campaign)  # the whole file, before any folder or store is made
     output_paths([("--store", args.store, False)] + ([("--export", args.export, False)] if args.export else [])
                  + ([("--plots", args.plots, True)] if args.plots else []))
-    try:
-        result = run_campaign(campaign, args.store, executor, device=args.device, progress=not args.quiet,
-                              deadline=deadline)
-    except CampaignInterrupted as stop:
-        print(resume_message(stop, getattr(args, "argv", sys.argv[1:])))
+    result = run_with_executor(args, executor, lambda: run_campaign(
+        campaign, args.store, executor, device=args.device, progress=not args.quiet, deadline=deadline))
+    if result is None:
         return 0
-    finally:
-        if hasattr(executor, "close"):
-            executor.close()
     print(f"campaign {campaign.name!r}: {sum(r.status == 'done' for r in result.rows)}/{len(result.rows)} "
           f"(row, seed) runs done in {args.store}")
     print(result.table_text())

@@ -312,30 +312,21 @@ def campaign_dt(campaign: Campaign, worlds=None) -> float | None:
 # --- batch size ------------------------------------------------------------------------------------------------
 
 
-def _array_bytes(obj) -> int:
-    import warp as wp
-
-    total = 0
-    for v in vars(obj).values():
-        if isinstance(v, wp.array):
-            total += v.capacity if hasattr(v, "capacity") else v.size * wp.types.type_size_in_bytes(v.dtype)
-    return total
-
-
 def world_bytes(campaign: Campaign, device=None) -> tuple[int, int]:
     """(particle capacity of one world, device bytes per particle) from a one-world probe build of the first row:
     the bytes of every array of its model, state and solver (contact slots included) over its capacity."""
     from warpdem.engine.builder import resolve_device
+    from warpdem.engine.types import array_bytes
     from warpdem.scenes.base import get_scene
 
     scene = get_scene(campaign.scene)
     task = campaign.tasks()[0]
     sim = scene.build([scene.resolve(task.params, preset=campaign.preset)], [task.seed], resolve_device(device))
     n = max(1, int(sim.model.particle_count))
-    total = sum(_array_bytes(x) for x in (sim.model, sim.state, sim.solver) if x is not None)
+    total = array_bytes(*(x for x in (sim.model, sim.state, sim.solver) if x is not None))
     for v in vars(sim.solver).values():  # solver-held buffers (contacts) are objects of arrays
         if hasattr(v, "__dict__") and not isinstance(v, type):
-            total += _array_bytes(v)
+            total += array_bytes(v)
     return n, max(1, total // n)
 
 

@@ -185,3 +185,15 @@ class State:
         out["time"] = np.array(self.time)
         out["step_count"] = np.array(self.step_count)
         return out
+
+
+def array_bytes(*objects) -> int:
+    """Bytes held by the Warp arrays that are attributes of ``objects`` (a Model, State, Solver, stage) [B]:
+    each array's allocation (its capacity; its element count times element size where it has none)."""
+    total = 0
+    for obj in objects:
+        for v in vars(obj).values():
+            if isinstance(v, wp.array):
+                capacity = getattr(v, "capacity", None)
+                total += capacity if capacity is not None else v.size * wp.types.type_size_in_bytes(v.dtype)
+    return total

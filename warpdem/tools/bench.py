@@ -17,6 +17,7 @@ import warp as wp
 from warpdem.engine.builder import ModelBuilder, resolve_device
 from warpdem.scenes.base import device_name
 from warpdem.engine.solver import Solver
+from warpdem.engine.types import array_bytes
 
 SETTLE_DT = 1e-5
 SETTLE_TIME = 0.3
@@ -42,15 +43,6 @@ def build_settle(n: int, device=None, worlds: int = 1, contact_slots: int = 16, 
     b.set_domain(np.array(lo) - 0.05, np.array(hi) + 0.5)
     return b.finalize(device, rolling_model="epsd", contact_slots=contact_slots, wall_slots=wall_slots,
                       contact_layout=contact_layout)
-
-
-def array_bytes(*objects) -> int:
-    total = 0
-    for obj in objects:
-        for v in vars(obj).values():
-            if isinstance(v, wp.array):
-                total += v.capacity
-    return total
 
 
 def bench_settle(n: int, steps: int, device=None, settle_time: float = SETTLE_TIME, jitter: float = 0.0,

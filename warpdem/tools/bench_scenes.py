@@ -62,7 +62,7 @@ OPERATING_CENTER_RPM = 35.0
 def _result(benchmark: str, model, state, solver, n: int, steps: int, wall: float, sphere_steps: float) -> dict:
     """The fields every benchmark writes (those of ``settle``): ``n`` spheres (active) over ``steps`` steps in
     ``wall`` [s]; ``sphere_steps`` the sum over steps of the active spheres; memory per particle slot."""
-    from warpdem.tools.bench import array_bytes
+    from warpdem.engine.types import array_bytes
     from warpdem.scenes.base import device_name
 
     device = model.device

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -98,21 +98,19 @@ CASES = {
         # one plate material, three release heights: a mis-set PA pair acts on every condition, held-out included
         # (conditions on three materials would leave a pair error on its own, never judged blind)
         conditions=[{"release_height_mm": 8.0}, {"release_height_mm": 14.0}, {"release_height_mm": 11.0}],
-        heldout=[2], effects=["cohesion", "air_drag"],
-        hidden_parameters=["pair.fertilizer.PA.rolling_friction"], pairs=[("cohesion", "air_drag")], dt=1e-5,
-        observables=("rolling_distance_mm", "stop_time_s", "foot_speed_m_per_s"),
-        # particle_shape: clumps replace the sphere and the incline measures particle i as world i, so every
-        # particle_shape run crashes ('a trajectory that never passes the foot'); the effects helper fixes it
-        excluded={"particle_shape": "InclineScene.measure reads particle i as world i; clumps crash it (issue 12)"}),
+        heldout=[2], effects=["cohesion", "air_drag", "particle_shape"],
+        hidden_parameters=["pair.fertilizer.PA.rolling_friction", "pair.fertilizer.PA.restitution"],
+        pairs=[("cohesion", "air_drag")], dt=1e-5, redraws=3,
+        observables=("rolling_distance_mm", "stop_time_s", "foot_speed_m_per_s")),
     "repose": SelftestConfig(
         scene="repose",
         conditions=[{"material": "PA"}, {"material": "PLA"}],
         heldout=[1], effects=["cohesion"], parameters=["pair.fertilizer.fertilizer.rolling_friction"],
         hidden_parameters=["pair.fertilizer.fertilizer.rolling_friction"], magnitudes=1, redraws=2,
         grid_points=3, lattice=0.25, observables=("repose_angle_deg", "pile_height_mm"),
-        excluded={"particle_shape": "clumps are not seated (issue 12, effects helper)",
-                  "size_width": "kept out of the CI case for time (one more prior sweep of ~450-particle piles)",
-                  "air_drag": "kept out of the CI case for time"}),
+        excluded={"particle_shape": "left out of the default case for time (--effects all adds it)",
+                  "size_width": "left out of the default case for time (--effects all adds it)",
+                  "air_drag": "left out of the default case for time (--effects all adds it)"}),
     "metering": SelftestConfig(
         scene="metering",
         conditions=[{"shaft_speed_rpm": 25.0}, {"shaft_speed_rpm": 45.0}, {"shaft_speed_rpm": 35.0,
@@ -123,8 +121,11 @@ CASES = {
         hidden_parameters=["pair.fertilizer.PLA.sliding_friction"], magnitudes=1, redraws=3, grid_points=3,
         lattice=0.25,
         observables=("cell_masses_g", "cvfu_pct", "mean_cell_mass_g", "mean_mass_flow_g_per_s"),
-        excluded={"ground_bounce": "left out for time: the cells record the first ground contact",
-                  "housing_vibration": "left out for time", "air_drag": "left out for time"}),
+        excluded={"ground_bounce": "left out of the default case: the cells record the first ground contact, "
+                                   "so a bounce on soil changes no cell mass (--effects all adds it)",
+                  "housing_vibration": "left out of the default case for time (--effects all adds it)",
+                  "size_width": "left out of the default case for time (--effects all adds it)",
+                  "air_drag": "left out of the default case for time (--effects all adds it)"}),
 }
 """The selftest case of each scene (conditions, candidates, hidden causes); ``--preset`` sets the scene
 preset (CI: ``tiny``, drop and incline; repose and metering on demand)."""
@@ -161,14 +162,34 @@ def hidden_cases(cfg: SelftestConfig, cat: dict, rng) -> list[tuple[str, str, di
     return cases
 
 
+def with_effects(cfg: SelftestConfig, effects) -> SelftestConfig:
+    """The case with another set of candidate (and hidden) effects: a list of names, or "all" for every effect
+    the scene offers; the case's pairs are kept where both effects stay."""
+    from warpdem.calibration.gap.effects import effects_for_scene
+
+    offered = effects_for_scene(cfg.scene)
+    names = list(offered) if effects == "all" else list(effects)
+    for name in names:
+        if name not in offered:
+            raise ParameterError("--effects", name, ", ".join(offered) + " | all", did_you_mean(name, offered))
+    if not names:
+        raise ParameterError("--effects", "(empty)", "at least one of " + ", ".join(offered) + " | all")
+    return replace(cfg, effects=names, pairs=[p for p in cfg.pairs if set(p) <= set(names)],
+                   excluded={k: v for k, v in cfg.excluded.items() if k not in names})
+
+
 def run_selftest(scene: str = "drop", preset: str = "tiny", device=None, seed: int = 2026, progress=None,
-                 config: SelftestConfig | None = None) -> dict:
-    """Run the withheld-cause check of one scene; returns the JSON-ready result (module docstring)."""
+                 config: SelftestConfig | None = None, effects=None) -> dict:
+    """Run the withheld-cause check of one scene; returns the JSON-ready result (module docstring).
+
+    ``effects``: None (the case's own), "all" or a list of names (:func:`with_effects`)."""
     from warpdem.scenes.base import get_scene
 
     if config is None and scene not in CASES:
         raise ParameterError("--scene", scene, " | ".join(CASES), did_you_mean(scene, CASES))
     cfg = config or CASES[scene]
+    if effects is not None:
+        cfg = with_effects(cfg, effects)
     t0 = time.perf_counter()
     sc = get_scene(cfg.scene)
     if preset not in sc.presets:

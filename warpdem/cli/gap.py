@@ -87,6 +87,9 @@ def register(parser) -> None:
     s.add_argument("--markdown", default=None, metavar="PATH", help="also write a markdown summary here")
     s.add_argument("--device", default=None, help="Warp device, e.g. cpu or cuda:0 (default: Warp's default)")
     s.add_argument("--seed", type=int, default=2026, help="seed of the hidden magnitudes (default: %(default)s)")
+    s.add_argument("--effects", default=None, metavar="NAME[,NAME...]|all",
+                   help="candidate (and hidden) effects instead of the case's own; 'all': every effect the scene "
+                        "offers (list: warpdem gap effects)")
     sub.add_parser("effects", help="list the effect library: parameters, units and prior ranges")
     o = sub.add_parser("observables", help="the observables (names, units) a scene reports, for a real-data CSV")
     o.add_argument("scene", help="drop | incline | repose | metering")
@@ -159,8 +162,16 @@ def run(args) -> int:
         io.check_output_file(args.json, "--json")  # before the runs, not after them
         if args.markdown:
             io.check_output_file(args.markdown, "--markdown")
+        effects = None if args.effects is None else (
+            "all" if args.effects.strip() == "all" else [e.strip() for e in args.effects.split(",") if e.strip()])
+        if effects is not None:  # a misspelt name fails before any run, for every scene asked for
+            from warpdem.calibration.gap.selftest import with_effects
+
+            for name in scenes:
+                with_effects(CASES[name], effects)
         results = {name: run_selftest(name, args.preset, args.device, args.seed,
-                                      progress=lambda m: print(m, file=sys.stderr)) for name in scenes}
+                                      progress=lambda m: print(m, file=sys.stderr), effects=effects)
+                   for name in scenes}
         write_json(results if len(scenes) > 1 else results[scenes[0]], args.json)
         if args.markdown:
             with open(args.markdown, "w") as f:

@@ -139,6 +139,18 @@ def test_factory_scenes_start_with_every_effect(scene_name, duration):
         assert clumps.clump_mass[on].sum() == pytest.approx(sim.outputs.factories[w].delivered_mass, rel=0.01)
 
 
+def test_a_pile_of_nearly_round_clumps_keeps_its_contacts():
+    # the prior's low end, λ = 1.05: the two members nearly coincide, so each touches both members of every
+    # neighbour; with the scene's 16 slots the filling cylinder overflowed by t = 0.10 s (the selftest's coarse
+    # grid crashed there). The effect raises the model's floor to 32 slots; the run then passes that point.
+    scene = get_scene("repose")
+    worlds = [scene.resolve({"lift_speed_mm_per_s": 50.0}, preset="tiny")]
+    sim = build_with_effects(scene, worlds, [0], "cpu", [{"particle_shape": {"aspect_ratio": 1.05}}])
+    assert sim.model.contact_slot_count == 32
+    advance(sim, duration=0.15)  # raises on an overflow (Solver.check)
+    assert int(sim.solver.overflow.numpy()[0]) == 0
+
+
 @pytest.fixture(scope="module")
 def repose():
     return _run("repose", [None] + [{e: _middle(e)} for e in PAIRS["repose"]])

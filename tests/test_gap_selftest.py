@@ -1,8 +1,9 @@
 """The withheld-cause check at the tiny preset (real drop-test simulations), and the CLI around it.
 
-The CI case is the drop scene (CASES["drop"]): 20 null redraws, every offered effect, a restitution error and
-two effects at once, 3 replicates with 5 % noise, other seeds and half the step for the synthetic data. The
-incline, repose and metering cases run on demand (``warpdem gap selftest --scene S``)."""
+The CI cases are the drop and incline scenes (CASES["drop"], CASES["incline"]): 60 null redraws, every offered
+effect (the incline's clumps included), parameter errors and two effects at once, 3 replicates with 5 % noise,
+other seeds and half the step for the synthetic data. The repose and metering cases run on demand
+(``warpdem gap selftest --scene S``; their measured rates are in calibration/gap/reports/)."""
 
 import json
 
@@ -40,6 +41,21 @@ def test_selftest_drop_meets_the_targets_without_false_alarms(result):
             lo, hi = r["interval"]
             if r["shrink"] is not None and lo is not None:
                 assert lo <= r["shrink"] <= hi  # R is inside its own interval
+
+
+def test_selftest_incline_every_effect_runs_and_parameter_errors_are_re_fits():
+    from warpdem.calibration.gap.effects import effects_for_scene
+
+    cfg = CASES["incline"]
+    assert set(cfg.effects) == set(effects_for_scene("incline")) and not cfg.excluded  # particle_shape too
+    out = run_selftest("incline", "tiny", device="cpu")
+    assert out["ledger_false_alarm_rate"] <= 0.10 and out["attribution_false_alarm_rate"] <= 0.10
+    assert out["detectable_parameter_cases"] >= 3
+    assert out["parameter_rate"] >= 0.9 and out["mean_shrink"] >= 0.7
+    shapes = [c for c in out["cases"] if c["truth"] == "particle_shape"]
+    assert shapes and all(c["verdict"] for c in shapes)  # clumps diagnosed end to end, no crash
+    # a diagnosis never names an effect on a dataset made without one
+    assert all(c["chosen"] is None for c in out["cases"] if c["label"] == "null")
 
 
 def test_diagnose_cli_writes_a_report(tmp_path, result):

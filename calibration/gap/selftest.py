@@ -104,13 +104,15 @@ CASES = {
         observables=("rolling_distance_mm", "stop_time_s", "foot_speed_m_per_s")),
     "repose": SelftestConfig(
         scene="repose",
-        conditions=[{"material": "PA"}, {"material": "PLA"}],
-        heldout=[1], effects=["cohesion"], parameters=["pair.fertilizer.fertilizer.rolling_friction"],
-        hidden_parameters=["pair.fertilizer.fertilizer.rolling_friction"], magnitudes=1, redraws=2,
-        grid_points=3, lattice=0.25, observables=("repose_angle_deg", "pile_height_mm"),
-        excluded={"particle_shape": "left out of the default case for time (--effects all adds it)",
-                  "size_width": "left out of the default case for time (--effects all adds it)",
-                  "air_drag": "left out of the default case for time (--effects all adds it)"}),
+        # one plate (PA) at three lift speeds: the low-friction PLA plate leaves no measurable pile at tiny
+        # (seeds give 11°, 6° and none), so a PLA condition is never testable there
+        conditions=[{"material": "PA", "lift_speed_mm_per_s": 50.0}, {"material": "PA", "lift_speed_mm_per_s": 200.0},
+                    {"material": "PA", "lift_speed_mm_per_s": 100.0}],
+        heldout=[2], effects=["cohesion", "particle_shape", "size_width", "air_drag"],
+        parameters=["pair.fertilizer.fertilizer.rolling_friction"],
+        hidden_parameters=["pair.fertilizer.fertilizer.rolling_friction"], magnitudes=3, redraws=2,
+        pairs=[("cohesion", "particle_shape")], grid_points=3, lattice=0.25,
+        observables=("repose_angle_deg", "pile_height_mm")),
     "metering": SelftestConfig(
         scene="metering",
         conditions=[{"shaft_speed_rpm": 25.0}, {"shaft_speed_rpm": 45.0}, {"shaft_speed_rpm": 35.0,

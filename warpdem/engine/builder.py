@@ -79,6 +79,10 @@ class ModelBuilder:
         self.gravity = (0.0, 0.0, -9.81)
         self.domain_lower = None
         self.domain_upper = None
+        self.min_contact_slots = 1
+        """Floor on ``finalize(contact_slots=…)``: what a model change needs whatever the scene asked for (the
+        spheres of multi-sphere clumps touch a neighbour granule once per member, so a pack of clumps needs
+        about twice a sphere pack's slots)."""
 
     # -- materials ---------------------------------------------------------------------------------------------
     def add_material(self, material: Material | str, **kwargs) -> int:
@@ -370,9 +374,11 @@ class ModelBuilder:
                                  "set the rolling law in the ContactModel")
         if contact_layout not in (None, "particle-major", "slot-major"):
             raise ParameterError("contact_layout", contact_layout, "'particle-major', 'slot-major' or None")
-        for name, value, hi in (("contact_slots", contact_slots, 32), ("wall_slots", wall_slots, 32)):
+        for name, value, hi in (("contact_slots", contact_slots, 32), ("wall_slots", wall_slots, 32),
+                                ("min_contact_slots", self.min_contact_slots, 32)):
             if not isinstance(value, int) or not 1 <= value <= hi:
                 raise ParameterError(name, value, f"an integer in [1, {hi}]")
+        contact_slots = max(contact_slots, self.min_contact_slots)
         n = self.particle_count
         if n == 0:
             raise ParameterError("particles", 0, "at least one particle (or reserved slot)")

@@ -169,6 +169,9 @@ class ParticleShape(Effect):
                 q = _axis_to_quaternion(math.cos(phi) * t + math.sin(phi) * np.cross(n, t))
             builder.replace_sphere_with_clump(index, cache[key], orientation=q / np.linalg.norm(q))
         if builder.world_factories(world):
+            # a pack of two-sphere clumps: every member sphere touches both members of each neighbour (at
+            # λ = 1.05 they nearly coincide), twice a sphere pack's contacts; 16 slots overflow in a pile
+            builder.min_contact_slots = max(builder.min_contact_slots, 32)
             self._fill_with_clumps(builder, world, lam)
 
     @staticmethod

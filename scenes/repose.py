@@ -51,10 +51,13 @@ stiffness, standard law; ``--variants verification_edem``) 29.3 ± 2.1° against
 EPSD's rolling torque sooner (its rolling spring is 2.25 k_n μr² R², so the rotation that reaches the cap
 μr R F_n grows with the overlap, i.e. with softening), the standard law applies the full torque at once, and a
 slower lift lets the column slump less (the study's 16.7 mm/s is slower still).
-None closes the gap of ``small`` (30.3 ± 1.4° at Table 13, stiffness 0.01, issue 14) to 22.57° in the direction
-needed; the cone reading atan(height / base radius) is 0.3–1.5° below the flank fit. The ``small`` preset at
-stiffness 1, the DOE stiffness and with the study's cylinder and fill is the GPU command of
-:mod:`warpdem.calibration.rigs`.
+At tiny, Table 13's own stiffness (stiffness_scale 1) gives 15.0 ± 1.2°. None closes the gap of ``small``
+(30.3 ± 1.4° at Table 13, stiffness 0.01, issue 14) to 22.57° in the direction needed, and at ``small`` the
+softening does not matter: stiffness_scale 1 gives 30.3 ± 1.5° (CPU, 3 seeds, 3990 s); the study's verification
+point there gives 28.7 ± 1.3°. The cone reading atan(height / base radius) is 0.3–1.5° below the flank fit at
+tiny and 4–5° below it at small (25.5 ± 1.1° at stiffness 1, 24.6 ± 0.7° at the verification point): how the
+angle is read moves it more than the stiffness does. The ``small`` preset with the study's cylinder and fill, the
+lift speeds and the standard law is the GPU command of :mod:`warpdem.calibration.rigs`.
 
 Rolling friction: EPSD (type C) by default, the law for piles at rest (DESIGN §5); ``rolling_model=standard``
 gives EDEM's default law.

@@ -181,17 +181,14 @@ def with_effects(cfg: SelftestConfig, effects) -> SelftestConfig:
 
 
 def run_selftest(scene: str = "drop", preset: str = "tiny", device=None, seed: int = 2026, progress=None,
-                 config: SelftestConfig | None = None, effects=None) -> dict:
+                 config: SelftestConfig | None = None) -> dict:
     """Run the withheld-cause check of one scene; returns the JSON-ready result (module docstring).
-
-    ``effects``: None (the case's own), "all" or a list of names (:func:`with_effects`)."""
+    ``config``: another case (e.g. :func:`with_effects` of the scene's own) instead of ``CASES[scene]``."""
     from warpdem.scenes.base import get_scene
 
     if config is None and scene not in CASES:
         raise ParameterError("--scene", scene, " | ".join(CASES), did_you_mean(scene, CASES))
     cfg = config or CASES[scene]
-    if effects is not None:
-        cfg = with_effects(cfg, effects)
     t0 = time.perf_counter()
     sc = get_scene(cfg.scene)
     if preset not in sc.presets:

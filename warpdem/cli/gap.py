@@ -151,7 +151,7 @@ def run(args) -> int:
         print("\n".join(lines))
         return 0
     if args.gap_command == "selftest":
-        from warpdem.calibration.gap.selftest import CASES, markdown, run_selftest, write_json
+        from warpdem.calibration.gap.selftest import CASES, markdown, run_selftest, with_effects, write_json
 
         scenes = list(CASES) if args.scene == "all" else [args.scene]
         for name in scenes:
@@ -164,13 +164,10 @@ def run(args) -> int:
             io.check_output_file(args.markdown, "--markdown")
         effects = None if args.effects is None else (
             "all" if args.effects.strip() == "all" else [e.strip() for e in args.effects.split(",") if e.strip()])
-        if effects is not None:  # a misspelt name fails before any run, for every scene asked for
-            from warpdem.calibration.gap.selftest import with_effects
-
-            for name in scenes:
-                with_effects(CASES[name], effects)
+        # every scene's case is set up before any run, so a misspelt effect fails first
+        configs = {name: CASES[name] if effects is None else with_effects(CASES[name], effects) for name in scenes}
         results = {name: run_selftest(name, args.preset, args.device, args.seed,
-                                      progress=lambda m: print(m, file=sys.stderr), effects=effects)
+                                      progress=lambda m: print(m, file=sys.stderr), config=configs[name])
                    for name in scenes}
         write_json(results if len(scenes) > 1 else results[scenes[0]], args.json)
         if args.markdown:

@@ -223,9 +223,15 @@ REPOSE_VARIANTS = {
     "paper_cylinder": ("Table 13 in the study's cylinder: 100 x 200 mm, 1000 g at 2000 g/s",
                        {"cylinder_diameter_mm": 100.0, "cylinder_height_mm": 200.0, "cylinder_segments": 64,
                         "fill_mass_g": 1000.0, "fill_rate_g_per_s": 2000.0}),
+    # the study's granules: sphericity 0.97 (its section 2.1); a two-sphere clump of aspect ratio 1.36 has it
+    "clumps_sphericity": ("Table 13, two-sphere clumps of the study's sphericity 0.97 (aspect ratio 1.36)",
+                          {"effects": {"particle_shape": {"aspect_ratio": 1.36}}}),
+    "clumps_1_6": ("Table 13, two-sphere clumps of aspect ratio 1.6 (sphericity 0.92, the prior's top)",
+                   {"effects": {"particle_shape": {"aspect_ratio": 1.6}}}),
 }
 """The repose variants that :func:`repose_factors` can measure; ``fill_mass_fraction`` scales the preset's
-fill mass, ``stiffness_scale`` "doe" is :func:`doe_stiffness_scale`."""
+fill mass, ``stiffness_scale`` "doe" is :func:`doe_stiffness_scale`; ``effects`` switches a gap effect on
+(:func:`warpdem.calibration.gap.effects.build_with_effects`), the granule shape here."""
 RIG_VARIANTS = ("table13", "verification", "verification_doe_stiffness", "verification_edem")
 """The repose variants of the rig report (``warpdem calibrate rigs``)."""
 
@@ -238,6 +244,7 @@ def _variant_values(name: str, preset: str) -> dict:
 
         raise ParameterError("variant", name, ", ".join(REPOSE_VARIANTS), did_you_mean(name, REPOSE_VARIANTS))
     values = dict(REPOSE_VARIANTS[name][1])
+    values.pop("effects", None)
     if values.get("stiffness_scale") == "doe":
         values["stiffness_scale"] = doe_stiffness_scale()
     if "fill_mass_fraction" in values:
@@ -271,6 +278,7 @@ def repose_factors(variants=tuple(REPOSE_VARIANTS), preset: str = "small", devic
     short keeps the batches it finished. Each row: ``angle_deg`` (flank fit, :func:`repose_angle`) and
     ``cone_angle_deg`` (atan of pile height over base radius, a silhouette-like reading) as seed statistics,
     the error against 22.57°, the batch's dt and wall time."""
+    from warpdem.calibration.gap.effects import build_with_effects
     from warpdem.scenes.base import advance
     from warpdem.scenes.repose import SCENE
 
@@ -282,7 +290,8 @@ def repose_factors(variants=tuple(REPOSE_VARIANTS), preset: str = "small", devic
     for (scale, law), names in batches:
         t0 = time.perf_counter()
         worlds = [worlds_of[n] for n in names for _ in seeds]
-        sim = SCENE.build(worlds, seeds * len(names), device)
+        shapes = [REPOSE_VARIANTS[n][1].get("effects") for n in names for _ in seeds]
+        sim = build_with_effects(SCENE, worlds, seeds * len(names), device, shapes)
         advance(sim)
         results = SCENE.measure(sim)
         wall = time.perf_counter() - t0
@@ -297,7 +306,8 @@ def repose_factors(variants=tuple(REPOSE_VARIANTS), preset: str = "small", devic
                 variant=name, description=REPOSE_VARIANTS[name][0], stiffness_scale=scale, rolling_model=law,
                 lift_speed_mm_per_s=worlds_of[name]["lift_speed_mm_per_s"],
                 cylinder_mm=[worlds_of[name]["cylinder_diameter_mm"], worlds_of[name]["cylinder_height_mm"]],
-                fill_mass_g=worlds_of[name]["fill_mass_g"], angle_deg=angle, cone_angle_deg=cone,
+                fill_mass_g=worlds_of[name]["fill_mass_g"], effects=REPOSE_VARIANTS[name][1].get("effects"),
+                angle_deg=angle, cone_angle_deg=cone,
                 error_deg=angle["mean"] - REPOSE_TARGET_DEG,
                 within_target=bool(abs(angle["mean"] - REPOSE_TARGET_DEG) <= REPOSE_TOLERANCE_DEG),
                 settled=all(bool(r["settled"].value) for r in mine),

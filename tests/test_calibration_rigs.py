@@ -124,3 +124,31 @@ def test_repose_factor_study_runs_batch_by_batch(tmp_path):
         assert r["angle_deg"]["n"] == 3 and 3.0 < r["angle_deg"]["mean"] < 60.0 and r["angle_deg"]["sd"] > 0.0
         assert r["error_deg"] == pytest.approx(r["angle_deg"]["mean"] - 22.57)
         assert r["particles_in_cylinder"] == 0
+
+
+def test_clump_variants_have_the_shapes_they_name():
+    """λ 1.36 is the study's sphericity 0.97 (two equal spheres 2a(λ − 1) apart: closed-form union volume and
+    area), λ 1.6 is the prior's top; both run in Table 13's batch (same stiffness and rolling law)."""
+    from warpdem.calibration.gap.effects import get_effect
+
+    def sphericity(lam):
+        h = 1.0 - (lam - 1.0)  # cap height each unit sphere loses to the other
+        volume = 2.0 * (4.0 / 3.0 * math.pi - math.pi * h * h * (3.0 - h) / 3.0)
+        area = 2.0 * (4.0 * math.pi - 2.0 * math.pi * h)
+        return math.pi ** (1.0 / 3.0) * (6.0 * volume) ** (2.0 / 3.0) / area
+
+    lam = {n: REPOSE_VARIANTS[n][1]["effects"]["particle_shape"]["aspect_ratio"] for n in ("clumps_sphericity", "clumps_1_6")}
+    assert sphericity(lam["clumps_sphericity"]) == pytest.approx(0.97, abs=0.002)
+    assert lam["clumps_1_6"] == get_effect("particle_shape").params[0].hi
+    _, batches = plan_repose_batches(["table13", "clumps_sphericity", "clumps_1_6"], "small")
+    assert [names for _, names in batches] == [["table13", "clumps_sphericity", "clumps_1_6"]]
+
+
+def test_a_clump_variant_fills_the_cylinder_with_clumps(tmp_path):
+    """The shape variant's granules are clumps (the effect is switched on per world) and give a pile."""
+    from warpdem.calibration.rigs import repose_factors
+
+    out = repose_factors(("clumps_sphericity",), "tiny", "cpu", seeds=(0,), log=None)
+    row = out["rows"][0]
+    assert row["effects"] == {"particle_shape": {"aspect_ratio": 1.36}}
+    assert 3.0 < row["angle_deg"]["mean"] < 60.0 and row["particles_in_cylinder"] == 0

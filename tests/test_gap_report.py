@@ -75,13 +75,13 @@ def _fake_drop(scene, preset, conditions, seeds, variants, device=None, override
     return out
 
 
-def _drop_report(tmp_path, monkeypatch, heights, extra, measured=0.42):
-    monkeypatch.setattr(attribution, "simulate", _fake_drop)
+def _drop_report(tmp_path, monkeypatch, heights, extra, measured=0.42, simulate=_fake_drop, out="rep"):
+    monkeypatch.setattr(attribution, "simulate", simulate)
     rows = ["scene,observable,replicate,value,unit,drop_height_mm,material"]
     rows += [f"drop,restitution,{k},{measured + 0.004 * (k - 2)},-,{h},PA" for h in heights for k in (1, 2, 3)]
     path = tmp_path / "real.csv"
     path.write_text("\n".join(rows) + "\n")
-    out = tmp_path / "rep"
+    out = tmp_path / out
     assert cli.run(_parse(["diagnose", "--real", str(path), "--preset", "tiny", "--effects", "air_drag",
                            "--out", str(out), "--no-plot", *extra])) == 0
     return json.loads((out / "report.json").read_text()), (out / "report.md").read_text()
@@ -156,3 +156,19 @@ def test_a_prediction_without_an_accepted_effect_says_so_and_what_its_interval_i
     assert "Model: no candidate effect applied (none was accepted)." in text
     assert "Mean over 5 seeds and 90 % interval = 5th to 95th percentile of the seeds' values" in text
     assert "No compared quantity differs from its measurement beyond noise" in text
+
+
+def test_diagnose_with_a_store_again_simulates_nothing_and_reports_the_same(tmp_path, monkeypatch):
+    store = str(tmp_path / "runs.sqlite")
+    first, _ = _drop_report(tmp_path, monkeypatch, (50, 20, 35), ["--heldout", "2", "--store", store,
+                                                                   "--chunk-worlds", "10"])
+    again, _ = _drop_report(tmp_path, monkeypatch, (50, 20, 35), ["--heldout", "2", "--store", store],
+                            simulate=_no_simulation, out="rep2")
+    assert first["settings"]["worlds_read_from_store"] == 0 and first["settings"]["worlds_simulated"] > 0
+    assert again["settings"]["worlds_simulated"] == 0
+    assert again["settings"]["worlds_read_from_store"] == first["settings"]["worlds_simulated"]
+    assert again["verdict"] == first["verdict"] and again["ranking"] == first["ranking"]
+    assert "--store" in again["command"]
+    with pytest.raises(ParameterError, match="--chunk-worlds"):
+        cli.run(_parse(["diagnose", "--study", "--scene", "metering", "--chunk-worlds", "0", "--no-plot",
+                        "--out", str(tmp_path / "x")]))

@@ -62,3 +62,40 @@ def test_lockstep_diagnoses_ask_for_the_union_of_their_runs_once_a_round():
     assert len(results) == 5 and all(d.best == "cohesion" for d in results)
     # the baseline, the coarse grid, then the fine rounds: the five identical datasets share every request
     assert asked[:2] == [1, 4] and len(asked) <= 4
+
+
+def test_a_stopped_diagnosis_resumes_from_its_store(monkeypatch, tmp_path):
+    """Chunks of at most 12 worlds (2 variants x 2 conditions x 3 seeds); a run killed after its first chunk
+    keeps that chunk in the store, and the same runs started again simulate only the rest."""
+    from warpdem.calibration.store import CampaignStore
+
+    calls = []
+
+    def fake(scene, preset, conditions, seeds, variants, device=None, overrides=None):
+        if len(calls) == 1 and fake.kill:
+            raise KeyboardInterrupt  # the wall-time limit, after the first chunk
+        calls.append(len(variants))
+        return [[[{"y": (float(s) + 10 * c, "-")} for s in seeds] for c, _ in enumerate(conditions)]
+                for _ in variants]
+
+    fake.kill = True
+    monkeypatch.setattr(attribution, "simulate", fake)
+    variants = VARIANTS + [{"air_drag": {"drag_coefficient": 0.5}}]
+    path = tmp_path / "runs.sqlite"
+    with CampaignStore(path) as store:
+        runner = Runner(get_scene("drop"), "tiny", CONDITIONS, [0, 1, 2], store=store, chunk_worlds=12)
+        with pytest.raises(KeyboardInterrupt):
+            runner.results(variants)
+    assert calls == [2]
+    fake.kill = False
+    with CampaignStore(path) as store:
+        again = Runner(get_scene("drop"), "tiny", CONDITIONS, [0, 1, 2], store=store, chunk_worlds=12)
+        assert again.loaded == 2 * 2 * 3
+        res = again.results(variants)
+        # another set of seeds is another campaign: nothing of it is read back
+        other = Runner(get_scene("drop"), "tiny", CONDITIONS, [0, 1], store=store)
+        assert other.loaded == 0 and other.cache == {}
+    assert calls == [2, 2] and again.runs == 2 * 2 * 3
+    assert [[[flat["y"][0] for flat in seeds] for seeds in v] for v in res] == [[[0, 1, 2], [10, 11, 12]]] * 4
+    with pytest.raises(Exception, match="chunk_worlds"):
+        Runner(get_scene("drop"), "tiny", CONDITIONS, [0], chunk_worlds=0)

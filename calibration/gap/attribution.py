@@ -140,25 +140,55 @@ def variant_key(variant) -> str:
 class Runner:
     """The simulations of a diagnosis, run on demand and cached by variant (all conditions, the same seeds).
 
-    ``results(variants)`` simulates the variants not yet cached in one call of :func:`simulate` (so one batch),
-    then returns [variant][condition][seed] flat results. ``runs`` counts the worlds simulated."""
+    ``results(variants)`` simulates the variants not yet cached (in one call of :func:`simulate`, so one batch,
+    or in calls of at most ``chunk_worlds`` worlds each), then returns [variant][condition][seed] flat results.
+    ``runs`` counts the worlds simulated, ``loaded`` the worlds read back from ``store``.
+
+    ``store``: a :class:`warpdem.calibration.store.CampaignStore` (SQLite) that keeps every finished call's
+    results under a campaign named by the hash of what they depend on (scene, preset, conditions, seeds,
+    overrides, warpdem version); a run that is stopped (a wall-time limit, a killed process) and started again
+    with the same store simulates only what it had not finished. ``progress``: called with a line after every
+    call of :func:`simulate` made in chunks."""
 
     def __init__(self, scene, preset: str, conditions: list[dict], seeds: list[int], device=None,
-                 overrides: dict | None = None):
+                 overrides: dict | None = None, store=None, chunk_worlds: int | None = None, progress=None):
         self.scene, self.preset, self.conditions, self.seeds = scene, preset, list(conditions), list(seeds)
         self.device, self.overrides = device, overrides
+        if chunk_worlds is not None and int(chunk_worlds) < 1:
+            raise ParameterError("chunk_worlds", chunk_worlds, "an integer >= 1 (worlds per batched build)")
+        self.chunk_worlds, self.progress = chunk_worlds, progress
         self.cache: dict[str, list] = {}
         self.runs = 0
+        self.loaded = 0
+        self.store, self.campaign = store, None
+        if store is not None:
+            from warpdem import __version__
+            from warpdem.calibration.store import spec_hash
+
+            spec = {"kind": "gap diagnosis runs", "scene": scene.name, "preset": preset, "conditions": self.conditions,
+                    "seeds": self.seeds, "overrides": overrides or {}, "warpdem": __version__}
+            self.campaign = "gap-" + spec_hash(spec)[:16]
+            store.open_campaign(self.campaign, spec, [])
+            for key, value in store.values(self.campaign, "variant:").items():
+                self.cache[key[len("variant:"):]] = value
+                self.loaded += len(self.conditions) * len(self.seeds)
 
     def results(self, variants: list) -> list:
         missing = list({variant_key(v): v for v in variants if variant_key(v) not in self.cache}.values())
-        if missing:
+        per_variant = len(self.conditions) * len(self.seeds)
+        step = len(missing) if not self.chunk_worlds else max(1, self.chunk_worlds // per_variant)
+        for start in range(0, len(missing), max(step, 1)):
+            part = missing[start:start + step]
             # looked up at call time, so a test may stand in for the simulation
-            res = sys.modules[__name__].simulate(self.scene, self.preset, self.conditions, self.seeds, missing,
+            res = sys.modules[__name__].simulate(self.scene, self.preset, self.conditions, self.seeds, part,
                                                  self.device, self.overrides)
-            for v, r in zip(missing, res):
+            for v, r in zip(part, res):
                 self.cache[variant_key(v)] = r
-            self.runs += len(missing) * len(self.conditions) * len(self.seeds)
+                if self.store is not None:
+                    self.store.set_value(self.campaign, "variant:" + variant_key(v), r)
+            self.runs += len(part) * per_variant
+            if self.progress and step < len(missing):
+                self.progress(f"    {start + len(part)}/{len(missing)} variants simulated ({self.runs} worlds)")
         return [self.cache[variant_key(v)] for v in variants]
 
     def matrices(self, variants: list, rows) -> list[np.ndarray]:

@@ -181,9 +181,11 @@ def with_effects(cfg: SelftestConfig, effects) -> SelftestConfig:
 
 
 def run_selftest(scene: str = "drop", preset: str = "tiny", device=None, seed: int = 2026, progress=None,
-                 config: SelftestConfig | None = None) -> dict:
+                 config: SelftestConfig | None = None, store=None, chunk_worlds: int | None = None) -> dict:
     """Run the withheld-cause check of one scene; returns the JSON-ready result (module docstring).
-    ``config``: another case (e.g. :func:`with_effects` of the scene's own) instead of ``CASES[scene]``."""
+    ``config``: another case (e.g. :func:`with_effects` of the scene's own) instead of ``CASES[scene]``.
+    ``store`` / ``chunk_worlds``: the runs' store and batch size (:class:`Runner`), so a stopped selftest
+    resumes where it stopped."""
     from warpdem.scenes.base import get_scene
 
     if config is None and scene not in CASES:
@@ -201,16 +203,18 @@ def run_selftest(scene: str = "drop", preset: str = "tiny", device=None, seed: i
         if key not in cat:  # a hidden parameter needs its candidate (else it could never be found)
             cat.update(catalogue(sc, preset, cfg.conditions, [], [key], overrides))
     grids = prior_grids(cat, cfg.grid_points)
-    runner = Runner(sc, preset, cfg.conditions, list(range(cfg.seeds)), device, overrides)
+    runner = Runner(sc, preset, cfg.conditions, list(range(cfg.seeds)), device, overrides, store, chunk_worlds, say)
     say(f"{cfg.scene}/{preset}: coarse stage, {1 + sum(map(len, grids.values()))} variants x "
         f"{len(cfg.conditions)} conditions x {cfg.seeds} seeds")
     runner.results([None] + [{n: g} for n, grid in grids.items() for g in grid])
     t_coarse = time.perf_counter() - t0
-    say(f"  coarse stage done: {runner.runs} worlds in {t_coarse:.0f} s")
+    say(f"  coarse stage done: {runner.runs} worlds simulated" + (f", {runner.loaded} read from the store"
+                                                                  if runner.loaded else "") + f" in {t_coarse:.0f} s")
 
     cases = hidden_cases(cfg, cat, rng)
     fine = {"dt": cfg.dt / 2.0} if cfg.dt else None
-    hidden = Runner(sc, preset, cfg.conditions, list(range(1000, 1000 + cfg.replicates)), device, fine)
+    hidden = Runner(sc, preset, cfg.conditions, list(range(1000, 1000 + cfg.replicates)), device, fine, store,
+                    chunk_worlds, say)
     say(f"hidden data: {len(cases)} cases x {len(cfg.conditions)} conditions x {cfg.replicates} replicates")
     hidden_results = hidden.results([v for _, _, v in cases])
     null_results = hidden_results[0]
@@ -244,6 +248,7 @@ def run_selftest(scene: str = "drop", preset: str = "tiny", device=None, seed: i
         "scene": cfg.scene, "preset": preset, "device": str(device or "default"),
         "wall_time_s": time.perf_counter() - t0, "coarse_stage_s": t_coarse,
         "diagnosis_worlds_simulated": runner.runs, "hidden_worlds_simulated": hidden.runs,
+        "worlds_read_from_store": runner.loaded + hidden.loaded,
         "cases": records,
         "config": {"conditions": cfg.conditions, "heldout": [h + 1 for h in cfg.heldout], "effects": cfg.effects,
                    "parameters": [n for n in cat if n not in cfg.effects], "seeds": cfg.seeds,

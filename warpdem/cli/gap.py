@@ -80,6 +80,7 @@ def register(parser) -> None:
     d.add_argument("--out", default="gap-report", metavar="DIR",
                    help="output folder for report.md, report.json, waterfall.png (default: %(default)s)")
     d.add_argument("--no-plot", action="store_true", help="do not draw waterfall.png (no matplotlib needed)")
+    _store_arguments(d)
     s = sub.add_parser("selftest", help="withheld-cause check on synthetic data (nulls, effects, parameter errors)")
     s.add_argument("--scene", default="drop", help="drop | incline | repose | metering | all (default: %(default)s)")
     s.add_argument("--preset", default="tiny", help="tiny | small | paper (default: %(default)s)")
@@ -90,9 +91,33 @@ def register(parser) -> None:
     s.add_argument("--effects", default=None, metavar="NAME[,NAME...]|all",
                    help="candidate (and hidden) effects instead of the case's own; 'all': every effect the scene "
                         "offers (list: warpdem gap effects)")
+    _store_arguments(s)
     sub.add_parser("effects", help="list the effect library: parameters, units and prior ranges")
     o = sub.add_parser("observables", help="the observables (names, units) a scene reports, for a real-data CSV")
     o.add_argument("scene", help="drop | incline | repose | metering")
+
+
+def _store_arguments(p) -> None:
+    p.add_argument("--store", default=None, metavar="FILE",
+                   help="SQLite file keeping every finished batch of runs: the same command started again with it "
+                        "(after a wall-time limit or a kill) simulates only what it had not finished")
+    p.add_argument("--chunk-worlds", type=int, default=None, metavar="N",
+                   help="at most N worlds per batched build (default: all of a stage at once); with --store, what "
+                        "a stop loses is at most one chunk")
+
+
+def _check_chunk(args) -> None:
+    if args.chunk_worlds is not None and args.chunk_worlds < 1:
+        raise ParameterError("--chunk-worlds", args.chunk_worlds, "an integer >= 1 (worlds per batched build)")
+
+
+def _open_store(args):
+    """The CampaignStore of ``--store`` (or None)."""
+    if args.store is None:
+        return None
+    from warpdem.calibration.store import CampaignStore
+
+    return CampaignStore(args.store)
 
 
 def _parse_sets(items) -> dict:
@@ -159,6 +184,7 @@ def run(args) -> int:
                 raise ParameterError("--scene", name, " | ".join(CASES) + " | all", did_you_mean(name, CASES))
         from warpdem.io import frames as io
 
+        _check_chunk(args)
         io.check_output_file(args.json, "--json")  # before the runs, not after them
         if args.markdown:
             io.check_output_file(args.markdown, "--markdown")
@@ -166,8 +192,10 @@ def run(args) -> int:
             "all" if args.effects.strip() == "all" else [e.strip() for e in args.effects.split(",") if e.strip()])
         # every scene's case is set up before any run, so a misspelt effect fails first
         configs = {name: CASES[name] if effects is None else with_effects(CASES[name], effects) for name in scenes}
+        store = _open_store(args)
         results = {name: run_selftest(name, args.preset, args.device, args.seed,
-                                      progress=lambda m: print(m, file=sys.stderr), config=configs[name])
+                                      progress=lambda m: print(m, file=sys.stderr), config=configs[name],
+                                      store=store, chunk_worlds=args.chunk_worlds)
                    for name in scenes}
         write_json(results if len(scenes) > 1 else results[scenes[0]], args.json)
         if args.markdown:
@@ -188,7 +216,8 @@ def command_line(args) -> str:
     for flag, value in (("--scene", args.scene), ("--preset", args.preset), ("--seeds", args.seeds),
                         ("--heldout", args.heldout), ("--effects", args.effects),
                         ("--parameters", args.parameters), ("--grid", args.grid),
-                        ("--device", args.device)):
+                        ("--device", args.device), ("--store", args.store),
+                        ("--chunk-worlds", args.chunk_worlds)):
         if value not in (None, ""):
             words += [flag, str(value)]
     words += [w for item in args.set for w in ("--set", item)]
@@ -221,6 +250,7 @@ def _diagnose(args) -> int:
     from warpdem.calibration.gap.report import summary, write_report
     from warpdem.scenes.base import get_scene
 
+    _check_chunk(args)
     if args.seeds < 5:
         raise ParameterError("--seeds", args.seeds, "an integer >= 5 (the ledger needs a seed spread)")
     io.check_output_dir(args.out, "--out")  # before the runs, not after them
@@ -261,9 +291,14 @@ def _diagnose(args) -> int:
     if args.predict is not None:
         target = dict(STUDY_OPTIMUM) if args.predict in ([], ["optimum"]) else _parse_sets(args.predict)
         scene.resolve({**target, **(overrides or {})}, preset=args.preset)  # a bad key fails before the runs
+    from warpdem.calibration.gap.attribution import Runner
+
+    store = _open_store(args)
+    runner = Runner(scene, args.preset, conditions, list(range(args.seeds)), args.device, overrides, store,
+                    args.chunk_worlds, lambda m: print(m, file=sys.stderr))
     t0 = time.perf_counter()
     diag, raw = run_diagnosis(scene, args.preset, conditions, real, heldout, effects, list(range(args.seeds)),
-                              args.grid, args.device, overrides, parameters=parameters)
+                              args.grid, args.device, overrides, parameters=parameters, runner=runner)
     prediction = None
     if target is not None:
         best = next((c for c in diag.candidates if c.name == diag.best), None)
@@ -273,6 +308,7 @@ def _diagnose(args) -> int:
     content["settings"] = {**run_settings(scene, args.preset, overrides), "seeds": args.seeds, "grid": args.grid,
                            "effects": effects, "parameters": [n for n in raw["catalogue"] if n not in effects],
                            "heldout": [h + 1 for h in heldout], "worlds_simulated": raw["runner"].runs,
+                           "worlds_read_from_store": raw["runner"].loaded,
                            "wall_time_s": time.perf_counter() - t0}
     path = write_report(content, args.out, scene_name, args.preset, real.source, plot=not args.no_plot)
     print(f"{diag.verdict}; report: {path}")

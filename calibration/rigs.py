@@ -272,7 +272,7 @@ def plan_repose_batches(variants, preset: str = "small") -> tuple[dict, list[tup
 
 
 def repose_factors(variants=tuple(REPOSE_VARIANTS), preset: str = "small", device=None, seeds=(0, 1, 2),
-                   json_path=None, log=print) -> dict:
+                   json_path=None, log=print, command: str | None = None) -> dict:
     """Angle of repose of every variant over ``seeds``; neighbours in ``variants`` that share stiffness and
     rolling law run as one batch of worlds (variant × seed), batches in the order of ``variants``. With ``json_path`` the result is rewritten after every batch, so a run cut
     short keeps the batches it finished. Each row: ``angle_deg`` (flank fit, :func:`repose_angle`) and
@@ -287,6 +287,8 @@ def repose_factors(variants=tuple(REPOSE_VARIANTS), preset: str = "small", devic
     out = {"rig": "repose", "preset": preset, "seeds": seeds, "target_deg": REPOSE_TARGET_DEG,
            "edem_verification_deg": list(PAPER["verification_deg"]), "tolerance_deg": REPOSE_TOLERANCE_DEG,
            "device": None, "wall_time_s": 0.0, "rows": []}
+    if command:
+        out["command"] = command
     for (scale, law), names in batches:
         t0 = time.perf_counter()
         worlds = [worlds_of[n] for n in names for _ in seeds]
@@ -484,9 +486,11 @@ def run_cli(args) -> int:
         names = list(REPOSE_VARIANTS) if args.variants == "all" else [v.strip() for v in args.variants.split(",") if v.strip()]
         plan_repose_batches(names, args.preset)  # an unknown name fails before any run
         out.mkdir(parents=True, exist_ok=True)
-        result = repose_factors(names, args.preset, args.device, range(args.seeds), out / "repose_factors.json", log)
+        command += f" --variants {args.variants}"
+        result = repose_factors(names, args.preset, args.device, range(args.seeds), out / "repose_factors.json", log,
+                                command)
         print(report_markdown({"preset": args.preset, "device": result["device"], "seeds": result["seeds"],
-                               "command": command + f" --variants {args.variants}",
+                               "command": command,
                                "wall_time_s": result["wall_time_s"],
                                "rigs": {"repose": result}}))
         return 0

@@ -148,7 +148,8 @@ def test_a_clump_variant_fills_the_cylinder_with_clumps(tmp_path):
     """The shape variant's granules are clumps (the effect is switched on per world) and give a pile."""
     from warpdem.calibration.rigs import repose_factors
 
-    out = repose_factors(("clumps_sphericity",), "tiny", "cpu", seeds=(0,), log=None)
+    out = repose_factors(("clumps_sphericity",), "tiny", "cpu", seeds=(0,), log=None, command="warpdem x")
     row = out["rows"][0]
+    assert out["command"] == "warpdem x"
     assert row["effects"] == {"particle_shape": {"aspect_ratio": 1.36}}
     assert 3.0 < row["angle_deg"]["mean"] < 60.0 and row["particles_in_cylinder"] == 0

@@ -33,7 +33,8 @@ text after Fig. 11):
   ff μr 0.177) with the Plackett–Burman centre values for the rest: fertilizer G 5.5 MPa and ν 0.3 (E 14.3 MPa,
   ``stiffness_scale`` 0.146 of Table 13's 98 MPa), e 0.4 and 0.4, f–PA μr 0.3 — not Table 13's values
   (:data:`warpdem.calibration.rigs.VERIFICATION_POINT`);
-- the granule: a 3-D scan in EDEM; here spheres of the study's 15 / 80 / 5 % size classes.
+- the granule: a 3-D scan in EDEM; here spheres of the study's 15 / 80 / 5 % size classes (two-sphere clumps of its
+  sphericity with the ``particle_shape`` effect: the ``clumps_sphericity`` variant of the factor study).
 
 Measured automatically: ``repose_angle_deg`` — :func:`warpdem.scenes.measure.repose_angle` about the cylinder
 axis on ``sector_count`` azimuthal sectors (free-surface profile and robust flank fit per sector), the mean of
@@ -56,8 +57,13 @@ At tiny, Table 13's own stiffness (stiffness_scale 1) gives 15.0 ± 1.2°. None 
 softening does not matter: stiffness_scale 1 gives 30.3 ± 1.5° (CPU, 3 seeds, 3990 s); the study's verification
 point there gives 28.7 ± 1.3°. The cone reading atan(height / base radius) is 0.3–1.5° below the flank fit at
 tiny and 4–5° below it at small (25.5 ± 1.1° at stiffness 1, 24.6 ± 0.7° at the verification point): how the
-angle is read moves it more than the stiffness does. The ``small`` preset with the study's cylinder and fill, the
-lift speeds and the standard law is the GPU command of :mod:`warpdem.calibration.rigs`.
+angle is read moves it more than the stiffness does. The other factors at ``small`` (CPU, 3 seeds each; records in
+``calibration/records``): two-sphere clumps of the study's sphericity 0.97 30.6 ± 0.8°; half the fill 23.7 ± 0.6°;
+EDEM's standard law 23.9 ± 1.1° (it lowers the angle here, where at tiny it raised it); lifting at 50 mm/s 17.4
+± 0.2°; the verification point at the DOE stiffness 29.9 ± 0.4° with EPSD and 29.5 ± 1.0° with the standard law.
+So the rig's procedure (column height, lift speed) moves the angle, the softening and the granule's shape do
+not; the study's own 100 × 200 mm cylinder with 1000 g (``paper_cylinder``, ~15 000 granules a world) is the run
+that remains, for a GPU.
 
 Rolling friction: EPSD (type C) by default, the law for piles at rest (DESIGN §5); ``rolling_model=standard``
 gives EDEM's default law.

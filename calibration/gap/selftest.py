@@ -345,7 +345,9 @@ def markdown(results: dict[str, dict]) -> str:
         lines += [f"## {scene} (preset `{r['preset']}`, device `{r['device']}`)", "",
                   f"Command: `warpdem gap selftest --scene {scene} --preset {r['preset']} --device {r['device']} "
                   f"--json selftest_{scene}.json`; wall time {r['wall_time_s']:.0f} s "
-                  f"({r['diagnosis_worlds_simulated']} diagnosis worlds, {r['hidden_worlds_simulated']} hidden).", "",
+                  f"({r['diagnosis_worlds_simulated']} diagnosis worlds, {r['hidden_worlds_simulated']} hidden"
+                  + (f"; {r['worlds_read_from_store']} more read from a `--store`, run earlier: the wall time is "
+                     "this run's part only" if r.get("worlds_read_from_store") else "") + ").", "",
                   f"Conditions {cfg['conditions']}, held out {cfg['heldout']}; candidates: effects "
                   f"{', '.join(cfg['effects'])}; re-fits {', '.join(cfg['parameters']) or 'none'}; "
                   f"{cfg['seeds']} seeds (dt {cfg['dt']}), {cfg['replicates']} replicates (dt {cfg['hidden_dt']}), "

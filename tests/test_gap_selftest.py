@@ -79,3 +79,37 @@ def test_diagnose_cli_writes_a_report(tmp_path, result):
     assert content["best"] == "ground_bounce"
     assert content["ranking"][0]["heldout_shrink"] > 0.7
     assert "Verdict: explained by ground_bounce" in (tmp_path / "rep" / "report.md").read_text()
+
+
+def _flat(value):
+    return {f"cell_masses_g[{k}]": (value, "g") for k in range(1, 6)} | {"cvfu_pct": (float("nan"), "%"),
+                                                                       "shaft_torque_N_m": (1e-3, "N m")}
+
+
+def test_a_case_whose_unmodified_runs_measure_nothing_is_refused_before_its_runs():
+    from warpdem.calibration.gap.selftest import check_informative
+    from warpdem.errors import ParameterError
+
+    cfg = CASES["metering"]
+    filled = [[_flat(1.0 + 0.1 * s) for s in range(3)] for _ in cfg.conditions]
+    check_informative(cfg, "tiny", filled)  # cvfu NaN alone is one silent row of 6 (torque is not a compared observable)
+    empty = [list(c) for c in filled]
+    empty[1] = [_flat(0.0) for _ in range(3)]  # the cells of condition 2 stay empty in every seed
+    with pytest.raises(ParameterError, match=r"--preset.*'tiny'.*condition .*6 of 6 rows"):
+        check_informative(cfg, "tiny", empty)
+
+
+def test_the_tiny_metering_case_runs_where_the_tiny_device_delivers_into_every_cell():
+    # the study's 25-45 rpm leave tiny's cells empty at its sampling time; the case's tiny conditions do not
+    from warpdem.calibration.gap.attribution import simulate
+    from warpdem.calibration.gap.selftest import check_informative
+    from warpdem.scenes.base import get_scene
+
+    cfg = CASES["metering"].at_preset("tiny")
+    assert cfg.conditions != CASES["metering"].conditions and CASES["metering"].at_preset("small") is CASES["metering"]
+    assert all(h < len(cfg.conditions) for h in cfg.heldout)
+    res = simulate(get_scene("metering"), "tiny", cfg.conditions, [0], [None], "cpu")[0]
+    check_informative(cfg, "tiny", res)
+    for cond, (r,) in zip(cfg.conditions, res):
+        assert r["mean_cell_mass_g"][0] > 0.3, cond
+        assert sum(r[f"cell_masses_g[{k}]"][0] > 0 for k in range(1, 6)) >= 4, cond

@@ -82,6 +82,16 @@ class SelftestConfig:
     """Fine-lattice step (coded units): coarser where a run is expensive, so redraws share more runs."""
     excluded: dict = field(default_factory=dict)
     """Effects the scene lists but the case leaves out, with why."""
+    preset_conditions: dict = field(default_factory=dict)
+    """Preset → (conditions, held-out indices) where a preset needs other conditions than :attr:`conditions`
+    (a preset tuned for a different operating point measures nothing at the study's)."""
+
+    def at_preset(self, preset: str) -> "SelftestConfig":
+        """The case with the conditions of ``preset`` (:attr:`preset_conditions`), else itself."""
+        if preset not in self.preset_conditions:
+            return self
+        conditions, heldout = self.preset_conditions[preset]
+        return replace(self, conditions=conditions, heldout=heldout)
 
 
 CASES = {
@@ -119,6 +129,12 @@ CASES = {
                                                                            "flap_angle_deg": 5.0},
                     {"shaft_speed_rpm": 35.0}],
         heldout=[3], effects=["cohesion", "delivery_tube", "shaft_ripple"],
+        # `tiny` drops its 25 g straight onto a fast wheel (90 rpm) and samples from 0.65 s: at the study's
+        # 25-45 rpm its grooves have not filled by then and every cell is empty (a selftest of 1 120 worlds
+        # found 0 detectable cases); 70-100 rpm deliver into all five cells
+        preset_conditions={"tiny": ([{"shaft_speed_rpm": 70.0}, {"shaft_speed_rpm": 100.0},
+                                     {"shaft_speed_rpm": 90.0, "flap_angle_deg": 5.0}, {"shaft_speed_rpm": 90.0}],
+                                    [3])},
         parameters=["pair.fertilizer.fertilizer.sliding_friction", "pair.fertilizer.PLA.sliding_friction"],
         hidden_parameters=["pair.fertilizer.PLA.sliding_friction"], magnitudes=1, redraws=3, grid_points=3,
         lattice=0.25,
@@ -131,6 +147,26 @@ CASES = {
 }
 """The selftest case of each scene (conditions, candidates, hidden causes); ``--preset`` sets the scene
 preset (CI: ``tiny``, drop and incline; repose and metering on demand)."""
+
+
+SILENT_FRACTION = 0.5
+"""A condition whose unmodified runs leave more than this fraction of its rows silent (every seed NaN or exactly
+0) measures nothing: the selftest stops before spending its runs on it."""
+
+
+def check_informative(cfg: SelftestConfig, preset: str, results_cs) -> None:
+    """Refuse a case whose unmodified runs (``results_cs`` [condition][seed] flat results) leave a condition
+    silent (:data:`SILENT_FRACTION`): no hidden cause could be detectable there, and a selftest over it would
+    report 0 detectable cases after hours of runs."""
+    for cond, seeds in zip(cfg.conditions, results_cs):
+        names = [n for n in seeds[0] if cfg.observables is None or n.split("[")[0] in cfg.observables]
+        silent = [n for n in names if all(not np.isfinite(r[n][0]) or r[n][0] == 0.0 for r in seeds)]
+        if names and len(silent) > SILENT_FRACTION * len(names):
+            raise ParameterError(
+                "--preset", preset, f"a preset whose unmodified {cfg.scene} runs measure something at condition "
+                f"{cond} ({len(silent)} of {len(names)} rows are NaN or 0 in every seed: {', '.join(silent[:4])}"
+                f"{' …' if len(silent) > 4 else ''}); choose another preset or give the case conditions for it "
+                "(SelftestConfig.preset_conditions)")
 
 
 def noisy_real(scene_name, conditions, results_cs, rng, noise_cv: float, observables) -> RealData:
@@ -190,7 +226,7 @@ def run_selftest(scene: str = "drop", preset: str = "tiny", device=None, seed: i
 
     if config is None and scene not in CASES:
         raise ParameterError("--scene", scene, " | ".join(CASES), did_you_mean(scene, CASES))
-    cfg = config or CASES[scene]
+    cfg = (config or CASES[scene]).at_preset(preset)
     t0 = time.perf_counter()
     sc = get_scene(cfg.scene)
     if preset not in sc.presets:
@@ -206,6 +242,7 @@ def run_selftest(scene: str = "drop", preset: str = "tiny", device=None, seed: i
     runner = Runner(sc, preset, cfg.conditions, list(range(cfg.seeds)), device, overrides, store, chunk_worlds, say)
     say(f"{cfg.scene}/{preset}: coarse stage, {1 + sum(map(len, grids.values()))} variants x "
         f"{len(cfg.conditions)} conditions x {cfg.seeds} seeds")
+    check_informative(cfg, preset, runner.results([None])[0])
     runner.results([None] + [{n: g} for n, grid in grids.items() for g in grid])
     t_coarse = time.perf_counter() - t0
     say(f"  coarse stage done: {runner.runs} worlds simulated" + (f", {runner.loaded} read from the store"

@@ -1,6 +1,8 @@
 """The diagnosis' speed machinery: one batch across conditions and candidates (equal to separate runs), the
 cache that noise redraws re-use, and lockstep diagnosis of many datasets."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -99,3 +101,32 @@ def test_a_stopped_diagnosis_resumes_from_its_store(monkeypatch, tmp_path):
     assert [[[flat["y"][0] for flat in seeds] for seeds in v] for v in res] == [[[0, 1, 2], [10, 11, 12]]] * 4
     with pytest.raises(Exception, match="chunk_worlds"):
         Runner(get_scene("drop"), "tiny", CONDITIONS, [0], chunk_worlds=0)
+
+
+def test_worker_processes_give_the_results_of_one_process_and_feed_the_store(tmp_path):
+    from warpdem.calibration.store import CampaignStore
+
+    scene = get_scene("drop")
+    one = Runner(scene, "tiny", CONDITIONS, [0, 1], "cpu", {"dt": 5e-6}).results(VARIANTS)
+    store = CampaignStore(tmp_path / "runs.sqlite")
+    lines = []
+    two = Runner(scene, "tiny", CONDITIONS, [0, 1], "cpu", {"dt": 5e-6}, store, 4, lines.append, workers=2)
+    try:
+        got = two.results(VARIANTS)
+    finally:
+        two.close()
+    assert two.runs == 12 and len(lines) == 3  # three chunks of one variant, over two processes
+    for a, b in zip(np.ravel(one), np.ravel(got)):
+        assert b["restitution"][0] == pytest.approx(a["restitution"][0], rel=1e-9)
+    again = Runner(scene, "tiny", CONDITIONS, [0, 1], "cpu", {"dt": 5e-6}, store, workers=2)
+    assert again.loaded == 12 and again.results(VARIANTS) == json.loads(json.dumps(got)) and again.runs == 0  # nothing left to simulate
+
+
+def test_a_bad_worker_count_is_refused_naming_the_flag():
+    from warpdem.errors import ParameterError
+
+    for bad in (0, -2, 1.5):
+        with pytest.raises(ParameterError, match="--workers"):
+            attribution.worker_processes("cpu", bad)
+    assert attribution.worker_processes("cpu", 1) == {}
+    assert list(attribution.worker_processes("cpu", 3)) == ["cpu-0", "cpu-1", "cpu-2"]

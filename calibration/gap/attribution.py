@@ -40,6 +40,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import os
 import sys
 from dataclasses import dataclass, field
 
@@ -132,6 +133,49 @@ def simulate(scene, preset: str, conditions: list[dict], seeds: list[int], varia
     return out
 
 
+def worker_processes(device, workers: int) -> dict[str, dict]:
+    """The environments of ``workers`` worker processes for ``device`` (:func:`warpdem.calibration.executors.
+    worker_plan`: one CPU core each, or one visible GPU each); one worker (this process): empty."""
+    from warpdem.calibration.executors import visible_gpus, worker_plan
+
+    try:
+        n = int(workers)
+    except (TypeError, ValueError):
+        n = 0
+    if n < 1 or n != workers:
+        raise ParameterError("--workers", workers, "an integer >= 1 (processes simulating at once)")
+    if n == 1:
+        return {}
+    if device is not None and str(device).startswith("cuda"):
+        gpus = visible_gpus()
+        if n > len(gpus):
+            raise ParameterError("--workers", workers, f"1 to {len(gpus)} on CUDA (one worker per visible GPU)")
+        return worker_plan(gpus[:n])
+    if device is None and visible_gpus():
+        raise ParameterError("--workers", workers, "1 without --device (name cpu or cuda:0 to run workers)")
+    return worker_plan(None, n)
+
+
+def _worker_pool(env: dict):
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    # spawn: a fresh interpreter that imports Warp after its environment is set
+    return ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=_set_environment,
+                               initargs=(env,))
+
+
+def _set_environment(env: dict) -> None:
+    os.environ.update(env)
+
+
+def _simulate_in_worker(scene_name, preset, conditions, seeds, part, overrides):
+    from warpdem.calibration.executors import DEVICE_ENV
+    from warpdem.scenes.base import get_scene
+
+    return simulate(get_scene(scene_name), preset, conditions, seeds, part, os.environ[DEVICE_ENV], overrides)
+
+
 def variant_key(variant) -> str:
     """Canonical text of a variant (the cache key)."""
     return json.dumps(variant, sort_keys=True)
@@ -148,15 +192,24 @@ class Runner:
     results under a campaign named by the hash of what they depend on (scene, preset, conditions, seeds,
     overrides, warpdem version); a run that is stopped (a wall-time limit, a killed process) and started again
     with the same store simulates only what it had not finished. ``progress``: called with a line after every
-    call of :func:`simulate` made in chunks."""
+    call of :func:`simulate` made in chunks.
+
+    ``workers`` > 1: the chunks run in that many worker processes at once (each one Warp context: on the CPU
+    one core each, since a Warp CPU kernel is one thread; on CUDA one visible GPU each, pinned through
+    ``CUDA_VISIBLE_DEVICES``); without ``chunk_worlds`` the missing variants are split evenly over them. A world
+    depends only on its own parameters and seed, so the results are those of one process, in any order; this
+    process alone writes the store."""
 
     def __init__(self, scene, preset: str, conditions: list[dict], seeds: list[int], device=None,
-                 overrides: dict | None = None, store=None, chunk_worlds: int | None = None, progress=None):
+                 overrides: dict | None = None, store=None, chunk_worlds: int | None = None, progress=None,
+                 workers: int = 1):
         self.scene, self.preset, self.conditions, self.seeds = scene, preset, list(conditions), list(seeds)
         self.device, self.overrides = device, overrides
         if chunk_worlds is not None and int(chunk_worlds) < 1:
             raise ParameterError("chunk_worlds", chunk_worlds, "an integer >= 1 (worlds per batched build)")
         self.chunk_worlds, self.progress = chunk_worlds, progress
+        self.plan = worker_processes(device, workers)
+        self._pools: list = []
         self.cache: dict[str, list] = {}
         self.runs = 0
         self.loaded = 0
@@ -176,20 +229,58 @@ class Runner:
     def results(self, variants: list) -> list:
         missing = list({variant_key(v): v for v in variants if variant_key(v) not in self.cache}.values())
         per_variant = len(self.conditions) * len(self.seeds)
-        step = len(missing) if not self.chunk_worlds else max(1, self.chunk_worlds // per_variant)
-        for start in range(0, len(missing), max(step, 1)):
-            part = missing[start:start + step]
-            # looked up at call time, so a test may stand in for the simulation
-            res = sys.modules[__name__].simulate(self.scene, self.preset, self.conditions, self.seeds, part,
-                                                 self.device, self.overrides)
+        if self.chunk_worlds:
+            step = max(1, self.chunk_worlds // per_variant)
+        else:
+            step = max(1, -(-len(missing) // max(1, len(self.plan))))
+        parts = [missing[i:i + step] for i in range(0, len(missing), step)]
+        done = 0
+        for part, res in (self._parallel(parts) if len(self.plan) > 1 and len(parts) > 1 else
+                          ((part, self._simulate(part)) for part in parts)):
             for v, r in zip(part, res):
                 self.cache[variant_key(v)] = r
                 if self.store is not None:
                     self.store.set_value(self.campaign, "variant:" + variant_key(v), r)
             self.runs += len(part) * per_variant
-            if self.progress and step < len(missing):
-                self.progress(f"    {start + len(part)}/{len(missing)} variants simulated ({self.runs} worlds)")
+            done += len(part)
+            if self.progress and len(parts) > 1:
+                self.progress(f"    {done}/{len(missing)} variants simulated ({self.runs} worlds)")
         return [self.cache[variant_key(v)] for v in variants]
+
+    def _simulate(self, part):
+        # looked up at call time, so a test may stand in for the simulation
+        return sys.modules[__name__].simulate(self.scene, self.preset, self.conditions, self.seeds, part,
+                                              self.device, self.overrides)
+
+    def _parallel(self, parts):
+        """(part, results) of every part as the worker processes finish them, each worker fed the next part."""
+        from concurrent.futures import FIRST_COMPLETED, wait
+
+        if not self._pools:
+            self._pools = [_worker_pool(env) for env in self.plan.values()]
+        queue = list(parts)
+        running = {}
+        for pool in self._pools:
+            if queue:
+                part = queue.pop(0)
+                running[pool.submit(_simulate_in_worker, self.scene.name, self.preset, self.conditions, self.seeds,
+                                    part, self.overrides)] = (pool, part)
+        while running:
+            finished, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in finished:
+                pool, part = running.pop(future)
+                res = future.result()
+                if queue:
+                    nxt = queue.pop(0)
+                    running[pool.submit(_simulate_in_worker, self.scene.name, self.preset, self.conditions,
+                                        self.seeds, nxt, self.overrides)] = (pool, nxt)
+                yield part, res
+
+    def close(self) -> None:
+        """Stop the worker processes (a later call of :meth:`results` starts new ones)."""
+        for pool in self._pools:
+            pool.shutdown(cancel_futures=True)
+        self._pools = []
 
     def matrices(self, variants: list, rows) -> list[np.ndarray]:
         """[row, seed] arrays of ``variants`` for ``rows``."""

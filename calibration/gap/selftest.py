@@ -217,11 +217,12 @@ def with_effects(cfg: SelftestConfig, effects) -> SelftestConfig:
 
 
 def run_selftest(scene: str = "drop", preset: str = "tiny", device=None, seed: int = 2026, progress=None,
-                 config: SelftestConfig | None = None, store=None, chunk_worlds: int | None = None) -> dict:
+                 config: SelftestConfig | None = None, store=None, chunk_worlds: int | None = None,
+                 workers: int = 1) -> dict:
     """Run the withheld-cause check of one scene; returns the JSON-ready result (module docstring).
     ``config``: another case (e.g. :func:`with_effects` of the scene's own) instead of ``CASES[scene]``.
     ``store`` / ``chunk_worlds``: the runs' store and batch size (:class:`Runner`), so a stopped selftest
-    resumes where it stopped."""
+    resumes where it stopped; ``workers``: processes simulating at once (:class:`Runner`)."""
     from warpdem.scenes.base import get_scene
 
     if config is None and scene not in CASES:
@@ -239,7 +240,8 @@ def run_selftest(scene: str = "drop", preset: str = "tiny", device=None, seed: i
         if key not in cat:  # a hidden parameter needs its candidate (else it could never be found)
             cat.update(catalogue(sc, preset, cfg.conditions, [], [key], overrides))
     grids = prior_grids(cat, cfg.grid_points)
-    runner = Runner(sc, preset, cfg.conditions, list(range(cfg.seeds)), device, overrides, store, chunk_worlds, say)
+    runner = Runner(sc, preset, cfg.conditions, list(range(cfg.seeds)), device, overrides, store, chunk_worlds, say,
+                    workers)
     say(f"{cfg.scene}/{preset}: coarse stage, {1 + sum(map(len, grids.values()))} variants x "
         f"{len(cfg.conditions)} conditions x {cfg.seeds} seeds")
     check_informative(cfg, preset, runner.results([None])[0])
@@ -251,9 +253,10 @@ def run_selftest(scene: str = "drop", preset: str = "tiny", device=None, seed: i
     cases = hidden_cases(cfg, cat, rng)
     fine = {"dt": cfg.dt / 2.0} if cfg.dt else None
     hidden = Runner(sc, preset, cfg.conditions, list(range(1000, 1000 + cfg.replicates)), device, fine, store,
-                    chunk_worlds, say)
+                    chunk_worlds, say, workers)
     say(f"hidden data: {len(cases)} cases x {len(cfg.conditions)} conditions x {cfg.replicates} replicates")
     hidden_results = hidden.results([v for _, _, v in cases])
+    hidden.close()
     null_results = hidden_results[0]
     say(f"  hidden data done: {hidden.runs} worlds, {time.perf_counter() - t0:.0f} s since the start")
 
@@ -278,6 +281,7 @@ def run_selftest(scene: str = "drop", preset: str = "tiny", device=None, seed: i
         return arrays
 
     diagnoses = drive(steps, fine_stage)
+    runner.close()
     records = [_record(label, truth, variant, d, rows, res, null_results, cat)
                for (label, truth, variant, res, rows), d in zip(draws, diagnoses)]
     out = score(records, [c for c in cfg.effects])

@@ -104,11 +104,17 @@ def _store_arguments(p) -> None:
     p.add_argument("--chunk-worlds", type=int, default=None, metavar="N",
                    help="at most N worlds per batched build (default: all of a stage at once); with --store, what "
                         "a stop loses is at most one chunk")
+    p.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="simulate in N processes at once (default 1): on the CPU one core each (a Warp CPU kernel "
+                        "uses one thread), on CUDA one GPU each")
 
 
 def _check_chunk(args) -> None:
+    from warpdem.calibration.gap.attribution import worker_processes
+
     if args.chunk_worlds is not None and args.chunk_worlds < 1:
         raise ParameterError("--chunk-worlds", args.chunk_worlds, "an integer >= 1 (worlds per batched build)")
+    worker_processes(args.device, args.workers)  # a bad --workers fails before any run
 
 
 def _open_store(args):
@@ -195,7 +201,7 @@ def run(args) -> int:
         store = _open_store(args)
         results = {name: run_selftest(name, args.preset, args.device, args.seed,
                                       progress=lambda m: print(m, file=sys.stderr), config=configs[name],
-                                      store=store, chunk_worlds=args.chunk_worlds)
+                                      store=store, chunk_worlds=args.chunk_worlds, workers=args.workers)
                    for name in scenes}
         write_json(results if len(scenes) > 1 else results[scenes[0]], args.json)
         if args.markdown:
@@ -217,7 +223,8 @@ def command_line(args) -> str:
                         ("--heldout", args.heldout), ("--effects", args.effects),
                         ("--parameters", args.parameters), ("--grid", args.grid),
                         ("--device", args.device), ("--store", args.store),
-                        ("--chunk-worlds", args.chunk_worlds)):
+                        ("--chunk-worlds", args.chunk_worlds),
+                        ("--workers", None if args.workers == 1 else args.workers)):
         if value not in (None, ""):
             words += [flag, str(value)]
     words += [w for item in args.set for w in ("--set", item)]
@@ -295,10 +302,11 @@ def _diagnose(args) -> int:
 
     store = _open_store(args)
     runner = Runner(scene, args.preset, conditions, list(range(args.seeds)), args.device, overrides, store,
-                    args.chunk_worlds, lambda m: print(m, file=sys.stderr))
+                    args.chunk_worlds, lambda m: print(m, file=sys.stderr), args.workers)
     t0 = time.perf_counter()
     diag, raw = run_diagnosis(scene, args.preset, conditions, real, heldout, effects, list(range(args.seeds)),
                               args.grid, args.device, overrides, parameters=parameters, runner=runner)
+    runner.close()
     prediction = None
     if target is not None:
         best = next((c for c in diag.candidates if c.name == diag.best), None)

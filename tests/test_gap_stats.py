@@ -219,3 +219,17 @@ def test_pooling_the_replicate_cv_per_observable_calibrates_the_tail_and_keeps_t
         any_gap.append(holm(p)[0].any())
     assert 0.035 <= float(np.mean(rates)) <= 0.065
     assert float(np.mean(any_gap)) <= 0.08
+
+
+def test_a_row_no_seed_measured_is_not_testable_and_warns_nothing():
+    import warnings
+
+    from warpdem.calibration.gap.attribution import row_tests
+
+    rows = Rows(keys=[(0, "a"), (0, "b")], real_mean=np.array([1.0, 2.0]), real_sd=np.array([0.1, 0.1]),
+                real_n=np.array([3, 3]), real_values=[None, None], train=np.array([True, True]), units=["", ""])
+    sim = np.array([[1.0, 1.1, 0.9], [np.nan, np.nan, np.nan]])  # row b: every seed NaN (e.g. no mass sampled)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        t = row_tests(sim, rows)
+    assert np.isfinite(t.z[0]) and not np.isfinite(t.z[1]) and not t.significant[1]

@@ -42,6 +42,7 @@ import json
 import math
 import os
 import sys
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -376,13 +377,22 @@ class Tests:
 def _sd(sim: np.ndarray) -> np.ndarray:
     if sim.shape[1] < 2:
         return np.zeros(len(sim))
-    return np.nanstd(sim, axis=1, ddof=1)
+    with warnings.catch_warnings():  # a row no seed measured (NaN throughout) stays NaN: not testable
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanstd(sim, axis=1, ddof=1)
+
+
+def _mean(a: np.ndarray) -> np.ndarray:
+    """Row means over the finite seeds (NaN, silently, where none is finite: the row is not testable)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmean(a, axis=1)
 
 
 def row_tests(sim: np.ndarray, rows: Rows, real_mean=None, alpha: float = ALPHA, mean=None) -> Tests:
     """Welch tests of a [row, seed] simulation against the rows (Holm over all rows). ``mean`` replaces the
     simulated mean (a surrogate-corrected prediction), ``real_mean`` the measured one (a bootstrap draw)."""
-    m = np.nanmean(sim, axis=1) if mean is None else mean
+    m = _mean(sim) if mean is None else mean
     sd = _sd(sim)
     n = np.sum(np.isfinite(sim), axis=1)
     rm = rows.real_mean if real_mean is None else real_mean
@@ -576,7 +586,7 @@ def diagnosis_steps(rows: Rows, catalogue: dict, grids: dict, bootstrap: int = B
         wanted = {}
         for n in names:
             xs, arrs = data[n]
-            s = Surrogate(np.array(xs), np.array([np.nanmean(a, axis=1) for a in arrs]))
+            s = Surrogate(np.array(xs), np.array([_mean(a) for a in arrs]))
             x = _snap(s.minimum(rows.real_mean, weight, rows.train), lattice / 4**k)
             if not any(np.allclose(x, xs[i]) for i in fine[n]):
                 wanted[n] = x
@@ -602,9 +612,9 @@ def diagnosis_steps(rows: Rows, catalogue: dict, grids: dict, bootstrap: int = B
         boot = []
         for cols, rm in draws:
             z0 = row_tests(base[:, cols], rows, rm, alpha).z
-            s = Surrogate(np.array(xs), np.array([np.nanmean(a[:, cols], axis=1) for a in arrs]))
+            s = Surrogate(np.array(xs), np.array([_mean(a[:, cols]) for a in arrs]))
             xb = s.minimum(rm, weight, rows.train)
-            pred = np.nanmean(a_star[:, cols], axis=1) + (s(xb) - s(x_star))[0]
+            pred = _mean(a_star[:, cols]) + (s(xb) - s(x_star))[0]
             boot.append(_shrink(row_tests(a_star[:, cols], rows, rm, alpha, mean=pred).z, z0, judged))
         b = np.array([v for v in boot if np.isfinite(v)])
         shrink = float(np.median(b)) if b.size else shrink_full

@@ -10,6 +10,7 @@ import pytest
 
 from warpdem.calibration.gap import attribution
 from warpdem.cli import gap as cli
+from warpdem.errors import ParameterError
 from warpdem.calibration.gap.data import study_data
 from warpdem.calibration.gap.effects import build_with_effects, effects_for_scene, mesh_stage
 from warpdem.calibration.gap.observables import derived, flow_harmonics, groove_frequency, scene_observables
@@ -133,6 +134,26 @@ def test_diagnose_cli_on_table20_reports_in_sample_shrink_and_the_optimum(tmp_pa
     assert "In-sample only" in text and "Verdict: explained by delivery_tube" in text and "held-out" not in text
     assert "Model: with delivery_tube (tube_diameter_m=" in text
     assert "`cell_length_mm` = 40.0 (default 200.0)" in text
+
+
+def test_diagnose_refuses_a_preset_whose_cells_stay_empty_before_the_candidate_runs(tmp_path, monkeypatch):
+    # tiny samples from 0.65 s, when a 35 rpm shaft has not yet filled its grooves: every cell is empty
+    calls = []
+
+    def empty(scene, preset, conditions, seeds, variants, device=None, overrides=None):
+        calls.append(len(variants))
+        out = _fake_simulate(scene, preset, conditions, seeds, variants, device, overrides)
+        return [[[{k: ((0.0 if k != "cvfu_pct" else math.nan), u) for k, (_, u) in flat.items()} for flat in per_s]
+                 for per_s in per_c] for per_c in out]
+
+    monkeypatch.setattr(attribution, "simulate", empty)
+    parser = argparse.ArgumentParser()
+    cli.register(parser)
+    args = parser.parse_args(["diagnose", "--study", "--scene", "metering", "--preset", "tiny",
+                              "--effects", "cohesion,delivery_tube", "--out", str(tmp_path / "rep"), "--no-plot"])
+    with pytest.raises(ParameterError, match=r"--preset = 'tiny'.*7 of 7 rows are NaN or 0.*small"):
+        cli.run(args)
+    assert calls == [1]  # only the unmodified model was run
 
 
 @pytest.mark.slow

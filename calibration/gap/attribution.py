@@ -703,6 +703,27 @@ def separation(group: list[str], catalogue: dict, measured: set[str]) -> list[st
     return list(dict.fromkeys(out))
 
 
+SILENT_FRACTION = 0.5
+"""A condition whose unmodified runs leave more than this fraction of its rows silent (every seed NaN or exactly
+0) measures nothing: :func:`check_measured` stops the diagnosis before its runs are spent on it."""
+
+
+def check_measured(scene_name: str, preset: str, conditions: list[dict], results_cs, observables=None,
+                   advice: str = "choose another preset (e.g. small) or conditions the preset is set up for") -> None:
+    """Raise a ParameterError naming ``--preset`` when the unmodified model's runs (``results_cs`` [condition][seed]
+    flat results) leave a condition silent (:data:`SILENT_FRACTION` of its rows among ``observables`` — base
+    names or row names; None: all): e.g. a metering preset whose cells are still empty when it samples. Nothing
+    could be diagnosed there, and the ledger would report the model's silence as a gap."""
+    for cond, seeds in zip(conditions, results_cs):
+        names = [n for n in seeds[0] if observables is None or n in observables or n.split("[")[0] in observables]
+        silent = [n for n in names if all(not np.isfinite(r[n][0]) or r[n][0] == 0.0 for r in seeds)]
+        if names and len(silent) > SILENT_FRACTION * len(names):
+            raise ParameterError(
+                "--preset", preset, f"a preset whose unmodified {scene_name} runs measure something at condition "
+                f"{cond} ({len(silent)} of {len(names)} rows are NaN or 0 in every seed: {', '.join(silent[:4])}"
+                f"{' …' if len(silent) > 4 else ''}); {advice}")
+
+
 def run_diagnosis(scene, preset: str, conditions: list[dict], real: RealData, heldout: list[int],
                   effects: list[str], seeds: list[int], grid_points: int = 4, device=None,
                   overrides: dict | None = None, bootstrap: int = BOOTSTRAP, observables=None,
@@ -717,6 +738,7 @@ def run_diagnosis(scene, preset: str, conditions: list[dict], real: RealData, he
     grids = prior_grids(cat, grid_points)
     runner = runner or Runner(scene, preset, conditions, seeds, device, overrides)
     rows = measured_rows(scene.name, conditions, real, heldout, observables)
+    check_measured(scene.name, preset, conditions, runner.results([None])[0], {o for _, o in rows.keys})
     runner.results([None] + [{n: g} for n, grid in grids.items() for g in grid])  # the coarse stage: one batch
     d = diagnose(rows, lambda variants: runner.matrices(variants, rows), cat, grids, bootstrap)
     return d, {"runner": runner, "catalogue": cat, "grids": grids}

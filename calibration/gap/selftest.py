@@ -38,8 +38,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from warpdem.calibration.gap.attribution import (Runner, diagnosis_steps, drive, measured_rows, prior_grids,
-                                                 sim_matrix)
+from warpdem.calibration.gap.attribution import (Runner, check_measured, diagnosis_steps, drive, measured_rows,
+                                                 prior_grids, sim_matrix)
 from warpdem.calibration.gap.data import Observation, RealData
 from warpdem.calibration.gap.ledger import holm
 from warpdem.calibration.gap.parameters import catalogue
@@ -149,24 +149,11 @@ CASES = {
 preset (CI: ``tiny``, drop and incline; repose and metering on demand)."""
 
 
-SILENT_FRACTION = 0.5
-"""A condition whose unmodified runs leave more than this fraction of its rows silent (every seed NaN or exactly
-0) measures nothing: the selftest stops before spending its runs on it."""
-
-
 def check_informative(cfg: SelftestConfig, preset: str, results_cs) -> None:
-    """Refuse a case whose unmodified runs (``results_cs`` [condition][seed] flat results) leave a condition
-    silent (:data:`SILENT_FRACTION`): no hidden cause could be detectable there, and a selftest over it would
-    report 0 detectable cases after hours of runs."""
-    for cond, seeds in zip(cfg.conditions, results_cs):
-        names = [n for n in seeds[0] if cfg.observables is None or n.split("[")[0] in cfg.observables]
-        silent = [n for n in names if all(not np.isfinite(r[n][0]) or r[n][0] == 0.0 for r in seeds)]
-        if names and len(silent) > SILENT_FRACTION * len(names):
-            raise ParameterError(
-                "--preset", preset, f"a preset whose unmodified {cfg.scene} runs measure something at condition "
-                f"{cond} ({len(silent)} of {len(names)} rows are NaN or 0 in every seed: {', '.join(silent[:4])}"
-                f"{' …' if len(silent) > 4 else ''}); choose another preset or give the case conditions for it "
-                "(SelftestConfig.preset_conditions)")
+    """Refuse a case whose unmodified runs leave a condition silent (:func:`~warpdem.calibration.gap.attribution.
+    check_measured`): no hidden cause could be detectable there."""
+    check_measured(cfg.scene, preset, cfg.conditions, results_cs, cfg.observables,
+                   "choose another preset or give the case conditions for it (SelftestConfig.preset_conditions)")
 
 
 def noisy_real(scene_name, conditions, results_cs, rng, noise_cv: float, observables) -> RealData:

@@ -161,13 +161,18 @@ def _worker_pool(env: dict):
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
 
-    # spawn: a fresh interpreter that imports Warp after its environment is set
-    return ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=_set_environment,
-                               initargs=(env,))
+    import warp as wp
+
+    # spawn: a fresh interpreter that imports Warp after its environment is set, as quiet as this one
+    return ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=_start_worker,
+                               initargs=(env, not bool(wp.config.quiet)))
 
 
-def _set_environment(env: dict) -> None:
+def _start_worker(env: dict, verbose: bool) -> None:
+    from warpdem.cli import configure_warp_logging
+
     os.environ.update(env)
+    configure_warp_logging(verbose)
 
 
 def _simulate_in_worker(scene_name, preset, conditions, seeds, part, overrides):

@@ -165,7 +165,7 @@ def _worker_pool(env: dict):
 
     # spawn: a fresh interpreter that imports Warp after its environment is set, as quiet as this one
     return ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=_start_worker,
-                               initargs=(env, not bool(wp.config.quiet)))
+                               initargs=(env, not getattr(wp.config, "quiet", True)))
 
 
 def _start_worker(env: dict, verbose: bool) -> None:

@@ -136,7 +136,9 @@ CASES = {
                                      {"shaft_speed_rpm": 90.0, "flap_angle_deg": 5.0}, {"shaft_speed_rpm": 90.0}],
                                     [3])},
         parameters=["pair.fertilizer.fertilizer.sliding_friction", "pair.fertilizer.PLA.sliding_friction"],
-        hidden_parameters=["pair.fertilizer.PLA.sliding_friction"], magnitudes=1, redraws=3, grid_points=3,
+        # three magnitudes per cause: at tiny one draw each left no case detectable (own held-out z 1.3-3.2
+        # against the ledger's Holm-corrected Welch threshold; ~380 granules, cells of 1-2 g)
+        hidden_parameters=["pair.fertilizer.PLA.sliding_friction"], magnitudes=3, redraws=2, grid_points=3,
         lattice=0.25,
         observables=("cell_masses_g", "cvfu_pct", "mean_cell_mass_g", "mean_mass_flow_g_per_s"),
         excluded={"ground_bounce": "left out of the default case: the cells record the first ground contact, "

@@ -169,7 +169,7 @@ def _worker_pool(env: dict):
 
 
 def _start_worker(env: dict, verbose: bool) -> None:
-    from warpdem.cli import configure_warp_logging
+    from warpdem.engine.warp_logging import configure_warp_logging
 
     os.environ.update(env)
     configure_warp_logging(verbose)

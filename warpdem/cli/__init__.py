@@ -12,6 +12,7 @@ import importlib
 import shlex
 import sys
 
+from warpdem.engine.warp_logging import configure_warp_logging  # noqa: F401 (re-exported)
 from warpdem.errors import WarpDEMError
 
 # name -> (module, one-line help). Order is the order of ``warpdem --help``.
@@ -38,17 +39,6 @@ def _available() -> dict[str, tuple[str, str]]:
 
 
 VERBOSE_HELP = "show Warp's start-up banner and its kernel-compile and module-load lines"
-
-
-def configure_warp_logging(verbose: bool = False) -> None:
-    """Quiet by default: Warp's CUDA banner and ``Module ... load ... took ... ms`` lines are informational
-    messages, hidden unless ``verbose`` (warnings and errors always show). Warp >= 1.19 filters by
-    ``wp.config.log_level``; older releases by ``wp.config.quiet``. Call before Warp initialises."""
-    import warp as wp
-
-    if hasattr(wp, "LOG_WARNING"):
-        wp.config.log_level = wp.LOG_INFO if verbose else wp.LOG_WARNING
-    wp.config.quiet = not verbose
 
 
 def build_parser() -> tuple[argparse.ArgumentParser, dict]:

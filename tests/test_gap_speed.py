@@ -130,3 +130,8 @@ def test_a_bad_worker_count_is_refused_naming_the_flag():
             attribution.worker_processes("cpu", bad)
     assert attribution.worker_processes("cpu", 1) == {}
     assert list(attribution.worker_processes("cpu", 3)) == ["cpu-0", "cpu-1", "cpu-2"]
+    from warpdem.calibration.executors import visible_gpus
+
+    if not visible_gpus():  # a CUDA request where none is visible says so, and how to use the CPU instead
+        with pytest.raises(ParameterError, match="no visible GPU.*--device cpu --workers 2"):
+            attribution.worker_processes("cuda:0", 2)

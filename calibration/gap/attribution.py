@@ -149,6 +149,9 @@ def worker_processes(device, workers: int) -> dict[str, dict]:
         return {}
     if device is not None and str(device).startswith("cuda"):
         gpus = visible_gpus()
+        if not gpus:
+            raise ParameterError("--workers", workers, f"1 here: {device} has no visible GPU (use --device cpu "
+                                 f"--workers {n} for {n} CPU workers)")
         if n > len(gpus):
             raise ParameterError("--workers", workers, f"1 to {len(gpus)} on CUDA (one worker per visible GPU)")
         return worker_plan(gpus[:n])

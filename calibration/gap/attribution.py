@@ -269,20 +269,21 @@ class Runner:
             self._pools = [_worker_pool(env) for env in self.plan.values()]
         queue = list(parts)
         running = {}
-        for pool in self._pools:
+
+        def feed(pool):
             if queue:
                 part = queue.pop(0)
                 running[pool.submit(_simulate_in_worker, self.scene.name, self.preset, self.conditions, self.seeds,
                                     part, self.overrides)] = (pool, part)
+
+        for pool in self._pools:
+            feed(pool)
         while running:
             finished, _ = wait(running, return_when=FIRST_COMPLETED)
             for future in finished:
                 pool, part = running.pop(future)
                 res = future.result()
-                if queue:
-                    nxt = queue.pop(0)
-                    running[pool.submit(_simulate_in_worker, self.scene.name, self.preset, self.conditions,
-                                        self.seeds, nxt, self.overrides)] = (pool, nxt)
+                feed(pool)
                 yield part, res
 
     def close(self) -> None:
@@ -746,6 +747,7 @@ def run_diagnosis(scene, preset: str, conditions: list[dict], real: RealData, he
     grids = prior_grids(cat, grid_points)
     runner = runner or Runner(scene, preset, conditions, seeds, device, overrides)
     rows = measured_rows(scene.name, conditions, real, heldout, observables)
+    # the unmodified model first (one batch), so a preset that measures nothing stops before the candidates run
     check_measured(scene.name, preset, conditions, runner.results([None])[0], {o for _, o in rows.keys})
     runner.results([None] + [{n: g} for n, grid in grids.items() for g in grid])  # the coarse stage: one batch
     d = diagnose(rows, lambda variants: runner.matrices(variants, rows), cat, grids, bootstrap)

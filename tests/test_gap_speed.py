@@ -2,6 +2,7 @@
 cache that noise redraws re-use, and lockstep diagnosis of many datasets."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -110,16 +111,31 @@ def test_worker_processes_give_the_results_of_one_process_and_feed_the_store(tmp
     one = Runner(scene, "tiny", CONDITIONS, [0, 1], "cpu", {"dt": 5e-6}).results(VARIANTS)
     store = CampaignStore(tmp_path / "runs.sqlite")
     lines = []
-    two = Runner(scene, "tiny", CONDITIONS, [0, 1], "cpu", {"dt": 5e-6}, store, 4, lines.append, workers=2)
-    try:
+    with Runner(scene, "tiny", CONDITIONS, [0, 1], "cpu", {"dt": 5e-6}, store, 4, lines.append, workers=2) as two:
         got = two.results(VARIANTS)
-    finally:
-        two.close()
+        assert len(two._pools) == 2
+    assert two._pools == []  # the with block stopped its worker processes
     assert two.runs == 12 and len(lines) == 3  # three chunks of one variant, over two processes
     for a, b in zip(np.ravel(one), np.ravel(got)):
         assert b["restitution"][0] == pytest.approx(a["restitution"][0], rel=1e-9)
     again = Runner(scene, "tiny", CONDITIONS, [0, 1], "cpu", {"dt": 5e-6}, store, workers=2)
     assert again.loaded == 12 and again.results(VARIANTS) == json.loads(json.dumps(got)) and again.runs == 0  # nothing left to simulate
+
+
+def test_a_worker_refuses_to_run_code_that_changed_on_disk_since_its_parent_started(tmp_path, monkeypatch):
+    package = tmp_path / "edited_pkg"
+    package.mkdir()
+    (package / "__init__.py").write_text("X = 1\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    before = attribution.code_fingerprint(("edited_pkg",))
+    assert attribution.code_fingerprint(("edited_pkg",)) == before
+    os.utime(package / "__init__.py", ns=(1, 1))  # an edit: a new modification time
+    assert attribution.code_fingerprint(("edited_pkg",)) != before
+
+    monkeypatch.setattr(attribution, "_LOADED_CODE", None)
+    attribution._start_worker({}, False, "the parent's older code")
+    with pytest.raises(RuntimeError, match="changed on disk.*--store"):
+        attribution._simulate_in_worker("drop", "tiny", CONDITIONS, [0], [None], None)
 
 
 def test_a_bad_worker_count_is_refused_naming_the_flag():

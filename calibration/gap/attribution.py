@@ -37,6 +37,7 @@ parameters (:mod:`warpdem.calibration.gap.parameters`); both are swept over a pr
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import json
 import math
@@ -44,6 +45,8 @@ import os
 import sys
 import warnings
 from dataclasses import dataclass, field
+from importlib.util import find_spec
+from pathlib import Path
 
 import numpy as np
 
@@ -160,6 +163,34 @@ def worker_processes(device, workers: int) -> dict[str, dict]:
     return worker_plan(None, n)
 
 
+CODE_PACKAGES = ("warpdem", "warpdem.kernels", "warpdem.scenes", "warpdem.calibration")
+
+
+def code_fingerprint(packages=CODE_PACKAGES) -> str:
+    """Hash of the path, size and modification time of every Python source file of the package (``warpdem``
+    and the ``kernels``, ``scenes`` and ``calibration`` folders it maps): a spawned worker imports the code on
+    disk, so it compares this with its parent's and refuses to mix two versions of the code in one run."""
+    h = hashlib.sha1()
+    for package in packages:
+        for root in find_spec(package).submodule_search_locations:
+            for path in sorted(Path(root).rglob("*.py")):
+                st = path.stat()
+                h.update(f"{package}:{path.relative_to(root)}:{st.st_size}:{st.st_mtime_ns};".encode())
+    return h.hexdigest()[:16]
+
+
+_LOADED_CODE: str | None = None
+"""This process's code: its :func:`code_fingerprint` when its first multi-worker Runner started (in a
+worker: its parent's, set by :func:`_start_worker`)."""
+
+
+def loaded_code() -> str:
+    global _LOADED_CODE
+    if _LOADED_CODE is None:
+        _LOADED_CODE = code_fingerprint()
+    return _LOADED_CODE
+
+
 def _worker_pool(env: dict):
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
@@ -168,20 +199,26 @@ def _worker_pool(env: dict):
 
     # spawn: a fresh interpreter that imports Warp after its environment is set, as quiet as this one
     return ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=_start_worker,
-                               initargs=(env, not getattr(wp.config, "quiet", True)))
+                               initargs=(env, not getattr(wp.config, "quiet", True), loaded_code()))
 
 
-def _start_worker(env: dict, verbose: bool) -> None:
+def _start_worker(env: dict, verbose: bool, parent_code: str) -> None:
+    global _LOADED_CODE
     from warpdem.engine.warp_logging import configure_warp_logging
 
     os.environ.update(env)
     configure_warp_logging(verbose)
+    _LOADED_CODE = parent_code
 
 
 def _simulate_in_worker(scene_name, preset, conditions, seeds, part, overrides):
     from warpdem.calibration.executors import DEVICE_ENV
     from warpdem.scenes.base import get_scene
 
+    if code_fingerprint() != _LOADED_CODE:
+        raise RuntimeError("warpdem's source files changed on disk after this run started its worker processes "
+                           "(a worker would import the new code, its parent runs the old): finished chunks are "
+                           "kept in the store (--store); start the command again once the edit is done")
     return simulate(get_scene(scene_name), preset, conditions, seeds, part, os.environ[DEVICE_ENV], overrides)
 
 
@@ -207,7 +244,9 @@ class Runner:
     one core each, since a Warp CPU kernel is one thread; on CUDA one visible GPU each, pinned through
     ``CUDA_VISIBLE_DEVICES``); without ``chunk_worlds`` the missing variants are split evenly over them. A world
     depends only on its own parameters and seed, so the results are those of one process, in any order; this
-    process alone writes the store."""
+    process alone writes the store. A worker refuses a chunk when the package's source files changed on disk
+    since this process started (:func:`code_fingerprint`). Use it as a context manager (``with Runner(...) as
+    runner:``) so its worker processes stop when the block ends, an error included."""
 
     def __init__(self, scene, preset: str, conditions: list[dict], seeds: list[int], device=None,
                  overrides: dict | None = None, store=None, chunk_worlds: int | None = None, progress=None,
@@ -218,6 +257,8 @@ class Runner:
             raise ParameterError("chunk_worlds", chunk_worlds, "an integer >= 1 (worlds per batched build)")
         self.chunk_worlds, self.progress = chunk_worlds, progress
         self.plan = worker_processes(device, workers)
+        if self.plan:
+            loaded_code()  # the code this run started with: its workers must import the same
         self._pools: list = []
         self.cache: dict[str, list] = {}
         self.runs = 0
@@ -291,6 +332,12 @@ class Runner:
         for pool in self._pools:
             pool.shutdown(cancel_futures=True)
         self._pools = []
+
+    def __enter__(self) -> "Runner":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()  # on an error too: no idle worker process outlives the run that started it
 
     def matrices(self, variants: list, rows) -> list[np.ndarray]:
         """[row, seed] arrays of ``variants`` for ``rows``."""

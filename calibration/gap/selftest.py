@@ -229,48 +229,47 @@ def run_selftest(scene: str = "drop", preset: str = "tiny", device=None, seed: i
         if key not in cat:  # a hidden parameter needs its candidate (else it could never be found)
             cat.update(catalogue(sc, preset, cfg.conditions, [], [key], overrides))
     grids = prior_grids(cat, cfg.grid_points)
-    runner = Runner(sc, preset, cfg.conditions, list(range(cfg.seeds)), device, overrides, store, chunk_worlds, say,
-                    workers)
-    say(f"{cfg.scene}/{preset}: coarse stage, {1 + sum(map(len, grids.values()))} variants x "
-        f"{len(cfg.conditions)} conditions x {cfg.seeds} seeds")
-    check_informative(cfg, preset, runner.results([None])[0])
-    runner.results([None] + [{n: g} for n, grid in grids.items() for g in grid])
-    t_coarse = time.perf_counter() - t0
-    say(f"  coarse stage done: {runner.runs} worlds simulated" + (f", {runner.loaded} read from the store"
-                                                                  if runner.loaded else "") + f" in {t_coarse:.0f} s")
+    # the with blocks stop the worker processes when a stage ends, and on an error
+    with Runner(sc, preset, cfg.conditions, list(range(cfg.seeds)), device, overrides, store, chunk_worlds, say,
+                workers) as runner:
+        say(f"{cfg.scene}/{preset}: coarse stage, {1 + sum(map(len, grids.values()))} variants x "
+            f"{len(cfg.conditions)} conditions x {cfg.seeds} seeds")
+        check_informative(cfg, preset, runner.results([None])[0])
+        runner.results([None] + [{n: g} for n, grid in grids.items() for g in grid])
+        t_coarse = time.perf_counter() - t0
+        loaded = f", {runner.loaded} read from the store" if runner.loaded else ""
+        say(f"  coarse stage done: {runner.runs} worlds simulated{loaded} in {t_coarse:.0f} s")
 
-    cases = hidden_cases(cfg, cat, rng)
-    fine = {"dt": cfg.dt / 2.0} if cfg.dt else None
-    hidden = Runner(sc, preset, cfg.conditions, list(range(1000, 1000 + cfg.replicates)), device, fine, store,
-                    chunk_worlds, say, workers)
-    say(f"hidden data: {len(cases)} cases x {len(cfg.conditions)} conditions x {cfg.replicates} replicates")
-    hidden_results = hidden.results([v for _, _, v in cases])
-    hidden.close()
-    null_results = hidden_results[0]
-    say(f"  hidden data done: {hidden.runs} worlds, {time.perf_counter() - t0:.0f} s since the start")
+        cases = hidden_cases(cfg, cat, rng)
+        fine = {"dt": cfg.dt / 2.0} if cfg.dt else None
+        with Runner(sc, preset, cfg.conditions, list(range(1000, 1000 + cfg.replicates)), device, fine, store,
+                    chunk_worlds, say, workers) as hidden:
+            say(f"hidden data: {len(cases)} cases x {len(cfg.conditions)} conditions x {cfg.replicates} replicates")
+            hidden_results = hidden.results([v for _, _, v in cases])
+        null_results = hidden_results[0]
+        say(f"  hidden data done: {hidden.runs} worlds, {time.perf_counter() - t0:.0f} s since the start")
 
-    # every redraw of every case is diagnosed in lockstep: the fine-stage runs they ask for are one batch a round
-    draws = []
-    for (label, truth, variant), res in zip(cases, hidden_results):
-        for _ in range(cfg.null_redraws if label == "null" else cfg.redraws):
-            real = noisy_real(sc.name, cfg.conditions, res, rng, cfg.noise_cv, cfg.observables)
-            rows = measured_rows(sc.name, cfg.conditions, real, cfg.heldout,
-                                 {o.observable for o in real.observations.values()})
-            draws.append((label, truth, variant, res, rows))
-    if len({tuple(d[4].keys) for d in draws}) != 1:
-        raise ParameterError("selftest observables", "differ between cases", "the same rows in every case")
-    template = draws[0][4]
-    steps = [diagnosis_steps(rows, cat, grids, cfg.bootstrap, int(rng.integers(0, 2**31)), lattice=cfg.lattice)
-             for *_, rows in draws]
-    say(f"diagnosing {len(steps)} synthetic datasets in lockstep")
-    def fine_stage(variants):
-        arrays = runner.matrices(variants, template)
-        say(f"  {len(variants)} variants evaluated; {runner.runs} worlds simulated, "
-            f"{time.perf_counter() - t0:.0f} s since the start")
-        return arrays
+        # every redraw of every case is diagnosed in lockstep: the fine-stage runs they ask for are one batch a round
+        draws = []
+        for (label, truth, variant), res in zip(cases, hidden_results):
+            for _ in range(cfg.null_redraws if label == "null" else cfg.redraws):
+                real = noisy_real(sc.name, cfg.conditions, res, rng, cfg.noise_cv, cfg.observables)
+                rows = measured_rows(sc.name, cfg.conditions, real, cfg.heldout,
+                                     {o.observable for o in real.observations.values()})
+                draws.append((label, truth, variant, res, rows))
+        if len({tuple(d[4].keys) for d in draws}) != 1:
+            raise ParameterError("selftest observables", "differ between cases", "the same rows in every case")
+        template = draws[0][4]
+        steps = [diagnosis_steps(rows, cat, grids, cfg.bootstrap, int(rng.integers(0, 2**31)), lattice=cfg.lattice)
+                 for *_, rows in draws]
+        say(f"diagnosing {len(steps)} synthetic datasets in lockstep")
+        def fine_stage(variants):
+            arrays = runner.matrices(variants, template)
+            say(f"  {len(variants)} variants evaluated; {runner.runs} worlds simulated, "
+                f"{time.perf_counter() - t0:.0f} s since the start")
+            return arrays
 
-    diagnoses = drive(steps, fine_stage)
-    runner.close()
+        diagnoses = drive(steps, fine_stage)
     records = [_record(label, truth, variant, d, rows, res, null_results, cat)
                for (label, truth, variant, res, rows), d in zip(draws, diagnoses)]
     out = score(records, [c for c in cfg.effects])

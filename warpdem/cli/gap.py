@@ -301,12 +301,11 @@ def _diagnose(args) -> int:
     from warpdem.calibration.gap.attribution import Runner
 
     store = _open_store(args)
-    runner = Runner(scene, args.preset, conditions, list(range(args.seeds)), args.device, overrides, store,
-                    args.chunk_worlds, lambda m: print(m, file=sys.stderr), args.workers)
     t0 = time.perf_counter()
-    diag, raw = run_diagnosis(scene, args.preset, conditions, real, heldout, effects, list(range(args.seeds)),
-                              args.grid, args.device, overrides, parameters=parameters, runner=runner)
-    runner.close()
+    with Runner(scene, args.preset, conditions, list(range(args.seeds)), args.device, overrides, store,
+                args.chunk_worlds, lambda m: print(m, file=sys.stderr), args.workers) as runner:
+        diag, raw = run_diagnosis(scene, args.preset, conditions, real, heldout, effects, list(range(args.seeds)),
+                                  args.grid, args.device, overrides, parameters=parameters, runner=runner)
     prediction = None
     if target is not None:
         best = next((c for c in diag.candidates if c.name == diag.best), None)

@@ -60,9 +60,10 @@ tiny and 4–5° below it at small (25.5 ± 1.1° at stiffness 1, 24.6 ± 0.7° 
 angle is read moves it more than the stiffness does. The other factors at ``small`` (CPU, 3 seeds each; records in
 ``calibration/records``): two-sphere clumps of the study's sphericity 0.97 30.6 ± 0.8°; half the fill 23.7 ± 0.6°;
 EDEM's standard law 23.9 ± 1.1° (it lowers the angle here, where at tiny it raised it); lifting at 50 mm/s 17.4
-± 0.2°; the verification point at the DOE stiffness 29.9 ± 0.4° with EPSD and 29.5 ± 1.0° with the standard law.
-So the rig's procedure (column height, lift speed) moves the angle, the softening and the granule's shape do
-not; the study's own 100 × 200 mm cylinder with 1000 g (``paper_cylinder``, ~15 000 granules a world) is the run
+± 0.2°, at half the study's speed (8.3 mm/s) 29.4 ± 1.7°; Table 13 at the DOE stiffness 31.0 ± 1.4°; the
+verification point at the DOE stiffness 29.9 ± 0.4° with EPSD and 29.5 ± 1.0° with the standard law.
+So the rig's procedure (column height, a lift faster than the study's) moves the angle, the softening, a slower
+lift and the granule's shape do not; the study's own 100 × 200 mm cylinder with 1000 g (``paper_cylinder``, ~15 000 granules a world) is the run
 that remains, for a GPU.
 
 Rolling friction: EPSD (type C) by default, the law for piles at rest (DESIGN §5); ``rolling_model=standard``

@@ -477,24 +477,27 @@ def run_cli(args) -> int:
 
     if args.seeds < 1:
         raise ParameterError("--seeds", args.seeds, "an integer ≥ 1")
+    first = getattr(args, "first_seed", 0)
+    if first < 0:
+        raise ParameterError("--first-seed", first, "an integer ≥ 0")
+    seeds = range(first, first + args.seeds)
     wp.config.quiet = True
     log = None if args.quiet else print
     out = Path(args.out)
     command = f"warpdem calibrate rigs --preset {args.preset} --seeds {args.seeds}" + (
-        f" --device {args.device}" if args.device else "")
+        f" --first-seed {first}" if first else "") + (f" --device {args.device}" if args.device else "")
     if args.variants is not None:
         names = list(REPOSE_VARIANTS) if args.variants == "all" else [v.strip() for v in args.variants.split(",") if v.strip()]
         plan_repose_batches(names, args.preset)  # an unknown name fails before any run
         out.mkdir(parents=True, exist_ok=True)
         command += f" --variants {args.variants}"
-        result = repose_factors(names, args.preset, args.device, range(args.seeds), out / "repose_factors.json", log,
-                                command)
+        result = repose_factors(names, args.preset, args.device, seeds, out / "repose_factors.json", log, command)
         print(report_markdown({"preset": args.preset, "device": result["device"], "seeds": result["seeds"],
                                "command": command,
                                "wall_time_s": result["wall_time_s"],
                                "rigs": {"repose": result}}))
         return 0
     rigs = tuple(r.strip() for r in args.rigs.split(",") if r.strip())
-    result = run_rigs(args.preset, args.device, range(args.seeds), out, rigs, log, command + f" --rigs {args.rigs}")
+    result = run_rigs(args.preset, args.device, seeds, out, rigs, log, command + f" --rigs {args.rigs}")
     print(f"wall time {result['wall_time_s']:.1f} s on {result['device']}; wrote {out / 'rigs.md'}")
     return 0

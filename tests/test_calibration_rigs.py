@@ -108,6 +108,17 @@ def test_cli_writes_report_json_and_plot(tmp_path):
     assert main(["calibrate", "rigs", "--rigs", "dorp", "--preset", "tiny", "--out", str(out)]) == 2
     assert main(["calibrate", "rigs", "--seeds", "0", "--preset", "tiny", "--out", str(out)]) == 2
     assert main(["calibrate", "rigs", "--variants", "nope", "--preset", "tiny", "--out", str(out)]) == 2
+    assert main(["calibrate", "rigs", "--first-seed", "-1", "--preset", "tiny", "--out", str(out)]) == 2
+
+
+def test_first_seed_runs_the_seeds_that_follow_it(tmp_path):
+    """--first-seed S --seeds N runs seeds S … S+N-1 (a study split over processes, each its own seeds)."""
+    out = tmp_path / "rigs"
+    assert main(["calibrate", "rigs", "--rigs", "drop", "--preset", "tiny", "--seeds", "2", "--first-seed", "4",
+                 "--device", "cpu", "--out", str(out)]) == 0
+    result = json.loads((out / "rigs.json").read_text())
+    assert result["seeds"] == [4, 5] and result["rigs"]["drop"]["seeds"] == [4, 5]
+    assert "--first-seed 4" in result["command"]
 
 
 @pytest.mark.slow

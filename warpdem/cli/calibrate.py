@@ -18,6 +18,9 @@ def register(parser) -> None:
                         help="comma-separated stages to run (default all: rolling,repose,metering)")
     add_batch_options(parser)
     parser.add_argument("--seeds", type=int, default=3, help="rigs: seeds per rig and variant (default 3)")
+    parser.add_argument("--first-seed", type=int, default=0,
+                        help="rigs: the first seed, so the seeds are S … S+N-1 (default 0): one study split over "
+                             "processes or machines, each its own seeds")
     parser.add_argument("--rigs", default="drop,incline,repose", help="rigs: which rigs (default all)")
     parser.add_argument("--variants", default=None,
                         help="rigs: run the repose factor study on these variants ('all' or comma-separated) instead")

@@ -323,6 +323,45 @@ def repose_factors(variants=tuple(REPOSE_VARIANTS), preset: str = "small", devic
     return out
 
 
+def merge_repose_factors(parts: list[dict]) -> dict:
+    """One repose factor study from runs of the same variants over disjoint seeds (``--first-seed``, one run a
+    process or machine): each variant's angles pooled over every part's seeds and its statistics recomputed.
+    The parts must share the preset and, variant by variant, every setting (stiffness, rolling law, time step)."""
+    if len(parts) < 2:
+        raise ParameterError("--merge", len(parts), "two or more repose_factors.json files of one study")
+    first, seeds = parts[0], []
+    names = [r["variant"] for r in first.get("rows", [])]
+    for k, part in enumerate(parts):
+        if part.get("rig") != "repose" or not part.get("rows"):
+            raise ParameterError("--merge", f"file {k + 1}", "a repose_factors.json of warpdem calibrate rigs "
+                                 "--variants")
+        if part["preset"] != first["preset"] or [r["variant"] for r in part["rows"]] != names:
+            raise ParameterError("--merge", f"file {k + 1}", f"the preset ({first['preset']}) and the variants "
+                                 f"({', '.join(names)}) of file 1")
+        overlap = sorted(set(part["seeds"]) & set(seeds))
+        if overlap:
+            raise ParameterError("--merge", f"file {k + 1}", f"seeds no other file ran (seed {overlap[0]} twice)")
+        seeds += part["seeds"]
+    devices = sorted({str(p["device"]) for p in parts})
+    out = {**first, "seeds": seeds, "device": "+".join(devices), "wall_time_s": sum(p["wall_time_s"] for p in parts),
+           "merged_from": [p.get("command") for p in parts], "rows": []}
+    same = ("stiffness_scale", "rolling_model", "lift_speed_mm_per_s", "cylinder_mm", "fill_mass_g", "effects", "dt_s")
+    for i, name in enumerate(names):
+        rows = [p["rows"][i] for p in parts]
+        for key in same:
+            if any(r[key] != rows[0][key] for r in rows):
+                raise ParameterError("--merge", f"{name}.{key}", f"the same in every file ({rows[0][key]} in file 1)")
+        angle = _stats([v for r in rows for v in r["angle_deg"]["values"]])
+        cone = _stats([v for r in rows for v in r["cone_angle_deg"]["values"]])
+        out["rows"].append({**rows[0], "angle_deg": angle, "cone_angle_deg": cone,
+                            "error_deg": angle["mean"] - REPOSE_TARGET_DEG,
+                            "within_target": bool(abs(angle["mean"] - REPOSE_TARGET_DEG) <= REPOSE_TOLERANCE_DEG),
+                            "settled": all(r["settled"] for r in rows),
+                            "particles_in_cylinder": max(r["particles_in_cylinder"] for r in rows),
+                            "batch_wall_s": sum(r["batch_wall_s"] for r in rows)})
+    return out
+
+
 # --- report ----------------------------------------------------------------------------------------------------
 
 
@@ -486,6 +525,21 @@ def run_cli(args) -> int:
     out = Path(args.out)
     command = f"warpdem calibrate rigs --preset {args.preset} --seeds {args.seeds}" + (
         f" --first-seed {first}" if first else "") + (f" --device {args.device}" if args.device else "")
+    if args.merge:
+        parts = []
+        for path in args.merge:
+            try:
+                parts.append(json.loads(Path(path).read_text()))
+            except (OSError, ValueError) as e:
+                raise ParameterError("--merge", path, "a readable repose_factors.json", str(e)) from None
+        result = merge_repose_factors(parts)
+        result["command"] = "warpdem calibrate rigs --merge " + " ".join(map(str, args.merge))
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "repose_factors.json").write_text(json.dumps(result, indent=2))
+        print(report_markdown({"preset": result["preset"], "device": result["device"], "seeds": result["seeds"],
+                               "command": result["command"], "wall_time_s": result["wall_time_s"],
+                               "rigs": {"repose": result}}))
+        return 0
     if args.variants is not None:
         names = list(REPOSE_VARIANTS) if args.variants == "all" else [v.strip() for v in args.variants.split(",") if v.strip()]
         plan_repose_batches(names, args.preset)  # an unknown name fails before any run

@@ -10,6 +10,7 @@ relative error; the repose variants run in batches of one stiffness and rolling 
 import json
 import math
 
+import numpy as np
 import pytest
 import warp as wp
 
@@ -164,3 +165,42 @@ def test_a_clump_variant_fills_the_cylinder_with_clumps(tmp_path):
     assert out["command"] == "warpdem x"
     assert row["effects"] == {"particle_shape": {"aspect_ratio": 1.36}}
     assert 3.0 < row["angle_deg"]["mean"] < 60.0 and row["particles_in_cylinder"] == 0
+
+
+def _factor_part(seeds, angles, dt=5.6e-5):
+    row = {"variant": "paper_cylinder", "description": "d", "stiffness_scale": 0.01, "rolling_model": "epsd",
+           "lift_speed_mm_per_s": 16.7, "cylinder_mm": [100.0, 200.0], "fill_mass_g": 1000.0, "effects": None,
+           "angle_deg": {"mean": float(np.mean(angles)), "sd": None, "n": len(angles), "values": angles},
+           "cone_angle_deg": {"mean": 0.0, "sd": None, "n": len(angles), "values": [a - 5.0 for a in angles]},
+           "error_deg": 0.0, "within_target": False, "settled": True, "particles_in_cylinder": 0, "dt_s": dt,
+           "batch_wall_s": 100.0}
+    return {"rig": "repose", "preset": "small", "seeds": seeds, "target_deg": 22.57, "tolerance_deg": 1.5,
+            "edem_verification_deg": [22.1, 22.34, 22.77], "device": "cpu",
+            "wall_time_s": 100.0, "rows": [row], "command": f"run {seeds}"}
+
+
+def test_merged_seed_runs_pool_the_angles_and_recompute_the_statistics(tmp_path):
+    from warpdem.calibration.rigs import merge_repose_factors
+
+    merged = merge_repose_factors([_factor_part([0], [30.0]), _factor_part([1, 2], [31.0, 23.0])])
+    row = merged["rows"][0]
+    assert merged["seeds"] == [0, 1, 2] and merged["merged_from"] == ["run [0]", "run [1, 2]"]
+    assert row["angle_deg"]["n"] == 3 and row["angle_deg"]["mean"] == pytest.approx(28.0)
+    assert row["angle_deg"]["sd"] == pytest.approx(np.std([30.0, 31.0, 23.0], ddof=1))
+    assert row["cone_angle_deg"]["mean"] == pytest.approx(23.0)
+    assert row["error_deg"] == pytest.approx(28.0 - 22.57) and row["batch_wall_s"] == 200.0
+    with pytest.raises(ParameterError, match="seed 0 twice"):
+        merge_repose_factors([_factor_part([0], [30.0]), _factor_part([0], [31.0])])
+    with pytest.raises(ParameterError, match="dt_s"):
+        merge_repose_factors([_factor_part([0], [30.0]), _factor_part([1], [31.0], dt=1e-5)])
+    with pytest.raises(ParameterError, match="two or more"):
+        merge_repose_factors([_factor_part([0], [30.0])])
+    paths = []
+    for k, part in enumerate([_factor_part([0], [30.0]), _factor_part([1], [32.0])]):
+        paths.append(tmp_path / f"p{k}.json")
+        paths[-1].write_text(json.dumps(part))
+    out = tmp_path / "merged"
+    assert main(["calibrate", "rigs", "--merge", *map(str, paths), "--out", str(out)]) == 0
+    assert json.loads((out / "repose_factors.json").read_text())["rows"][0]["angle_deg"]["mean"] == 31.0
+    assert main(["calibrate", "rigs", "--merge", str(paths[0]), str(tmp_path / "missing.json"),
+                 "--out", str(out)]) == 2

@@ -22,6 +22,9 @@ def register(parser) -> None:
                         help="rigs: the first seed, so the seeds are S … S+N-1 (default 0): one study split over "
                              "processes or machines, each its own seeds")
     parser.add_argument("--rigs", default="drop,incline,repose", help="rigs: which rigs (default all)")
+    parser.add_argument("--merge", nargs="+", default=None, metavar="JSON",
+                        help="rigs: pool repose_factors.json files of one factor study run over disjoint seeds "
+                             "(--first-seed) into OUT/repose_factors.json, statistics recomputed")
     parser.add_argument("--variants", default=None,
                         help="rigs: run the repose factor study on these variants ('all' or comma-separated) instead")
 

@@ -408,11 +408,14 @@ def report_markdown(result: dict, plots: dict | None = None) -> str:
     plots = plots or {}
     rigs = result["rigs"]
     n = len(result["seeds"])
+    merged = rigs.get("repose", {}).get("merged_from")
+    how = (f"pooled from {len(merged)} runs over disjoint seeds: " + "; ".join(f"`{c}`" for c in merged)
+           if merged else "one world per seed in one batch")
     L = [f"# Calibration rigs at the study's parameters ({result['preset']} preset, {result['device']})", "",
-         f"Each number of ours is the mean ± sample SD over {n} seeds (one world per seed in one batch); relative "
+         f"Each number of ours is the mean ± sample SD over {n} seed{'s' if n != 1 else ''} ({how}); relative "
          "error = (simulation − study) / study. Made by `"
          + result.get("command", f"warpdem calibrate rigs --preset {result['preset']}")
-         + f"` in {result['wall_time_s']:.0f} s.", ""]
+         + f"` in {result['wall_time_s']:.0f} s" + (" of the runs' wall time together" if merged else "") + ".", ""]
     if "drop" in rigs:
         d = rigs["drop"]
         L += ["## Drop test (eq. 7): restitution against the input (Table 13)", "",

@@ -38,6 +38,10 @@ DOE_SHEAR_MODULUS = 5.5e6
 """Fertilizer shear modulus of the study's repose DOE and verification runs [Pa] (Table 6 centre, text)."""
 DOE_POISSON_RATIO = 0.3
 """Fertilizer Poisson ratio of the study's repose DOE and verification runs [-] (Table 6 centre, text)."""
+STUDY_CYLINDER = {"cylinder_diameter_mm": 100.0, "cylinder_height_mm": 200.0, "cylinder_segments": 64,
+                  "fill_mass_g": 1000.0, "fill_rate_g_per_s": 2000.0}
+"""The study's cylinder-lift rig (its Fig. 10 text): 100 mm bore, 200 mm tall, ~60 % full with 1000 g poured in
+at 2000 g/s."""
 VERIFICATION_POINT = {
     **PAPER["repose_point"],
     # the Plackett-Burman centre values the study kept for the non-significant factors (text after Fig. 11)
@@ -220,9 +224,9 @@ REPOSE_VARIANTS = {
     "lift_8mm_per_s": ("Table 13, lift at 500 mm/min (half the study's)", {"lift_speed_mm_per_s": 500.0 / 60.0}),
     "lift_50mm_per_s": ("Table 13, lift at 3000 mm/min (3x the study's)", {"lift_speed_mm_per_s": 50.0}),
     "half_fill": ("Table 13, half the preset's fill mass", {"fill_mass_fraction": 0.5}),
-    "paper_cylinder": ("Table 13 in the study's cylinder: 100 x 200 mm, 1000 g at 2000 g/s",
-                       {"cylinder_diameter_mm": 100.0, "cylinder_height_mm": 200.0, "cylinder_segments": 64,
-                        "fill_mass_g": 1000.0, "fill_rate_g_per_s": 2000.0}),
+    "paper_cylinder": ("Table 13 in the study's cylinder: 100 x 200 mm, 1000 g at 2000 g/s", STUDY_CYLINDER),
+    "verification_paper_cylinder": ("the study's verification point in its cylinder: 100 x 200 mm, 1000 g",
+                                    {**VERIFICATION_POINT, **STUDY_CYLINDER}),
     # the study's granules: sphericity 0.97 (its section 2.1); a two-sphere clump of aspect ratio 1.36 has it
     "clumps_sphericity": ("Table 13, two-sphere clumps of the study's sphericity 0.97 (aspect ratio 1.36)",
                           {"effects": {"particle_shape": {"aspect_ratio": 1.36}}}),
@@ -452,13 +456,19 @@ def report_markdown(result: dict, plots: dict | None = None) -> str:
         L += ["## Angle of repose (Fig. 10): 22.57° measured, EDEM verification runs "
               + ", ".join(f"{v:g}" for v in d["edem_verification_deg"]) + "°", "",
               f"Target: within {d['tolerance_deg']:g}° of {d['target_deg']}°. Flank fit = our automatic reading "
-              "(free-surface profile, robust fit per sector); cone = atan(pile height / base radius).", "",
-              "| variant | stiffness scale | rolling law | flank fit [°] | cone [°] | − 22.57° | vs EDEM "
-              f"{_pm(edem)}° | within target |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+              "(free-surface profile, robust fit per sector); cone = atan(pile height / base radius), the chord from "
+              "the pile's edge to its apex, which is what a line drawn on a side image (the study's AutoCAD "
+              "reading) gives for a pile whose flank is not straight.", "",
+              f"| variant | stiffness scale | rolling law | flank fit [°] | cone [°] | flank − {d['target_deg']}° | "
+              f"cone − {d['target_deg']}° | flank vs EDEM {_pm(edem)}° | within target (flank / cone) |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
         for r in d["rows"]:
+            cone_error = r["cone_angle_deg"]["mean"] - d["target_deg"]
+            cone_ok = "yes" if abs(cone_error) <= d["tolerance_deg"] else "no"
             L.append(f"| {r['variant']}: {r['description']} | {r['stiffness_scale']:.4g} | {r['rolling_model']} | "
                      f"{_pm(r['angle_deg'])} | {_pm(r['cone_angle_deg'])} | {r['error_deg']:+.2f} | "
-                     f"{r['angle_deg']['mean'] - edem['mean']:+.2f} | {'yes' if r['within_target'] else 'no'} |")
+                     f"{cone_error:+.2f} | {r['angle_deg']['mean'] - edem['mean']:+.2f} | "
+                     f"{'yes' if r['within_target'] else 'no'} / {cone_ok} |")
         L += [""] + ([f"![repose]({plots['repose']})", ""] if "repose" in plots else [])
     return "\n".join(L) + "\n"
 

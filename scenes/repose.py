@@ -63,8 +63,12 @@ EDEM's standard law 23.9 ± 1.1° (it lowers the angle here, where at tiny it ra
 ± 0.2°, at half the study's speed (8.3 mm/s) 29.4 ± 1.7°; Table 13 at the DOE stiffness 31.0 ± 1.4°; the
 verification point at the DOE stiffness 29.9 ± 0.4° with EPSD and 29.5 ± 1.0° with the standard law.
 So the rig's procedure (column height, a lift faster than the study's) moves the angle, the softening, a slower
-lift and the granule's shape do not; the study's own 100 × 200 mm cylinder with 1000 g (``paper_cylinder``, ~15 000 granules a world) is the run
-that remains, for a GPU.
+lift and the granule's shape do not. The study's own rig decides it: its 100 × 200 mm cylinder with 1000 g at
+2000 g/s (``paper_cylinder``, ~15 000 granules a world; CPU, 3 seeds, ~50 min a seed) gives 27.9 ± 0.9° by the
+flank fit and 23.2 ± 0.3° by the cone reading, +0.6° of the measured 22.57° (target 1.5°). The study read its
+angle with AutoCAD's angle tool on an image and does not say which line it drew; its numbers choose the chord
+from the pile's edge to its apex (the cone reading), not the flank's fitted slope, 4.7° steeper (the pile is
+not a straight cone).
 
 Rolling friction: EPSD (type C) by default, the law for piles at rest (DESIGN §5); ``rolling_model=standard``
 gives EDEM's default law.

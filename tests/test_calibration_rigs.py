@@ -93,8 +93,11 @@ def test_report_of_a_repose_result_names_study_and_error():
               "rigs": {"repose": {"rows": [row], "target_deg": 22.57, "tolerance_deg": 1.5,
                                   "edem_verification_deg": [22.10, 22.34, 22.77]}}}
     text = report_markdown(result)
-    assert "30.00 ± 1.00" in text and "+7.43" in text and "| no |" in text
+    assert "30.00 ± 1.00" in text and "+7.43" in text and "| no / no |" in text
+    assert "+2.43" in text  # the cone reading's error
     assert "vs EDEM 22.40 ± 0.34" in text and "+7.60" in text
+    row.update(cone_angle_deg={"mean": 23.2, "sd": 0.3, "n": 3, "values": [22.9, 23.2, 23.5]})
+    assert "| +0.63 |" in report_markdown(result) and "| no / yes |" in report_markdown(result)
 
 
 def test_cli_writes_report_json_and_plot(tmp_path):

@@ -70,6 +70,13 @@ def _stats(values) -> dict:
             "sd": float(v.std(ddof=1)) if v.size > 1 else math.nan, "n": int(v.size), "values": v.tolist()}
 
 
+def cone_reading_deg(pile_height, base_radius) -> float:
+    """The cone reading of a pile [°]: atan(height / base radius), the chord from the pile's edge to its apex
+    (what a line on a side image gives; the reading the study's 22.57° is matched with, issue 14). Below the
+    flank fit of :func:`warpdem.scenes.measure.repose_angle` wherever the pile is not a straight cone."""
+    return math.degrees(math.atan2(pile_height, base_radius))
+
+
 def _check_seeds(seeds) -> list[int]:
     seeds = [int(s) for s in seeds]
     if not seeds:
@@ -306,8 +313,7 @@ def repose_factors(variants=tuple(REPOSE_VARIANTS), preset: str = "small", devic
         for i, name in enumerate(names):
             mine = results[i * len(seeds):(i + 1) * len(seeds)]
             angle = _stats([r["repose_angle_deg"].value for r in mine])
-            cone = _stats([math.degrees(math.atan2(r["pile_height_mm"].value, r["pile_radius_mm"].value))
-                           for r in mine])
+            cone = _stats([cone_reading_deg(r["pile_height_mm"].value, r["pile_radius_mm"].value) for r in mine])
             out["rows"].append(dict(
                 variant=name, description=REPOSE_VARIANTS[name][0], stiffness_scale=scale, rolling_model=law,
                 lift_speed_mm_per_s=worlds_of[name]["lift_speed_mm_per_s"],

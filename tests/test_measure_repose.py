@@ -106,6 +106,23 @@ def synthetic_pile(angle_deg, seed, base_radius=0.08, top_fraction=0.12, toe=Tru
     return np.concatenate(parts_x), np.concatenate(parts_r)
 
 
+def test_the_cone_reading_is_the_chord_below_the_flank_of_a_flat_topped_pile():
+    """The rig's two readings on a pile of flank 30° whose top is flat over 30 % of its radius: the flank fit
+    gives the flank, the cone reading (apex height over base radius) the chord atan(0.7 tan 30°) = 22.0°."""
+    from warpdem.calibration.rigs import cone_reading_deg
+
+    x, r = synthetic_pile(30.0, seed=7, top_fraction=0.3)
+    result = repose_angle(x, r, centre=(0.0, 0.0, 0.0), floor_height=0.0)
+    cone = cone_reading_deg(float((x[:, 2] + r).max()), float(np.nanmean(result.pile_radius)))
+    assert abs(result.mean_deg - 30.0) <= 0.7
+    assert cone == pytest.approx(math.degrees(math.atan(0.7 * math.tan(math.radians(30.0)))), abs=1.0)
+    # a straight cone: the readings agree but for the apex, which granules round off within about a diameter
+    x, r = synthetic_pile(30.0, seed=8, top_fraction=0.0)
+    result = repose_angle(x, r, centre=(0.0, 0.0, 0.0), floor_height=0.0)
+    chord = cone_reading_deg(float((x[:, 2] + r).max()), float(np.nanmean(result.pile_radius)))
+    assert 0.0 < result.mean_deg - chord < 1.5
+
+
 @pytest.mark.parametrize("angle_deg", [15.0, 22.57, 30.0, 40.0])
 def test_cone_of_known_angle(angle_deg):
     x, r = synthetic_pile(angle_deg, seed=int(angle_deg * 100))

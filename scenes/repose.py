@@ -68,7 +68,8 @@ lift and the granule's shape do not. The study's own rig decides it: its 100 × 
 flank fit and 23.2 ± 0.3° by the cone reading, +0.6° of the measured 22.57° (target 1.5°). The study read its
 angle with AutoCAD's angle tool on an image and does not say which line it drew; its numbers choose the chord
 from the pile's edge to its apex (the cone reading), not the flank's fitted slope, 4.7° steeper (the pile is
-not a straight cone).
+not a straight cone). At the study's verification point in its cylinder the cone reading is 22.5 ± 0.3° (2 seeds)
+against its EDEM runs' 22.10 / 22.34 / 22.77°.
 
 Rolling friction: EPSD (type C) by default, the law for piles at rest (DESIGN §5); ``rolling_model=standard``
 gives EDEM's default law.

@@ -77,6 +77,13 @@ def cone_reading_deg(pile_height, base_radius) -> float:
     return math.degrees(math.atan2(pile_height, base_radius))
 
 
+def _angle_stats(angles, cones) -> dict:
+    """A repose row's seed statistics of both readings and the flank fit's error and target check."""
+    angle = _stats(angles)
+    return {"angle_deg": angle, "cone_angle_deg": _stats(cones), "error_deg": angle["mean"] - REPOSE_TARGET_DEG,
+            "within_target": bool(abs(angle["mean"] - REPOSE_TARGET_DEG) <= REPOSE_TOLERANCE_DEG)}
+
+
 def _check_seeds(seeds) -> list[int]:
     seeds = [int(s) for s in seeds]
     if not seeds:
@@ -312,16 +319,14 @@ def repose_factors(variants=tuple(REPOSE_VARIANTS), preset: str = "small", devic
         out["wall_time_s"] += wall
         for i, name in enumerate(names):
             mine = results[i * len(seeds):(i + 1) * len(seeds)]
-            angle = _stats([r["repose_angle_deg"].value for r in mine])
-            cone = _stats([cone_reading_deg(r["pile_height_mm"].value, r["pile_radius_mm"].value) for r in mine])
+            stats = _angle_stats([r["repose_angle_deg"].value for r in mine],
+                                 [cone_reading_deg(r["pile_height_mm"].value, r["pile_radius_mm"].value) for r in mine])
             out["rows"].append(dict(
                 variant=name, description=REPOSE_VARIANTS[name][0], stiffness_scale=scale, rolling_model=law,
                 lift_speed_mm_per_s=worlds_of[name]["lift_speed_mm_per_s"],
                 cylinder_mm=[worlds_of[name]["cylinder_diameter_mm"], worlds_of[name]["cylinder_height_mm"]],
                 fill_mass_g=worlds_of[name]["fill_mass_g"], effects=REPOSE_VARIANTS[name][1].get("effects"),
-                angle_deg=angle, cone_angle_deg=cone,
-                error_deg=angle["mean"] - REPOSE_TARGET_DEG,
-                within_target=bool(abs(angle["mean"] - REPOSE_TARGET_DEG) <= REPOSE_TOLERANCE_DEG),
+                **stats,
                 settled=all(bool(r["settled"].value) for r in mine),
                 particles_in_cylinder=max(int(r["particles_in_cylinder"].value) for r in mine),
                 dt_s=sim.solver.dt, batch_wall_s=wall))
@@ -361,12 +366,9 @@ def merge_repose_factors(parts: list[dict]) -> dict:
         for key in same:
             if any(r[key] != rows[0][key] for r in rows):
                 raise ParameterError("--merge", f"{name}.{key}", f"the same in every file ({rows[0][key]} in file 1)")
-        angle = _stats([v for r in rows for v in r["angle_deg"]["values"]])
-        cone = _stats([v for r in rows for v in r["cone_angle_deg"]["values"]])
-        out["rows"].append({**rows[0], "angle_deg": angle, "cone_angle_deg": cone,
-                            "error_deg": angle["mean"] - REPOSE_TARGET_DEG,
-                            "within_target": bool(abs(angle["mean"] - REPOSE_TARGET_DEG) <= REPOSE_TOLERANCE_DEG),
-                            "settled": all(r["settled"] for r in rows),
+        stats = _angle_stats([v for r in rows for v in r["angle_deg"]["values"]],
+                             [v for r in rows for v in r["cone_angle_deg"]["values"]])
+        out["rows"].append({**rows[0], **stats, "settled": all(r["settled"] for r in rows),
                             "particles_in_cylinder": max(r["particles_in_cylinder"] for r in rows),
                             "batch_wall_s": sum(r["batch_wall_s"] for r in rows)})
     return out
@@ -528,6 +530,12 @@ def rig_plots(result: dict, out: Path) -> dict:
     return files
 
 
+def _factor_report(result: dict) -> str:
+    """The rig report of a repose factor study (:func:`repose_factors` or :func:`merge_repose_factors`)."""
+    return report_markdown({key: result[key] for key in ("preset", "device", "seeds", "command", "wall_time_s")}
+                           | {"rigs": {"repose": result}})
+
+
 def run_cli(args) -> int:
     """``warpdem calibrate rigs`` (arguments in :mod:`warpdem.cli.calibrate`): the rig report, or with
     ``--variants`` the repose factor study (``OUT/repose_factors.json``, rewritten after every batch)."""
@@ -555,9 +563,7 @@ def run_cli(args) -> int:
         result["command"] = "warpdem calibrate rigs --merge " + " ".join(map(str, args.merge))
         out.mkdir(parents=True, exist_ok=True)
         (out / "repose_factors.json").write_text(json.dumps(result, indent=2))
-        print(report_markdown({"preset": result["preset"], "device": result["device"], "seeds": result["seeds"],
-                               "command": result["command"], "wall_time_s": result["wall_time_s"],
-                               "rigs": {"repose": result}}))
+        print(_factor_report(result))
         return 0
     if args.variants is not None:
         names = list(REPOSE_VARIANTS) if args.variants == "all" else [v.strip() for v in args.variants.split(",") if v.strip()]
@@ -565,10 +571,7 @@ def run_cli(args) -> int:
         out.mkdir(parents=True, exist_ok=True)
         command += f" --variants {args.variants}"
         result = repose_factors(names, args.preset, args.device, seeds, out / "repose_factors.json", log, command)
-        print(report_markdown({"preset": args.preset, "device": result["device"], "seeds": result["seeds"],
-                               "command": command,
-                               "wall_time_s": result["wall_time_s"],
-                               "rigs": {"repose": result}}))
+        print(_factor_report(result))
         return 0
     rigs = tuple(r.strip() for r in args.rigs.split(",") if r.strip())
     result = run_rigs(args.preset, args.device, seeds, out, rigs, log, command + f" --rigs {args.rigs}")

@@ -1,4 +1,4 @@
-"""Sensor stage: grid bin groups, flow gates (plane and box) and particle probes, per world.
+"""Sensor stage: grid bin groups, flow gates (plane, cylinder sector and box) and particle probes, per world.
 
 All kernels read plain particle arrays (position wp.vec3 [n], mass or inverse mass float [n], world int32 [n],
 active flag int32 [n]) and accumulate into per-world float64 totals with atomics, so results do not depend on
@@ -126,6 +126,64 @@ def plane_gate_accumulate(
         return
     x = p0 + (p1 - p0) * (s0 / (s0 - s1)) - gate_point
     if wp.abs(wp.dot(x, gate_u)) > gate_half_u or wp.abs(wp.dot(x, gate_v)) > gate_half_v:
+        return
+    gate_add(gate_mass_out, gate_count_out, w, side, particle_mass_in[tid], mass_is_inverse)
+
+
+@wp.kernel
+def cylinder_gate_accumulate(
+    # Model:
+    gate_point: wp.vec3,
+    gate_axis: wp.vec3,
+    gate_u: wp.vec3,
+    gate_v: wp.vec3,
+    gate_radius: float,
+    gate_axial_lo: float,
+    gate_axial_hi: float,
+    gate_angle_start: float,
+    gate_angle_span: float,
+    world_count: int,
+    mass_is_inverse: int,
+    # State in:
+    particle_position_prev_in: wp.array(dtype=wp.vec3),
+    particle_active_prev_in: wp.array(dtype=wp.int32),
+    particle_position_in: wp.array(dtype=wp.vec3),
+    particle_mass_in: wp.array(dtype=float),
+    particle_world_in: wp.array(dtype=wp.int32),
+    particle_active_in: wp.array(dtype=wp.int32),
+    # State out:
+    gate_mass_out: wp.array(dtype=wp.float64),
+    gate_count_out: wp.array(dtype=wp.int32),
+):
+    """Mass [kg] and count of particles whose centre crossed a cylinder sector between two samples.
+
+    The cylinder has radius gate_radius [m] about the axis through gate_point along the unit gate_axis; it spans
+    axial coordinates (p - gate_point) . gate_axis in [gate_axial_lo, gate_axial_hi] [m] and the angles
+    [gate_angle_start, gate_angle_start + gate_angle_span] [rad] measured from gate_u towards gate_v (unit,
+    normal to the axis and to each other). A particle active at both samples crosses outwards (index 2 w) when
+    its distance from the axis goes from < gate_radius to >= gate_radius, inwards (2 w + 1) the other way; it
+    counts when its crossing point lies in the axial span and the sector: the point of the straight segment
+    between the samples where the distance from the axis, interpolated linearly, reaches the radius (first order
+    in the step; a sample interval moves a granule a small fraction of the radius). Outputs [world_count * 2].
+    """
+    tid = wp.tid()
+    w = particle_world_in[tid]
+    if particle_active_in[tid] == 0 or particle_active_prev_in[tid] == 0 or not world_ok(w, world_count):
+        return
+    d0 = particle_position_prev_in[tid] - gate_point
+    d1 = particle_position_in[tid] - gate_point
+    r0 = wp.length(d0 - gate_axis * wp.dot(d0, gate_axis))
+    r1 = wp.length(d1 - gate_axis * wp.dot(d1, gate_axis))
+    side = crossing_side(r0 >= gate_radius, r1 >= gate_radius)
+    if side < 0:
+        return
+    x = d0 + (d1 - d0) * ((gate_radius - r0) / (r1 - r0))
+    a = wp.dot(x, gate_axis)
+    if a < gate_axial_lo or a > gate_axial_hi:
+        return
+    phi = wp.atan2(wp.dot(x, gate_v), wp.dot(x, gate_u)) - gate_angle_start
+    phi = phi - 2.0 * wp.pi * wp.floor(phi / (2.0 * wp.pi))  # in [0, 2 pi)
+    if phi > gate_angle_span:
         return
     gate_add(gate_mass_out, gate_count_out, w, side, particle_mass_in[tid], mass_is_inverse)
 

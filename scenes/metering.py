@@ -26,12 +26,22 @@ The model, as the study sets it up in EDEM:
   catches what falls into it, and rolling on the moving plane afterwards does not move it between cells.
   Landed particles ride out of the domain 150 mm downstream and are then dropped from the simulation.
 * **outputs** per world: ``cell_masses_g`` (five cells), ``cvfu_pct`` (:func:`warpdem.scenes.measure.cvfu`,
-  sample SD), ``mean_cell_mass_g``, ``mass_flow_g_per_s`` (flow gate 5 mm below the outlet, per
-  ``flow_window_s``) with ``flow_time_s`` and ``mean_mass_flow_g_per_s`` over the window whose discharge the
+  sample SD), ``mean_cell_mass_g``, ``mass_flow_g_per_s`` (net mass through a flow gate 5 mm below the outlet,
+  per ``flow_window_s``) with ``flow_time_s`` and ``mean_mass_flow_g_per_s`` over the window whose discharge the
   strip samples, ``shaft_torque_N_m`` (torque the shaft must supply to the fluted and blocking wheels: minus
   the particles' reaction about the axis, mean over that window) and ``shaft_torque_over_time_N_m``; a mass
   balance ``generated_g`` = ``in_device_g`` (active, not landed: in the device or falling) + ``on_ground_g``
   (landed) + ``left_domain_g`` (left the domain without landing).
+* **stages** of the path (:data:`STAGES`): the mass [g] and mean flow [g/s] of the discharge the strip samples,
+  at each stage, from flow gates on the device (:class:`StageGate`): the groove discharge at the wheel
+  (``wheel_mass_g``, ``wheel_flow_g_per_s``: net outward mass through the tip circle outside the inlet's arc,
+  :func:`discharge_gate`), the outlet (``outlet_mass_g``, ``mean_mass_flow_g_per_s``), the exit of a delivery
+  tube where a gap effect adds one (``tube_exit_…``) and the ground cells (``cells_mass_g`` = their sum,
+  ``cells_flow_g_per_s`` = sum · V / strip length). Each gate's window is the strip's, earlier by the free fall
+  from the gate to the ground (:func:`stage_window`). Over a whole run the gates balance exactly: what passed
+  the wheel gate = what passed the outlet gate + what is between them (outside the tip circle, inside the
+  housing, above the outlet gate) at the end; over a window they differ by the change of that hold-up, which
+  a steady flow does not have.
 
 Flow (issue 13: which is the outlier, the simulated device or the soil-bin test?): the device meters what its
 grooves carry through the seal (the layout is in the geometry's docstring; no gap on the particle path pinches a
@@ -84,7 +94,7 @@ from warpdem.scenes.materials import (
     add_paper_materials,
 )
 from warpdem.scenes.measure import cvfu
-from warpdem.engine.sensors import PlaneGate
+from warpdem.engine.sensors import CylinderGate, PlaneGate
 from warpdem.engine.solver import Solver
 from warpdem.engine.timestep import (
     DEFAULT_RAYLEIGH_FRACTION,
@@ -103,6 +113,17 @@ RUNOUT = 0.15
 GATE_DROP = 0.005
 """The flow gate lies this far below the lowest outlet [m]."""
 ROTATING = ("wheel", "blocking_wheel")
+STAGES = (
+    ("wheel", "wheel_mass_g", "wheel_flow_g_per_s", "groove discharge at the wheel (net outward through the tip "
+     "circle outside the inlet's arc)"),
+    ("outlet", "outlet_mass_g", "mean_mass_flow_g_per_s", f"flow gate {1e3 * GATE_DROP:.0f} mm below the outlet"),
+    ("tube_exit", "tube_exit_mass_g", "tube_exit_flow_g_per_s", "exit of a delivery tube (where a gap effect adds "
+     "one)"),
+    ("cells", "cells_mass_g", "cells_flow_g_per_s", "the sampling cells on the ground (their sum; flow = sum · V / "
+     "strip length)"),
+)
+"""The stages of the granules' path whose mass the scene reports, in order along it: (stage, mass result [g],
+mean flow result [g/s], what is measured). Each is over the window of the discharge the strip samples."""
 IMPACT_SPEED = 3.0
 """Relative speed for the Hertz-time limit of dt [m/s]: the study's fastest particle reaches 2.04 m/s, just
 before the ground (Fig. 15c)."""
@@ -295,15 +316,31 @@ class LandingRecorder:
 
 
 @dataclass
+class StageGate:
+    """A flow gate at one stage of the granules' path (:data:`STAGES`), sampled by the scene's gate hook.
+
+    ``gate``: a :class:`warpdem.engine.sensors.PlaneGate` or :class:`~warpdem.engine.sensors.CylinderGate` whose
+    ``mass_in`` is the downstream direction; ``height``: per world, the height z [m] granules leave the gate from
+    (the sampling window of the stage is the strip's, earlier by the free fall from there to the ground);
+    ``worlds``: the worlds the stage exists in (None: all; the delivery tube of a gap effect hangs in some)."""
+
+    gate: object
+    height: list
+    worlds: frozenset | None = None
+
+
+@dataclass
 class MeteringOutputs(SceneOutputs):
     """The device's sensors and geometry beside the shared outputs: ``landing`` (:class:`LandingRecorder`),
-    ``gate`` (the :class:`warpdem.engine.sensors.PlaneGate` under the outlets at height ``gate_z`` [m]) and the
-    per-world ``geometries`` (:func:`warpdem.geometry.metering_device_geometry`)."""
+    ``gate`` (the :class:`warpdem.engine.sensors.PlaneGate` under the outlets at height ``gate_z`` [m]), the
+    per-world ``geometries`` (:func:`warpdem.geometry.metering_device_geometry`) and ``stage_gates`` (stage
+    name -> :class:`StageGate`: ``wheel`` and ``outlet`` from the build; a gap effect may add ``tube_exit``)."""
 
     landing: object = None
     gate: object = None
     geometries: list = field(default_factory=list)
     gate_z: float = 0.0
+    stage_gates: dict = field(default_factory=dict)
 
 
 class MeteringScene(Scene):
@@ -354,7 +391,7 @@ class MeteringScene(Scene):
         b.gravity = (0.0, 0.0, -G)
         b.add_material(fertilizer)  # before add_paper_materials, which adds only the materials still missing
 
-        geometries, cache = [], {}
+        geometries, devices, cache = [], [], {}
         factories, slots, ground_z, ground_v, outlets, bodies = [], [], [], [], [], []
         r_max = 0.5 * sizes.diameter_max
         total_mass = 1e-3 * p0["fertilizer_mass_g"]
@@ -368,6 +405,7 @@ class MeteringScene(Scene):
                 cache[key] = metering_device_geometry(dev)
             geom = cache[key]
             geometries.append(geom)
+            devices.append(dev)
             omega = p["shaft_speed_rpm"] * 2.0 * math.pi / 60.0
             axis = geom["wheel_axis"]
             world_bodies = []
@@ -411,18 +449,22 @@ class MeteringScene(Scene):
         half_x = max(o.size[0] for o in outlets) / 2 + 0.01
         gate = PlaneGate((cx, 0.5 * (y0 + y1), gate_z), (0.0, 0.0, -1.0), (half_x, 0.5 * (y1 - y0)),
                          u_axis=(1.0, 0.0, 0.0), world_count=W, device=model.device)
+        wheel, wheel_bottom = discharge_gate(devices, W, model.device)
         feeder = DeviceFeeder(model, factories, slots, HOOK_INTERVAL)
         landing = LandingRecorder(model, ground_z, ground_v)
 
         sim = Simulation(model, state, solver, list(worlds), list(seeds), duration=max(map(run_duration, worlds)),
                          hook_interval=HOOK_INTERVAL)
+        stage_gates = {"wheel": StageGate(wheel, [wheel_bottom] * W), "outlet": StageGate(gate, [gate_z] * W)}
         sim.outputs = MeteringOutputs(factories=factories, feeder=feeder, mesh_stage=stage, rotating_bodies=ROTATING,
                                       outlets=outlets, ground_height=ground_z, advice=advice, landing=landing,
-                                      gate=gate, geometries=geometries, gate_z=gate_z)
+                                      gate=gate, geometries=geometries, gate_z=gate_z, stage_gates=stage_gates)
 
-        def sample_gate(s):
-            gate.sample(s.state.time, s.state.particle_q, particle_mass=s.model.particle_mass,
-                        particle_world=s.model.particle_world, particle_active=s.state.particle_active, read=False)
+        def sample_gate(s):  # every stage gate, including those an effect adds after the build
+            for g in s.outputs.stage_gates.values():
+                g.gate.sample(s.state.time, s.state.particle_q, particle_mass=s.model.particle_mass,
+                              particle_world=s.model.particle_world, particle_active=s.state.particle_active,
+                              read=False)
 
         def record_torque(s):
             stage.record(s.solver)
@@ -434,16 +476,18 @@ class MeteringScene(Scene):
     def measure(self, sim):
         out = []
         o = sim.outputs
-        feeder, landing, gate, stage = o.feeder, o.landing, o.gate, o.mesh_stage
+        feeder, landing, stage = o.feeder, o.landing, o.mesh_stage
         state, model = sim.state, sim.model
         active = state.particle_active.numpy().astype(bool)
         world = model.particle_world.numpy()
-        # read from the device once: each slot's mass when first active [kg], the landings, the delivered mass
+        # read from the device once: each slot's mass when first active [kg], the landings, the delivered mass,
+        # each stage gate's history (net mass downstream per interval [intervals, W] kg)
         mass, landed, ever_active = landing.mass, landing.landed, landing.ever_active
         landing_s, landing_mass, generated = landing.landing_s, landing.landing_mass, feeder.generated_mass
-        gate_mass_in = gate.mass_in  # one read of the device history
-        flow_t, flow = windowed(np.array(gate.interval_start), np.array(gate.times), gate_mass_in,
-                                sim.worlds[0]["flow_window_s"])
+        gates = {name: (np.array(g.gate.interval_start), np.array(g.gate.times), g.gate.mass_in - g.gate.mass_out, g)
+                 for name, g in o.stage_gates.items()}
+        start, end, outlet_net, _ = gates["outlet"]
+        flow_t, flow = windowed(start, end, outlet_net, sim.worlds[0]["flow_window_s"])
         left = state.world_left_domain.numpy()
         for w, p in enumerate(sim.worlds):
             mine = world == w
@@ -451,19 +495,19 @@ class MeteringScene(Scene):
             length = 1e-3 * p["cell_length_mm"]
             n_cells = int(p["cell_count"])
             t0 = p["sampling_start_s"]
+            strip_time = n_cells * length / v
             s0 = float(o.outlets[w].center[1]) + v * t0
             edges = s0 + length * np.arange(n_cells + 1)
             sel = mine & landed
             cells, _ = np.histogram(landing_s[sel], bins=edges, weights=landing_mass[sel])
             cells_g = 1e3 * cells
             cv = cvfu(cells_g) if cells_g.mean() > 0 else math.nan
-            # the strip samples what left the outlet one fall time before it landed
-            fall = math.sqrt(2.0 * (o.gate_z - o.ground_height[w]) / G)
-            window = (t0 - fall, t0 - fall + n_cells * length / v)
-            t_samples = np.array(gate.times)
-            in_window = (np.array(gate.interval_start) >= window[0] - 1e-9) & (t_samples <= window[1] + 1e-9)
-            span = max(float(np.sum(t_samples[in_window] - np.array(gate.interval_start)[in_window])), 1e-12)
-            mean_flow = 1e3 * float(gate_mass_in[in_window, w].sum()) / span
+            stages = {}
+            for name, (g_start, g_end, net, g) in gates.items():
+                if g.worlds is None or w in g.worlds:
+                    window = stage_window(t0, strip_time, g.height[w], o.ground_height[w])
+                    stages[name] = window_total(g_start, g_end, net[:, w], window) + (window,)
+            window = stages["outlet"][2]
             torque_t, torque = shaft_torque(stage, w)
             tq_window = (torque_t > window[0]) & (torque_t <= window[1] + 1e-9)
             torque_start = np.concatenate([[0.0], torque_t[:-1]])
@@ -472,13 +516,20 @@ class MeteringScene(Scene):
             on_ground = float(mass[ever & landed].sum())
             in_device = float(mass[ever & active & ~landed].sum())
             gone = float(mass[ever & ~active & ~landed].sum())
-            out.append({
+            r = {
                 "cell_masses_g": Measurement(cells_g.tolist(), "g"),
                 "cvfu_pct": Measurement(cv, "%"),
                 "mean_cell_mass_g": Measurement(float(cells_g.mean()), "g"),
-                "mean_mass_flow_g_per_s": Measurement(mean_flow, "g/s"),
                 "mass_flow_g_per_s": Measurement((1e3 * flow[:, w]).tolist(), "g/s"),
                 "flow_time_s": Measurement(flow_t.tolist(), "s"),
+            }
+            stages["cells"] = (float(cells.sum()), strip_time, None)
+            for name, mass_key, flow_key, _ in STAGES:
+                if name in stages:
+                    total, span, _ = stages[name]
+                    r[mass_key] = Measurement(1e3 * total, "g")
+                    r[flow_key] = Measurement(1e3 * total / span if span > 0 else math.nan, "g/s")
+            r.update({
                 "shaft_torque_N_m": Measurement(float(np.mean(torque[tq_window])) if tq_window.any() else math.nan,
                                                 "N m", sd=float(np.std(torque[tq_window])) if tq_window.any() else None),
                 "shaft_torque_over_time_N_m": Measurement(torque_series[:, 0].tolist(), "N m"),
@@ -491,7 +542,50 @@ class MeteringScene(Scene):
                 "sampling_window_s": Measurement(list(window), "s"),
                 "dt_s": Measurement(sim.solver.dt, "s"),
             })
+            out.append(r)
         return out
+
+
+def stage_window(sampling_start: float, strip_time: float, height: float, ground_height: float) -> tuple:
+    """(start, end) [s] of the discharge through a gate at ``height`` [m] that the strip samples: the strip's
+    ``strip_time`` [s] from ``sampling_start`` [s], earlier by the free fall from rest from the gate to the ground
+    at ``ground_height`` [m], sqrt(2 h / g) (an upper bound on the transit: granules leave a gate moving; at a
+    steady flow the shift changes a window's mass only by the change of what is held in between)."""
+    fall = math.sqrt(2.0 * max(height - ground_height, 0.0) / G)
+    return sampling_start - fall, sampling_start - fall + strip_time
+
+
+def window_total(start, end, amount, window) -> tuple[float, float]:
+    """(sum of the per-interval ``amount`` [k] over the sample intervals [start_k, end_k] s lying in ``window``
+    (start, end) s, total length [s] of those intervals)."""
+    start, end = np.asarray(start, float), np.asarray(end, float)
+    inside = (start >= window[0] - 1e-9) & (end <= window[1] + 1e-9)
+    return float(np.asarray(amount, float)[inside].sum()), float(np.sum(end[inside] - start[inside]))
+
+
+def discharge_gate(devices: list[dict], world_count: int, device=None) -> tuple[CylinderGate, float]:
+    """The wheel's stage gate for the worlds' :class:`~warpdem.geometry.MeteringDeviceParams` fields ``devices``:
+    a :class:`~warpdem.engine.sensors.CylinderGate` on the tip circle (the geometry's frame: axis +x through the
+    origin, angles from +y towards +z) over the housing's width and the sector outside the inlet, from the brush
+    (where the seal starts) the positive way round through the seal, the discharge under the wheel and the +y
+    side up to the baffle. Its net outward mass is what the grooves discharge: the seals and the baffle leave
+    granules no other way from the inlet to the outlet, and the inlet's arc, where the grooves fill, is left
+    out. Returns (gate, z [m] of the wheel's lowest point)."""
+    from warpdem.geometry.metering import MeteringDeviceParams, housing_outline
+
+    layouts = set()
+    for dev in devices:
+        d = MeteringDeviceParams.from_dict(dev)
+        o = housing_outline(d)
+        edge = o["baffle"][1]
+        layouts.add((d.wheel.outer_diameter / 2, d.housing_width, o["seal_deg"][0],
+                     float(np.degrees(np.arctan2(edge[1], edge[0])))))
+    if len(layouts) != 1:  # the tip circle, housing and seals are the layout's, not a world's parameters
+        raise ParameterError("worlds", sorted(layouts), "one tip circle, housing width, brush and baffle for a batch")
+    radius, width, brush, baffle = layouts.pop()
+    gate = CylinderGate((0.0, 0.0, 0.0), (1.0, 0.0, 0.0), radius, (0.0, width), (brush, baffle + 360.0),
+                        u_axis=(0.0, 1.0, 0.0), world_count=world_count, device=device)
+    return gate, -radius
 
 
 def windowed(start, end, amount, window: float):

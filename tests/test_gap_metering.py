@@ -58,6 +58,21 @@ def test_table20_is_one_metering_condition_with_the_compared_observables():
     assert mean.stats()[0] == pytest.approx(21.55, abs=0.01)
 
 
+def test_stage_results_are_observables_mapped_to_their_stage():
+    from warpdem.calibration.gap.locate import localise, stage_of
+    from warpdem.scenes.metering import STAGES
+
+    known = scene_observables("metering")
+    for _, mass, flow, _ in STAGES:  # every stage's mass and flow can be named by a data file, with its unit
+        assert known[mass].unit == "g" and known[flow].unit == "g/s"
+    assert [stage_of(f) for _, _, f, _ in STAGES] == ["conveying", "outlet", "free fall", "ground"]
+    assert stage_of("cells_flow_g_per_s") == "ground" and stage_of("cell_masses_g[3]") == "ground"
+    where = localise(["c"] * 3, ["wheel_flow_g_per_s", "mean_mass_flow_g_per_s", "cells_flow_g_per_s"],
+                     np.array([0.0, 1.0, 3.0]))
+    assert {g["group"]: g["share"] for g in where["stage"]} == pytest.approx({"conveying": 0.0, "outlet": 0.1,
+                                                                             "ground": 0.9})
+
+
 def test_every_metering_effect_attaches_to_the_device():
     scene = get_scene("metering")
     assert set(effects_for_scene("metering")) == {"cohesion", "shaft_ripple", "housing_vibration",
@@ -78,6 +93,12 @@ def test_every_metering_effect_attaches_to_the_device():
     assert {"RippleStage", "DragStage"} <= set(names) and names.count("MeshBodiesStage") == 2  # device + tube
     tube = [e for e in m.extensions if type(e).__name__ == "MeshBodiesStage"][1]
     assert [int(w) for w in tube.body_world] == [4]
+    # the tube's exit becomes a stage of the path in its world only, 10 mm above the ground, under the outlet
+    stages = sim.outputs.stage_gates
+    assert list(stages) == ["wheel", "outlet", "tube_exit"] and stages["tube_exit"].worlds == {4}
+    exit_gate = stages["tube_exit"].gate
+    assert exit_gate.point[2] == pytest.approx(sim.outputs.ground_height[4] + 0.01)
+    assert stages["tube_exit"].height[4] == pytest.approx(exit_gate.point[2])
     bodies = mesh_stage(m)
     shaken = {int(bodies.body_world[b]) for b in range(bodies.body_count)
               if bodies.kinematics[b].oscillation_frequency == 20.0}
@@ -86,6 +107,27 @@ def test_every_metering_effect_attaches_to_the_device():
     assert widened == [False] * 7 + [True]  # only world 7's fill draws the wider law
     advance(sim, duration=0.01)  # the stages run on the device scene
     assert np.isfinite(sim.state.particle_q.numpy()).all()
+
+
+@pytest.mark.slow
+def test_the_tube_exit_balances_with_the_outlet_and_what_lies_between():
+    # a tiny run (~1 min on the CPU) with a 30 mm tube: over the run, the outlet's net mass = what fell past
+    # the tube's exit height + what is between the outlet gate and that height at the end; the tube itself
+    # (inside its radius) takes part of it, since the bare tube is narrower than the outlet
+    scene = get_scene("metering")
+    worlds = [scene.resolve({}, preset="tiny")]
+    sim = build_with_effects(scene, worlds, [7], "cpu", [{"delivery_tube": {"tube_diameter_m": 0.03}}])
+    advance(sim)
+    r = scene.measure(sim)[0]
+    stages = sim.outputs.stage_gates
+    outlet, tube = stages["outlet"].gate, stages["tube_exit"].gate
+    q = sim.state.particle_q.numpy().astype(float)
+    between = (q[:, 2] >= tube.point[2]) & (q[:, 2] < sim.outputs.gate_z) & sim.state.particle_active.numpy().astype(bool)
+    held = float(sim.model.particle_mass.numpy().astype(float)[between].sum())
+    out_net = float(outlet.mass_in.sum() - outlet.mass_out.sum())
+    exit_net = float(tube.mass_in.sum() - tube.mass_out.sum())
+    assert exit_net > 0.5 * out_net and exit_net + held == pytest.approx(out_net, rel=1e-5)
+    assert r["tube_exit_mass_g"].value > 0.0 and r["tube_exit_flow_g_per_s"].unit == "g/s"
 
 
 def _fake_simulate(scene, preset, conditions, seeds, variants, device=None, overrides=None):

@@ -84,6 +84,61 @@ def test_mass_balance_closes(tiny_run):
     assert not np.any(active & ~landing.ever_active)  # every active particle was seen by the recorder
 
 
+def _between_wheel_and_outlet(sim, world):
+    """Mass [kg] now between the wheel's stage gate and the outlet's: outside the tip circle in the gate's
+    sector, inside the housing (x over the gate's span, below the housing top z < inlet height + tip radius)
+    and above the outlet gate."""
+    from warpdem.geometry.metering import MeteringDeviceParams, housing_outline
+
+    wheel = sim.outputs.stage_gates["wheel"].gate
+    z_top = housing_outline(MeteringDeviceParams.from_dict(metering.device_params(sim.worlds[world])))["z_top"]
+    q = sim.state.particle_q.numpy().astype(float)
+    r = np.hypot(q[:, 1], q[:, 2])
+    phi = np.degrees(np.arctan2(q[:, 2], q[:, 1]))
+    start, end = wheel.angles
+    inside = ((r >= wheel.radius) & (np.mod(phi - start, 360.0) <= end - start) & (q[:, 0] >= wheel.axial_range[0])
+              & (q[:, 0] <= wheel.axial_range[1]) & (q[:, 2] > sim.outputs.gate_z) & (q[:, 2] < z_top))
+    mine = (sim.model.particle_world.numpy() == world) & sim.state.particle_active.numpy().astype(bool)
+    return float(sim.model.particle_mass.numpy().astype(float)[inside & mine].sum())
+
+
+def test_stage_gates_balance_wheel_outlet_and_what_lies_between(tiny_run):
+    # every granule that reaches the outlet left a groove through the wheel's gate: over the whole run, the
+    # wheel's net outward mass = the outlet's net downward mass + what is between the two gates at the end
+    _, _, results, sim = tiny_run
+    gates = sim.outputs.stage_gates
+    assert list(gates) == ["wheel", "outlet"]  # no delivery tube in the scene's own build
+    wheel, outlet = gates["wheel"].gate, gates["outlet"].gate
+    for w, r in enumerate(results):
+        through_wheel = float(wheel.mass_in[:, w].sum() - wheel.mass_out[:, w].sum())
+        through_outlet = float(outlet.mass_in[:, w].sum() - outlet.mass_out[:, w].sum())
+        held = _between_wheel_and_outlet(sim, w)
+        assert through_outlet > 0.0 and held > 0.0
+        assert through_wheel == pytest.approx(through_outlet + held, rel=1e-5)
+        # the reported stages: grams over the sampled window, flow = mass / window; the cells' = their sum
+        cells = np.array(_value(r, "cell_masses_g"))
+        assert _value(r, "cells_mass_g") == pytest.approx(cells.sum())
+        strip = 5 * 1e-3 * metering.SCENE.resolve({}, preset="tiny")["cell_length_mm"]  # 5 cells at 1 m/s
+        assert _value(r, "cells_flow_g_per_s") == pytest.approx(cells.sum() / strip)
+        window = _value(r, "sampling_window_s")
+        length = window[1] - window[0]  # the sample intervals inside it span it to within a hook interval
+        assert _value(r, "outlet_mass_g") == pytest.approx(_value(r, "mean_mass_flow_g_per_s") * length,
+                                                           rel=2 * metering.HOOK_INTERVAL / length)
+        assert 0.0 < _value(r, "wheel_mass_g") <= 1e3 * through_wheel
+        assert r["wheel_flow_g_per_s"].unit == "g/s" and r["wheel_mass_g"].unit == "g"
+        assert "tube_exit_mass_g" not in r
+    # the wheel's window opens earlier than the outlet's by the extra fall from the wheel's lowest point
+    assert metering.stage_window(1.0, 0.2, 0.0, -0.2)[0] == pytest.approx(1.0 - math.sqrt(0.4 / metering.G))
+
+
+def test_stage_window_and_window_total_closed_form():
+    assert metering.stage_window(2.0, 1.0, -0.063, -0.263) == pytest.approx((2.0 - math.sqrt(0.4 / 9.81),
+                                                                             3.0 - math.sqrt(0.4 / 9.81)))
+    start, end = np.arange(10) * 0.1, np.arange(1, 11) * 0.1
+    total, span = metering.window_total(start, end, np.arange(10.0), (0.2, 0.5))
+    assert total == pytest.approx(2.0 + 3.0 + 4.0) and span == pytest.approx(0.3)
+
+
 def test_faster_shaft_gives_more_flow(tiny_run):
     _, _, results, sim = tiny_run
     gate = sim.outputs.gate

@@ -6,7 +6,7 @@ import warp as wp
 
 from warpdem.errors import ParameterError
 from warpdem.scenes.measure import cvfu
-from warpdem.engine.sensors import BinGrid, BoxGate, ParticleProbe, PlaneGate
+from warpdem.engine.sensors import BinGrid, BoxGate, CylinderGate, ParticleProbe, PlaneGate
 
 WORLDS = 3
 
@@ -123,6 +123,69 @@ def test_histories_kept_on_the_device_equal_the_samples_read_one_by_one():
     assert lazy_gate.mass_in.sum() > 0.5 * mass.sum()  # most of it fell through
 
 
+def _cylinder_hand_count(prev, now, point, axis, u, radius, axial, angles):
+    """(outward, inward) masks of the crossings of a cylinder sector, by the kernel's rule in float64."""
+    axis = axis / np.linalg.norm(axis)
+    u = u - (u @ axis) * axis
+    u = u / np.linalg.norm(u)
+    v = np.cross(axis, u)
+    d0, d1 = prev.astype(float) - point, now.astype(float) - point
+    r0 = np.linalg.norm(d0 - np.outer(d0 @ axis, axis), axis=1)
+    r1 = np.linalg.norm(d1 - np.outer(d1 @ axis, axis), axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x = d0 + (d1 - d0) * ((radius - r0) / (r1 - r0))[:, None]
+    a = x @ axis
+    phi = np.degrees(np.arctan2(x @ v, x @ u)) - angles[0]
+    phi = np.mod(phi, 360.0)
+    ok = (a >= axial[0]) & (a <= axial[1]) & (phi <= angles[1] - angles[0])
+    return ok & (r0 < radius) & (r1 >= radius), ok & (r0 >= radius) & (r1 < radius)
+
+
+@pytest.mark.parametrize("angles", [(0.0, 360.0), (150.0, 427.8), (-40.0, 75.0)])
+def test_cylinder_gate_counts_crossings_of_its_sector(angles):
+    # a tilted axis, a sector that wraps through 360 deg and one that starts below 0: every outward and inward
+    # crossing of the sector between two samples, against the hand count of the same rule
+    prev, mass, world, active = random_state(seed=5)
+    now, _, _, active_now = random_state(seed=6)
+    active_now = active_now * active
+    point, axis, u = np.array([0.5, 0.5, 0.4]), np.array([1.0, 0.2, -0.1]), np.array([0.0, 1.0, 0.0])
+    gate = CylinderGate(point, axis, 0.35, (-0.3, 0.45), angles, u_axis=u, world_count=WORLDS)
+    mass_in, mass_out = gate.sample(1.0, now, mass, world, active_now, particle_position_prev=prev,
+                                    particle_active_prev=active)
+    out, into = _cylinder_hand_count(prev, now, point, axis, u, 0.35, (-0.3, 0.45), angles)
+    out, into = out & (active_now == 1), into & (active_now == 1)
+    for w in range(WORLDS):
+        assert mass_in[w] == pytest.approx(mass[out & (world == w)].sum(), rel=1e-5)
+        assert mass_out[w] == pytest.approx(mass[into & (world == w)].sum(), rel=1e-5)
+        assert gate.count_in[0, w] == np.sum(out & (world == w))
+    assert out.sum() > 10 and into.sum() > 10
+
+
+def test_cylinder_gate_sees_radial_motion_only_inside_its_sector():
+    # 36 granules 10 deg apart on a ring about +x move radially from r = 9 to 11 mm across R = 10 mm: the
+    # sector from 90 to 180 deg (from +y towards +z) counts the 10 at 90, 100, ..., 180 deg; moving back in
+    # they count as inward; sliding along the surface (r constant) never counts
+    phi = np.radians(np.arange(0, 360, 10))
+    ring = np.column_stack([np.full(phi.size, 0.01), np.cos(phi), np.sin(phi)])
+    mass = np.full(phi.size, 2e-5, np.float32)
+    world = np.zeros(phi.size, np.int32)
+    active = np.ones(phi.size, np.int32)
+    gate = CylinderGate((0, 0, 0), (1, 0, 0), 0.010, (0.0, 0.02), (90.0, 180.0), u_axis=(0, 1, 0))
+    inner = ring * [1.0, 0.009, 0.009]
+    outer = ring * [1.0, 0.011, 0.011]
+    gate.sample(0.0, inner, mass, world, active)
+    assert gate.sample(0.1, outer, mass, world, active)[0][0] == pytest.approx(10 * 2e-5, rel=1e-6)
+    assert gate.sample(0.2, inner, mass, world, active)[1][0] == pytest.approx(10 * 2e-5, rel=1e-6)
+    rolled = np.column_stack([np.full(phi.size, 0.01), 0.0101 * np.cos(phi + 0.1), 0.0101 * np.sin(phi + 0.1)])
+    gate.sample(0.3, ring * [1.0, 0.0101, 0.0101], mass, world, active)
+    assert gate.sample(0.4, rolled, mass, world, active) == (pytest.approx([0.0]), pytest.approx([0.0]))
+    assert gate.count_in[:, 0].tolist() == [10, 0, 10, 0] and gate.count_out[:, 0].tolist() == [0, 10, 0, 0]
+    # outside the axial span nothing counts
+    off = CylinderGate((0, 0, 0), (1, 0, 0), 0.010, (0.015, 0.02), (0.0, 360.0), u_axis=(0, 1, 0))
+    off.sample(0.0, inner, mass, world, active)
+    assert off.sample(0.1, outer, mass, world, active)[0][0] == 0.0
+
+
 def test_box_gate_counts_entering_and_leaving():
     prev, mass, world, active = random_state(seed=3)
     now, _, _, active_now = random_state(seed=4)
@@ -158,6 +221,12 @@ def test_bad_sensor_input():
         BinGrid((0, 0, 0), (1, 0, 1), (2, 2, 2))
     with pytest.raises(ParameterError, match="plane_gate.normal"):
         PlaneGate((0, 0, 0), (0, 0, 0))
+    with pytest.raises(ParameterError, match="cylinder_gate.radius"):
+        CylinderGate((0, 0, 0), (1, 0, 0), 0.0, (0, 1))
+    with pytest.raises(ParameterError, match="cylinder_gate.angles"):
+        CylinderGate((0, 0, 0), (1, 0, 0), 0.1, (0, 1), (10.0, 10.0))
+    with pytest.raises(ParameterError, match="cylinder_gate.axial_range"):
+        CylinderGate((0, 0, 0), (1, 0, 0), 0.1, (1, 0))
     pos, mass, world, active = random_state(n=10)
     with pytest.raises(ParameterError, match="particle_mass"):
         BinGrid((0, 0, 0), (1, 1, 1), (1, 1, 1)).sample(0, pos, mass, world, active, particle_inv_mass=mass)

@@ -1,9 +1,10 @@
 """Where the gap lies: by observable, by condition, by stage of the granules' path, by frequency band.
 
 Every ledger row has a standardised gap z; a group's share is its Σ z² over the total Σ z², and its rms z
-says whether the group alone is beyond noise. The stage of an observable is read from its name (the
-metering device's path: groove filling → conveying → outlet → free fall → ground); a flow-harmonic row
-``…harmonic…[k]`` belongs to the band k·Z n/60.
+says whether the group alone is beyond noise. The stage of an observable is its gate's for the metering
+scene's stage results (:data:`PATH_STAGE`), else read from its name (the metering device's path: groove
+filling → conveying → outlet → free fall → ground); a flow-harmonic row ``…harmonic…[k]`` belongs to the band
+k·Z n/60.
 """
 
 from __future__ import annotations
@@ -21,9 +22,24 @@ STAGES = (
 )
 
 
+PATH_STAGE = {"wheel": "conveying", "outlet": "outlet", "tube_exit": "free fall", "cells": "ground"}
+"""The path stage of each of the metering scene's stage gates (:data:`warpdem.scenes.metering.STAGES`): the
+grooves' discharge ends the conveying, a delivery tube's exit ends the fall."""
+
+
+def _stage_results() -> dict[str, str]:
+    from warpdem.scenes.metering import STAGES as GATES
+
+    return {key: PATH_STAGE[name] for name, mass, flow, _ in GATES for key in (mass, flow)}
+
+
 def stage_of(observable: str) -> str:
-    """The path stage an observable measures (see STAGES), 'other' if none matches."""
+    """The path stage an observable measures: the stage of its gate for the metering scene's stage results
+    (``cells_flow_g_per_s`` is ground, not outlet), else read from its name (see STAGES); 'other' if none."""
     name = observable.lower()
+    by_gate = _stage_results().get(name.split("[")[0])
+    if by_gate is not None:
+        return by_gate
     for stage, words in STAGES:
         if any(w in name for w in words):
             return stage

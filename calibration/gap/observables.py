@@ -5,6 +5,10 @@ it in (``warpdem gap observables SCENE`` prints it; :func:`check_observable` che
 :func:`selected` checks every simulated result against it, so the list cannot drift from the scenes). A vector
 result is compared entry by entry, ``name[k]`` with k from 1.
 
+The metering scene's stage results (mass and flow at the wheel, the outlet, a tube's exit, the cells:
+:data:`warpdem.scenes.metering.STAGES`) let a ledger say at which stage of the path the mass differs
+(:mod:`warpdem.calibration.gap.locate` maps each to its stage); a measured file may give any of them.
+
 A scene reports its own results (:meth:`warpdem.scenes.base.Scene.measure`); some observables are derived here
 from them, without editing the scene:
 
@@ -75,6 +79,15 @@ OBSERVABLES: dict[str, tuple[Observable, ...]] = {
         Observable("cvfu_pct", "%", "coefficient of variation of the cell masses, 100 · sample SD / mean"),
         Observable("mean_cell_mass_g", "g", "mean of the cell masses"),
         Observable("mean_mass_flow_g_per_s", "g/s", "mean outlet mass flow over the window the cells sample"),
+        Observable("wheel_mass_g", "g", "mass the grooves discharged at the wheel over that window (net outward "
+                   "through the tip circle outside the inlet's arc)"),
+        Observable("wheel_flow_g_per_s", "g/s", "mean groove discharge at the wheel over that window"),
+        Observable("outlet_mass_g", "g", "mass through the outlet over that window"),
+        Observable("tube_exit_mass_g", "g", "mass that fell past a delivery tube's exit height over that window"),
+        Observable("tube_exit_flow_g_per_s", "g/s", "mean flow past a delivery tube's exit height"),
+        Observable("cells_mass_g", "g", "mass in all the sampling cells together"),
+        Observable("cells_flow_g_per_s", "g/s", "flow the cells received: their mass · forward speed / strip "
+                   "length"),
         Observable("shaft_torque_N_m", "N m", "mean torque the shaft supplies over that window"),
         Observable("flow_harmonics_g_per_s", "g/s", "amplitude of the outlet mass flow at k × the "
                    "groove-passing frequency Z·n/60", HARMONICS),

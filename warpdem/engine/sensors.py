@@ -1,4 +1,5 @@
-"""Sensors: grid bin groups, flow gates and particle probes (host classes around kernels/sensors.py).
+"""Sensors: grid bin groups, flow gates (plane, cylinder sector, box) and particle probes (host classes around
+kernels/sensors.py).
 
 Each sensor owns its Warp arrays and has ``sample(t, ...)`` taking the particle state arrays (Warp arrays on
 the sensor's device, or NumPy arrays, which are copied there): particle_position [n] vec3 (m), particle_mass or
@@ -77,6 +78,23 @@ class _Sensor:
         w = self._array("particle_world", world, wp.int32, n)
         a = self._array("particle_active", active, wp.int32, n)
         return pos, m, int(inv_mass is not None), w, a
+
+
+def _frame(sensor: str, name: str, direction, u_axis=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Unit ``direction`` n and unit axes u, v = n × u normal to it: u is ``u_axis`` (any, if None) projected
+    normal to n. Errors name ``sensor.name`` or ``sensor.u_axis``."""
+    n = np.asarray(direction, float).reshape(3)
+    if not np.linalg.norm(n) > 0:
+        raise ParameterError(f"{sensor}.{name}", n.tolist(), "a non-zero direction")
+    n = n / np.linalg.norm(n)
+    u = np.array([1.0, 0, 0]) if abs(n[0]) < 0.9 else np.array([0, 1.0, 0])
+    if u_axis is not None:
+        u = np.asarray(u_axis, float).reshape(3)
+    u = u - (u @ n) * n
+    if not np.linalg.norm(u) > 1e-12:
+        raise ParameterError(f"{sensor}.u_axis", np.asarray(u_axis).tolist(), f"a direction not parallel to the {name}")
+    u = u / np.linalg.norm(u)
+    return n, u, np.cross(n, u)
 
 
 class BinGrid(_Sensor):
@@ -249,18 +267,7 @@ class PlaneGate(_Gate):
     def __init__(self, point, normal, half_extents=None, u_axis=None, world_count: int = 1, device=None):
         super().__init__(world_count, device)
         self.point = np.asarray(point, float).reshape(3)
-        n = np.asarray(normal, float).reshape(3)
-        if not np.linalg.norm(n) > 0:
-            raise ParameterError("plane_gate.normal", n.tolist(), "a non-zero direction")
-        self.normal = n / np.linalg.norm(n)
-        u = np.array([1.0, 0, 0]) if abs(self.normal[0]) < 0.9 else np.array([0, 1.0, 0])
-        if u_axis is not None:
-            u = np.asarray(u_axis, float).reshape(3)
-        u = u - (u @ self.normal) * self.normal
-        if not np.linalg.norm(u) > 1e-12:
-            raise ParameterError("plane_gate.u_axis", np.asarray(u_axis).tolist(), "a direction not parallel to the normal")
-        self.u = u / np.linalg.norm(u)
-        self.v = np.cross(self.normal, self.u)
+        self.normal, self.u, self.v = _frame("plane_gate", "normal", normal, u_axis)
         if half_extents is None:
             self.half_extents = (np.inf, np.inf)
         else:
@@ -274,6 +281,42 @@ class PlaneGate(_Gate):
         big = 3.0e38  # float32 stand-in for an unbounded rectangle
         return [wp.vec3(*self.point), wp.vec3(*self.normal), wp.vec3(*self.u), wp.vec3(*self.v),
                 min(self.half_extents[0], big), min(self.half_extents[1], big)]
+
+
+class CylinderGate(_Gate):
+    """Flow gate on a cylinder sector: mass through the surface at ``radius`` [m] about an axis, per sample
+    interval, per world (what leaves or enters a rotating wheel's tip circle over part of its turn, say).
+
+    point [m]: a point on the axis; axis: its direction (normalised here); radius [m] > 0; axial_range (lo, hi)
+    [m]: the span along the axis from ``point``; angles (start, end) [deg]: the sector, measured from ``u_axis``
+    (projected normal to the axis; default any) towards axis × u, going the positive way from start to end (end
+    may exceed start by up to 360 deg; (0, 360) is the whole circle). ``mass_in`` counts outward crossings,
+    ``mass_out`` inward ones.
+    """
+
+    _kernel_name = "cylinder_gate_accumulate"
+
+    def __init__(self, point, axis, radius, axial_range, angles=(0.0, 360.0), u_axis=None, world_count: int = 1,
+                 device=None):
+        super().__init__(world_count, device)
+        self.point = np.asarray(point, float).reshape(3)
+        self.axis, self.u, self.v = _frame("cylinder_gate", "axis", axis, u_axis)
+        self.radius = check_range("cylinder_gate.radius", radius, 0.0, None, lo_open=True)
+        lo, hi = (float(x) for x in np.asarray(axial_range, float).reshape(2))
+        if not hi > lo:
+            raise ParameterError("cylinder_gate.axial_range", [lo, hi], "(lo, hi) with hi > lo [m]")
+        self.axial_range = (lo, hi)
+        start, end = (float(x) for x in np.asarray(angles, float).reshape(2))
+        if not 0.0 < end - start <= 360.0:
+            raise ParameterError("cylinder_gate.angles", [start, end], "(start, end) deg with 0 < end - start <= 360")
+        self.angles = (start, end)
+
+    def _gate_inputs(self):
+        import warp as wp
+
+        start, end = self.angles
+        return [wp.vec3(*self.point), wp.vec3(*self.axis), wp.vec3(*self.u), wp.vec3(*self.v), float(self.radius),
+                self.axial_range[0], self.axial_range[1], float(np.radians(start)), float(np.radians(end - start))]
 
 
 class BoxGate(_Gate):

@@ -83,6 +83,18 @@ def test_flute_area_of_rectangular_groove():
     assert flute_area(p) > 0
 
 
+def test_flute_area_measured_on_the_mesh_matches_the_profile():
+    # measure_fluted_wheel reads S off the mesh, (pi r_tip^2 L - V) / (Z L): the profile's own S to within the
+    # facets' volume error (above: < 2e-3 at the default twist step; a coarse mesh a little more)
+    for p in (FlutedWheelParams(), FlutedWheelParams(inscribed_diameter=0.037, grooves=7, lead_angle_deg=63.0),
+              FlutedWheelParams(groove_profile="rectangular", grooves=5),
+              FlutedWheelParams(resolution=9, max_twist_step_deg=6.0)):
+        assert measure_fluted_wheel(fluted_wheel(p))["flute_area"] == pytest.approx(flute_area(p), rel=6e-3)
+    straight = FlutedWheelParams(lead_angle_deg=90.0)  # an extrusion: exact
+    assert measure_fluted_wheel(fluted_wheel(straight))["flute_area"] == pytest.approx(flute_area(straight),
+                                                                                     rel=1e-9)
+
+
 def test_ear_clipping_of_concave_polygon():
     # an L-shaped polygon of area 3 and a star: triangles cover the area, all counter-clockwise
     ell = np.array([[0, 0], [2, 0], [2, 1], [1, 1], [1, 2], [0, 2]], dtype=float)

@@ -302,7 +302,9 @@ def measure_fluted_wheel(mesh, slices: int = 9) -> dict:
     ``outer_diameter`` [m] (2 min / 2 max of the vertices' distance from the axis), ``working_length`` [m]
     (x extent), ``lead_angle_deg`` (from the twist rate s of the groove centres, least-squares over
     ``slices`` sections: theta = atan(2 / (D |s|))), ``handedness`` ("right", "left" or "straight" above
-    89.95 deg), ``watertight`` and ``volume`` [m^3].
+    89.95 deg), ``watertight``, ``volume`` [m^3] and ``flute_area`` [m^2]: the cross-section S of one flute
+    (eq. 1 of the study), the tip circle's cylinder less the wheel's volume per groove and unit length,
+    (pi r_max^2 L - V) / (Z L) (a helical groove keeps its cross-section along the wheel).
     """
     v = np.asarray(mesh.vertices)
     r = np.linalg.norm(v[:, 1:], axis=1)
@@ -332,4 +334,5 @@ def measure_fluted_wheel(mesh, slices: int = 9) -> dict:
         "handedness": "straight" if theta > 89.95 else ("right" if s > 0 else "left"),
         "watertight": bool(mesh.is_watertight and mesh.is_winding_consistent),
         "volume": float(mesh.volume),
+        "flute_area": float((np.pi * r.max() ** 2 * length - mesh.volume) / (z * length)) if z else float("nan"),
     }

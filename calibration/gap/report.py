@@ -19,6 +19,7 @@ from warpdem.calibration.gap.effects import EFFECTS
 from warpdem.calibration.gap.ledger import ALPHA, NOTES
 from warpdem.calibration.gap.locate import STAGES, localise
 from warpdem.calibration.gap.observables import OBSERVABLES, unit_text
+from warpdem.calibration.gap.path import path_markdown
 
 
 def _fmt(x, digits=4) -> str:
@@ -393,6 +394,7 @@ def markdown(content: dict, scene: str, preset: str, source: str) -> str:
         name = (lambda g: f"condition {numbers[g]}" if g in numbers else g) if grouping == "condition" else str
         lines.append(f"- **by {grouping}**: " + "; ".join(
             f"{name(g['group'])} {100 * g['share']:.0f} % (rms z {_fmt(g['rms_z'], 2)})" for g in groups[:6]))
+    lines += path_markdown(content.get("path"))  # the metering device's stage flows, bounds, counting noise
     lines += ["", "## 3. Which effect, and how far the gap shrinks", "",
               ("**In-sample only**: no condition was held out, so R below is measured on the rows the effect was "
                "fitted to and overstates what it would do on a new condition. " if in_sample(content) else "") +

@@ -254,6 +254,7 @@ def _diagnose(args) -> int:
     from warpdem.calibration.gap.attribution import run_diagnosis
     from warpdem.calibration.gap.data import load_real_data, study_data
     from warpdem.calibration.gap.effects import effects_for_scene
+    from warpdem.calibration.gap.path import path_section
     from warpdem.calibration.gap.report import summary, write_report
     from warpdem.scenes.base import get_scene
 
@@ -312,6 +313,8 @@ def _diagnose(args) -> int:
         setting = {best.name: best.best} if best else None
         prediction = predict(scene, args.preset, target, list(range(args.seeds)), setting, args.device, overrides)
     content = {**summary(diag, conditions, prediction, raw["catalogue"]), "command": command_line(args)}
+    content["path"] = path_section(scene_name, args.preset, conditions, raw["runner"].results([None])[0], real,
+                                   overrides)
     content["settings"] = {**run_settings(scene, args.preset, overrides), "seeds": args.seeds, "grid": args.grid,
                            "effects": effects, "parameters": [n for n in raw["catalogue"] if n not in effects],
                            "heldout": [h + 1 for h in heldout], "worlds_simulated": raw["runner"].runs,

@@ -119,23 +119,22 @@ def condition_path(scene, params, condition: dict, seeds: list[dict], observatio
 
 def path_section(scene_name: str, preset: str, conditions: list[dict], baseline, real,
                  overrides: dict | None = None) -> dict | None:
-    """JSON of the section for a diagnosis of the metering scene, None for another scene. ``baseline``: the
+    """JSON of the section for a diagnosis of the metering scene, None for another scene; its conditions are
+    numbered from 1 in the order of ``conditions`` (the data file's, as the ledger numbers them). ``baseline``: the
     unmodified model's flat results [condition][seed] (:meth:`warpdem.calibration.gap.attribution.Runner.
     results`), ``real``: the measured :class:`~warpdem.calibration.gap.data.RealData`, ``overrides``: the
     parameters set for every run."""
     if scene_name != "metering":
         return None
     from warpdem.calibration.gap.data import condition_key
-    from warpdem.calibration.gap.report import condition_labels
     from warpdem.scenes.base import get_scene
 
     scene = get_scene(scene_name)
-    labels = condition_labels(conditions)
     out = []
-    for label, cond, seeds in zip(labels, conditions, baseline):
+    for number, (cond, seeds) in enumerate(zip(conditions, baseline), 1):
         params = scene.resolve({**cond, **(overrides or {})}, preset=preset)
         obs = {o.observable: o for o in real.for_condition(condition_key(scene_name, cond))}
-        out.append({"condition": label, **condition_path(scene, params, cond, seeds, obs)})
+        out.append({"condition": number, **condition_path(scene, params, cond, seeds, obs)})
     return {"preset": preset, "conditions": out}
 
 
@@ -164,7 +163,7 @@ def path_markdown(section: dict | None) -> list[str]:
     for c in section["conditions"]:
         b, setup = c["bounds"], c["test_setup"]
         p = c["parameters"]
-        lines += [f"### Condition {c['condition']}", "",
+        lines += [f"### Condition {c['condition']}", "",  # numbered as in the ledger (file order)
                   f"Wheel D {p['inscribed_diameter_mm']:g} mm, Z {p['grooves']}, θ {p['lead_angle_deg']:g}°, "
                   f"L {p['working_length_mm']:g} mm at {p['shaft_speed_rpm']:g} r/min; the test's cells "
                   f"{setup['cell_length_mm']:g} mm at {setup['forward_speed_m_per_s']:g} m/s "

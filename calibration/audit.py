@@ -12,7 +12,10 @@ Sections (the study's table and equation numbers):
 - Table 9 (relative errors, column ranges against Table 6, link to Table 10's centre);
 - Eq. 8 and Table 11 from Table 10, and the calibrated point that should hit 22.57°, with its t-test;
 - Eq. 12 and Table 17 from Table 16, and the optimum of Eq. 13 (D 37 mm, Z 7, 63°, 7.95 %);
-- Eq. 14 and Table 19 from Table 18, and the optimum of Eq. 15 (L 31 mm, n 28 rpm, −1°, 10.33 %).
+- Eq. 14 and Table 19 from Table 18, and the optimum of Eq. 15 (L 31 mm, n 28 rpm, −1°, 10.33 %);
+- Tables 16 and 18's centre points against the sampling distribution of a CVFU read from five cells (its SD
+  between independent runs, by Monte Carlo and in closed form): whether they can be independent runs, and so
+  whether the lack-of-fit tests of Tables 17 and 19 mean anything.
 """
 
 from __future__ import annotations
@@ -494,6 +497,68 @@ def _twin_note(fit_s: ResponseSurface, fit_o: ResponseSurface) -> Section:
     return sec
 
 
+REPLICATE_SETS = 200_000
+"""Monte Carlo sets of five independent centre runs (each a CVFU from five cells) per design."""
+SOIL_BIN_CELL_G = 21.55
+"""The mean cell mass of Table 20 [g]: the most the study's cells are known to hold."""
+
+
+def _replicates(fits: dict) -> Section:
+    """Tables 16 and 18: can five centre runs, each a CVFU read from five cells, have been independent runs?
+
+    ``fits``: {table number: its fitted quadratic ResponseSurface}. Method: between independent runs a CV read
+    from five normal cells of CV θ has SD θ sqrt(1 − c4(5)²) = 0.341 θ (``bounds.cv_reading_sd``), checked here
+    by a Monte Carlo of REPLICATE_SETS sets of five such readings at θ = the centre points' mean, which also
+    gives P(the SD of five independent readings ≤ the printed centre points'); the chi-square of (n − 1) s² / σ²
+    (4 df) is its normal-theory value. Counting noise is the floor: at Table 20's 21.55 g per cell it alone gives
+    a cell CV of 5.6 % (``bounds.counting_cv``), so even a device that adds no unevenness of its own yields
+    readings scattered by ~1.9 points between independent runs."""
+    from scipy import stats
+
+    from warpdem.calibration.gap.bounds import counting_cv, cv_reading_sd, sample_cv_readings
+
+    sec = Section("Tables 16 and 18: are the centre points independent runs?",
+                  "Tables 16 and 18 (five centre runs each, a CVFU from five cells each), Tables 17 and 19 (lack of fit)")
+    rng = np.random.default_rng(2026)
+    floor = 100.0 * cv_reading_sd(counting_cv(SOIL_BIN_CELL_G), 5)
+    for table, anova in ((16, "17"), (18, "19")):
+        fit = fits[table]
+        centre = max(fit.replicate_groups(), key=len)
+        y = fit.y[centre]
+        mean, sd = float(y.mean()), float(y.std(ddof=1))
+        expected = 100.0 * cv_reading_sd(mean / 100.0, 5)
+        readings = 100.0 * sample_cv_readings(mean / 100.0, 5, (REPLICATE_SETS, len(y)), rng)
+        mc_sd = float(readings.std(ddof=1))
+        p_mc = float(np.mean(readings.std(axis=1, ddof=1) <= sd))
+        p_chi2 = float(stats.chi2.cdf((len(y) - 1) * sd**2 / expected**2, len(y) - 1))
+        runs = f"runs {min(centre) + 1}–{max(centre) + 1} ({y.min():.2f}–{y.max():.2f} %)"
+        sec.add(f"Table {table} centre {runs}", "their SD vs that of five independent five-cell CVFU readings",
+                f"{sd:.3g}", expected, f"P(SD ≤ {sd:.3g}) = {p_mc:.1e} (Monte Carlo), {p_chi2:.1e} (chi-square)",
+                DISAGREES if p_mc < 0.01 else AGREES,
+                f"the five centre points scatter by SD {sd:.3g} points about {mean:.3g} %; independent runs, each a "
+                f"CVFU from five cells, scatter by {expected:.3g} points ({mc_sd:.3g} by Monte Carlo, "
+                f"{REPLICATE_SETS} sets), {expected / sd:.1f} × more, and even a device adding nothing to counting noise "
+                f"gives {floor:.2g} points at Table 20's 21.55 g per cell: the centre points cannot be independent runs")
+        sigma = 100.0 * np.array([cv_reading_sd(v / 100.0, 5) for v in fit.y])
+        x2 = float(np.sum((fit.residuals / sigma) ** 2))
+        sec.add(f"Table {table} all 17 runs", "residual SD of the quadratic model (not printed)", None,
+                float(np.sqrt(fit.ms_residual)), None, NOTE,
+                f"the model's residual SD is {np.sqrt(fit.ms_residual):.3g} points ({fit.df_residual} df) where each run, "
+                f"read from five cells, carries {sigma.min():.2g}–{sigma.max():.2g}: Σ (r/σ)² = {x2:.3g}, "
+                f"P(χ²_{fit.df_residual} ≤ that) = {stats.chi2.cdf(x2, fit.df_residual):.1e}; the whole table is "
+                "smoother than independent five-cell readings can be")
+        lof = next(r for r in load_table(f"table{anova}_anova_{'structural' if table == 16 else 'operating'}_printed.csv")
+                   if r["source"] == "Lack of Fit")
+        ms_pe = fit.ss_pure_error / fit.df_pure_error
+        sec.add(f"Table {anova}", "lack-of-fit test", lof["p_value"], float(fit.anova_dict()["Lack of Fit"].p), None,
+                NOTE, f"its pure error is the centre points' spread (MS {ms_pe:.3g}, SD {np.sqrt(ms_pe):.3g}), "
+                f"{(expected / np.sqrt(ms_pe)) ** 2:.0f} × smaller in variance than the noise of independent runs "
+                f"({expected:.3g}² points²): the replicates are not independent runs, so the test compares the "
+                "model's misfit with a quantity that is not the runs' noise; 'lack of fit not significant' means "
+                "nothing about the model's adequacy")
+    return sec
+
+
 def audit_paper() -> AuditReport:
     """Recompute every regression and effect table of the study from its data tables (package data)."""
     pb, effects = _plackett_burman()
@@ -504,4 +569,5 @@ def audit_paper() -> AuditReport:
     op, op_opt, fit_o = _cvfu(15, "table18_operating_bbd.csv", "table19_anova_operating_printed.csv", "14",
                               "operating", ["working_length_mm", "shaft_speed_rpm", "flap_angle_deg"], "operating parameters",
                               extra_printed_equation=True)
-    return AuditReport([pb, sa, rep, rep_opt, st, st_opt, op, op_opt, _twin_note(fit_s, fit_o)])
+    return AuditReport([pb, sa, rep, rep_opt, st, st_opt, op, op_opt, _twin_note(fit_s, fit_o),
+                        _replicates({16: fit_s, 18: fit_o})])

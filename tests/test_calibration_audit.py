@@ -40,6 +40,9 @@ EXPECTED = {
     ("Optimum of Eq. 15", "printed optimum", "minimum of the fitted model inside the bounds"),
     ("Optimum of Eq. 15", "printed optimum", "working_length of the minimum"),
     ("Optimum of Eq. 15", "printed optimum", "shaft_speed of the minimum"),
+    # the centre points agree ~9 x better than independent runs, each a CVFU read from five cells, can
+    *(("Tables 16 and 18", f"Table {t} centre runs 13–17 ({r})", "their SD vs that of five independent five-cell "
+       "CVFU readings") for t, r in ((16, "8.43–9.23 %"), (18, "12.08–13.36 %"))),
 }
 
 
@@ -94,6 +97,26 @@ def test_audit_recomputed_values_beside_printed(report):
     m = f[("Optimum of Eq. 13", "printed optimum", "minimum of the fitted model inside the bounds")]
     assert m.recomputed == pytest.approx(7.757, abs=1e-3)
     assert "matches the recomputed sum of squares" in f[("Eq. 8 and Table 11", "Model", "mean square")].note
+
+
+def test_centre_points_cannot_be_independent_runs(report):
+    # the SD of a CVFU read from five cells is 0.341 x the CV between independent runs (normal cells; the Monte
+    # Carlo check of that is in test_gap_bounds); Table 16's centre points scatter by 0.321 points about 8.66 %,
+    # Table 18's by 0.524 about 12.9 %: P(so little) ~ 3e-4 each, so the lack-of-fit tests mean nothing
+    sec = next(s for s in report.sections if s.title.startswith("Tables 16 and 18: are"))
+    by = {(f.item.split(" (")[0], f.quantity.split(" (")[0]): f for f in sec.findings}
+    t16 = by[("Table 16 centre runs 13–17", "their SD vs that of five independent five-cell CVFU readings")]
+    t18 = by[("Table 18 centre runs 13–17", "their SD vs that of five independent five-cell CVFU readings")]
+    assert t16.printed == "0.321" and t16.recomputed == pytest.approx(0.341 * 8.664, rel=2e-3)
+    assert t18.printed == "0.524" and t18.recomputed == pytest.approx(0.341 * 12.932, rel=2e-3)
+    for f in (t16, t18):
+        p_mc = float(f.tolerance.split("= ")[1].split(" ")[0])
+        assert f.status == DISAGREES and 0 < p_mc < 1e-3
+    for table, printed in (("17", "0.5127"), ("19", "0.2049")):
+        lof = by[(f"Table {table}", "lack-of-fit test")]
+        assert lof.printed == printed and "means nothing" in lof.note and lof.status == "note"
+    res = by[("Table 16 all 17 runs", "residual SD of the quadratic model")]
+    assert res.recomputed < 0.5 and "smoother than independent five-cell readings" in res.note
 
 
 def test_cli_audit_paper_writes_json(tmp_path, capsys):

@@ -130,3 +130,21 @@ def test_cv_split_adds_up_to_the_gap():
         bounds.cv_split(12.0, 8.0, 4.41, 0.0)
     with pytest.raises(ParameterError, match="sim_cvfu_pct"):
         bounds.cv_split(math.nan, 8.0, 4.41, 21.0)
+
+
+def test_sd_of_a_cv_read_from_five_cells():
+    # normal cells: SD(s / sigma) = sqrt(1 - c4^2) exactly, c4(5) = 3 sqrt(2 pi) / 8 = 0.9400; the CV's SD between
+    # independent runs is then 0.341 CV, up to the sample mean's O(CV^2) share (1 % at CV 8.7 %)
+    assert bounds.c4(5) == pytest.approx(3 * math.sqrt(2 * math.pi) / 8, rel=1e-12)
+    assert bounds.cv_reading_sd(0.1, 5) == pytest.approx(0.1 * math.sqrt(1 - bounds.c4(5) ** 2))
+    assert bounds.cv_reading_sd(0.1, 1000) == pytest.approx(0.1 / math.sqrt(2 * 999), rel=1e-3)
+    rng = np.random.default_rng(3)
+    for cv in (0.0558, 0.0866):
+        readings = bounds.sample_cv_readings(cv, 5, 400_000, rng)
+        # 400 000 readings: the SD to 0.2 %
+        assert readings.std() == pytest.approx(bounds.cv_reading_sd(cv, 5), rel=0.02)
+        assert readings.mean() == pytest.approx(bounds.c4(5) * cv, rel=0.01)
+    # counting cells at Table 20's 21.55 g (345 granules) are normal enough: the same SD from granule counts
+    cells = bounds.sample_counting_cells(21.55, 5, 6000, rng)
+    cv = cells.std(axis=1, ddof=1) / cells.mean(axis=1)
+    assert cv.std() == pytest.approx(bounds.cv_reading_sd(bounds.counting_cv(21.55), 5), rel=0.05)

@@ -41,6 +41,10 @@ add, CVFU² ≈ CV_count(m)² + CV_u². The simulated CVFU carried to the measur
 CVFU_sim→real = sqrt(max(CVFU_sim² − CV_count(m_sim)², 0) + CV_count(m_real)²). The **flow-level part** of a
 CVFU gap is CVFU_sim − CVFU_sim→real (what the other cell mass alone accounts for), the **uniformity part**
 CVFU_sim→real − CVFU_real (what the device's evenness differs by); they add up to the gap.
+
+**A CV read from five cells** is itself noisy: between independent runs its SD is about a third of the CV
+(:func:`cv_reading_sd`, :func:`sample_cv_readings`); the audit of the study (``warpdem audit paper``) reads the
+spread of its centre points against it.
 """
 
 from __future__ import annotations
@@ -248,6 +252,28 @@ def sample_counting_cells(cell_mass_g: float, cells: int, runs: int, rng, sizes=
     m = 1e3 * rho * math.pi / 6.0 * d**3
     owner = np.repeat(np.arange(counts.size), counts.ravel())
     return np.bincount(owner, weights=m, minlength=counts.size).reshape(runs, cells)
+
+
+def c4(n: int) -> float:
+    """E[s] / σ for a normal sample of ``n``: sqrt(2 / (n − 1)) Γ(n / 2) / Γ((n − 1) / 2) (0.940 at n = 5)."""
+    n = int(check_range("n", n, 2))
+    return math.sqrt(2.0 / (n - 1)) * math.exp(math.lgamma(n / 2.0) - math.lgamma((n - 1) / 2.0))
+
+
+def cv_reading_sd(cv: float, cells: int) -> float:
+    """SD between independent runs of a CV read from ``cells`` cells (eqs. 9–11: sample SD / mean) whose masses
+    are normal with coefficient of variation ``cv``: the SD of s / σ is sqrt(1 − c4²) exactly, and the sample
+    mean's own scatter (relative SD cv / √n) adds O(cv²), so cv sqrt(1 − c4(n)²) (≈ cv / sqrt(2 (n − 1)) for a
+    large n: 0.341 cv at five cells, a third of the CV itself)."""
+    return float(cv) * math.sqrt(1.0 - c4(cells) ** 2)
+
+
+def sample_cv_readings(cv: float, cells: int, shape, rng) -> np.ndarray:
+    """CVs [shape] read as the study reads them (sample SD / mean) from ``cells`` normal cell masses of CV
+    ``cv`` each, every reading an independent run: the Monte Carlo of :func:`cv_reading_sd`."""
+    shape = tuple(np.atleast_1d(shape))
+    m = 1.0 + float(cv) * rng.standard_normal(shape + (int(cells),))
+    return m.std(axis=-1, ddof=1) / m.mean(axis=-1)
 
 
 @dataclass(frozen=True)

@@ -47,17 +47,14 @@ Flow (issue 13: which is the outlier, the simulated device or the soil-bin test?
 grooves carry through the seal (the layout is in the geometry's docstring; no gap on the particle path pinches a
 particle). The study's eq. 1, q = L γ S ψ Z per turn, with the default wheel's flute area measured on its mesh, S =
 2.59 cm² (D 38 mm, tip circle 68 mm, so 15 mm deep grooves; Z 6), L = 3 cm and the bulk density γ = 0.6 × 1580 = 948
-kg/m³ gives 44 ψ g per turn, 25.8 ψ g/s at 35 rpm; the ``small`` preset measures 23 g/s at the centre point (CVFU 10
-%, one seed), a filling coefficient ψ ≈ 0.9: the simulated device agrees with the study's own equation. Table 20's
-soil-bin cells (21.7 g per 200 mm at 1 m/s) imply 108 g/s for its wheel (D 37 mm, Z 7, θ 63°, L 30 mm, 35 rpm; S =
-2.52 cm², eq. 1 at ψ = 1: 29.3 g/s), 3.7 × eq. 1. No fluted wheel of that size can deliver it: even the whole
-annulus between the root circle and a 68 mm tip circle (the study's 70 mm mounting hole is the largest it can be)
-filled at every turn gives 42.4 g/s, 2.5 × too little. Nor is the housing the limit: its seals leave no leakage path
-past the wheel, and the 50 × 29 mm outlet passes about 250 g/s (Beverloo's law for a slot, W = C ρ_b √g (L − k d)(b
-− k d)^1.5 with C 0.58, k 1.5, d 4.3 mm). So the test is the outlier: the soil-bin cells, 200 mm × 1000 mm wide,
-must have collected more than one such wheel's discharge (or the shaft ran faster than stated). The scene does not
-scale its flow to match; the ``paper`` preset's own flow comes from ``warpdem bench softening --stiffness 1`` on a
-GPU (README).
+kg/m³ gives 44 ψ g per turn, 25.8 ψ g/s at 35 rpm; ``paper`` delivers 22.1 g/s at the centre point (one H100, 3
+seeds), a filling coefficient ψ ≈ 0.86: the simulated device agrees with the study's own equation. Table 20's
+soil-bin cells (21.55 g per 200 mm at 1 m/s) imply 108 g/s for its wheel (D 37 mm, Z 7, θ 63°, L 30 mm, 35 rpm),
+185 g a turn: 3.7 × eq. 1 at ψ = 1, more than the whole root–tip annulus and 1.8 × the wheel's whole swept
+cylinder, while the 50 × 29 mm outlet passes about 250 g/s (Beverloo). No parameter of the model, nor any fluted
+wheel of that envelope, delivers it: a set-up or data question (:mod:`warpdem.calibration.gap.bounds` computes
+these bounds and what would reconcile them). The scene does not scale its flow to match; the stage results above
+say at which stage of the path a measured flow parts from the simulated one.
 
 Fidelity: ``stiffness_scale`` multiplies the fertilizer's Young's modulus (Table 13: 98 MPa); the time step
 follows its Rayleigh and Hertz times (dt ∝ E^-0.4 to E^-0.5). The ``tiny`` preset softens the fertilizer 100 ×
@@ -117,8 +114,8 @@ STAGES = (
     ("wheel", "wheel_mass_g", "wheel_flow_g_per_s", "groove discharge at the wheel (net outward through the tip "
      "circle outside the inlet's arc)"),
     ("outlet", "outlet_mass_g", "mean_mass_flow_g_per_s", f"flow gate {1e3 * GATE_DROP:.0f} mm below the outlet"),
-    ("tube_exit", "tube_exit_mass_g", "tube_exit_flow_g_per_s", "exit of a delivery tube (where a gap effect adds "
-     "one)"),
+    ("tube_exit", "tube_exit_mass_g", "tube_exit_flow_g_per_s", "a delivery tube's exit height, where a gap "
+     "effect adds a tube (what falls past it, through the tube or beside it)"),
     ("cells", "cells_mass_g", "cells_flow_g_per_s", "the sampling cells on the ground (their sum; flow = sum · V / "
      "strip length)"),
 )
@@ -373,7 +370,9 @@ class MeteringScene(Scene):
     }
     headline = ("cell_masses_g", "cvfu_pct", "mean_mass_flow_g_per_s", "shaft_torque_N_m")
 
-    conventions = {"shaft_torque_N_m": TORQUE_CONVENTION, "shaft_torque_over_time_N_m": TORQUE_CONVENTION}
+    conventions = {"shaft_torque_N_m": TORQUE_CONVENTION, "shaft_torque_over_time_N_m": TORQUE_CONVENTION,
+                   **{key: f"stage '{name}': {what}, over the window of the discharge the strip samples"
+                      for name, mass, flow, what in STAGES for key in (mass, flow)}}
 
     def write_outputs(self, out, results, worlds, seeds):
         """cell_masses.csv, mass_flow.csv and mass_flow_torque.png (:mod:`warpdem.scenes.metering_outputs`)."""

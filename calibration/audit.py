@@ -499,8 +499,12 @@ def _twin_note(fit_s: ResponseSurface, fit_o: ResponseSurface) -> Section:
 
 REPLICATE_SETS = 200_000
 """Monte Carlo sets of five independent centre runs (each a CVFU from five cells) per design."""
-SOIL_BIN_CELL_G = 21.55
-"""The mean cell mass of Table 20 [g]: the most the study's cells are known to hold."""
+
+
+def soil_bin_cell_mass() -> float:
+    """The mean grid mass of Table 20 [g] (21.55): the most the study's cells are known to hold."""
+    rows = load_table("table20_soilbin.csv")
+    return float(np.mean([float(r[f"grid{k}_g"]) for r in rows for k in range(1, 6)]))
 
 
 def _replicates(fits: dict) -> Section:
@@ -510,7 +514,8 @@ def _replicates(fits: dict) -> Section:
     from five normal cells of CV θ has SD θ sqrt(1 − c4(5)²) = 0.341 θ (``bounds.cv_reading_sd``), checked here
     by a Monte Carlo of REPLICATE_SETS sets of five such readings at θ = the centre points' mean, which also
     gives P(the SD of five independent readings ≤ the printed centre points'); the chi-square of (n − 1) s² / σ²
-    (4 df) is its normal-theory value. Counting noise is the floor: at Table 20's 21.55 g per cell it alone gives
+    (4 df) is its normal-theory value. Counting noise is the floor: at Table 20's 21.55 g per cell (its grid masses,
+:func:`soil_bin_cell_mass`) it alone gives
     a cell CV of 5.6 % (``bounds.counting_cv``), so even a device that adds no unevenness of its own yields
     readings scattered by ~1.9 points between independent runs."""
     from scipy import stats
@@ -520,7 +525,8 @@ def _replicates(fits: dict) -> Section:
     sec = Section("Tables 16 and 18: are the centre points independent runs?",
                   "Tables 16 and 18 (five centre runs each, a CVFU from five cells each), Tables 17 and 19 (lack of fit)")
     rng = np.random.default_rng(2026)
-    floor = 100.0 * cv_reading_sd(counting_cv(SOIL_BIN_CELL_G), 5)
+    cell = soil_bin_cell_mass()
+    floor = 100.0 * cv_reading_sd(counting_cv(cell), 5)
     for table, anova in ((16, "17"), (18, "19")):
         fit = fits[table]
         centre = max(fit.replicate_groups(), key=len)
@@ -538,7 +544,7 @@ def _replicates(fits: dict) -> Section:
                 f"the five centre points scatter by SD {sd:.3g} points about {mean:.3g} %; independent runs, each a "
                 f"CVFU from five cells, scatter by {expected:.3g} points ({mc_sd:.3g} by Monte Carlo, "
                 f"{REPLICATE_SETS} sets), {expected / sd:.1f} × more, and even a device adding nothing to counting noise "
-                f"gives {floor:.2g} points at Table 20's 21.55 g per cell: the centre points cannot be independent runs")
+                f"gives {floor:.2g} points at Table 20's {cell:.2f} g per cell: the centre points cannot be independent runs")
         sigma = 100.0 * np.array([cv_reading_sd(v / 100.0, 5) for v in fit.y])
         x2 = float(np.sum((fit.residuals / sigma) ** 2))
         sec.add(f"Table {table} all 17 runs", "residual SD of the quadratic model (not printed)", None,

@@ -57,6 +57,7 @@ from warpdem.calibration.executors import BatchInterrupted, LocalExecutor, Task,
 from warpdem.calibration.executors import run_batch  # noqa: F401  (also reached as campaign.run_batch)
 from warpdem.calibration.store import DONE, PENDING, CampaignStore
 from warpdem.errors import ParameterError, WarpDEMError
+from warpdem.scenes.params import did_you_mean
 
 DESIGN_KINDS = ("pb", "bbd", "ccd", "full_factorial", "steepest_ascent", "table")
 
@@ -111,11 +112,11 @@ class Campaign:
             self.batch_size = doe._count("batch_size", self.batch_size, 1)
         kind = self.design_spec.get("kind")
         if kind not in DESIGN_KINDS:
-            raise ParameterError("design.kind", kind, " | ".join(DESIGN_KINDS))
+            raise ParameterError("design.kind", kind, " | ".join(DESIGN_KINDS), did_you_mean(str(kind), DESIGN_KINDS))
         for key in self.design_spec:
             if key not in _DESIGN_KEYS[kind]:
                 raise ParameterError(f"design.{key}", self.design_spec[key], f"an option of a {kind} design: "
-                                     + ", ".join(_DESIGN_KEYS[kind][1:]))
+                                     + ", ".join(_DESIGN_KEYS[kind][1:]), did_you_mean(key, _DESIGN_KEYS[kind][1:]))
         clash = [f.name for f in self.factors if f.name in self.fixed]
         if clash:
             raise ParameterError("fixed", clash, "parameters that are not also factors")
@@ -185,7 +186,8 @@ def _factor_from(entry: dict, where: str) -> doe.Factor:
     known = ("name", "low", "high", "levels", "unit", "integer")
     for key in entry:
         if key not in known:
-            raise ParameterError(f"{where}.{key}", entry[key], "one of the factor keys " + ", ".join(known))
+            raise ParameterError(f"{where}.{key}", entry[key], "one of the factor keys " + ", ".join(known),
+                                 did_you_mean(key, known))
     name = entry.get("name")
     if "levels" in entry:
         lv = entry["levels"]
@@ -208,8 +210,6 @@ def campaign_from_dict(data: dict, default_name: str = "campaign") -> Campaign:
     """A :class:`Campaign` from the parsed TOML table (see the module docstring)."""
     for key in data:
         if key not in _TOP_KEYS:
-            from warpdem.scenes.params import did_you_mean
-
             raise ParameterError("campaign key", key, ", ".join(_TOP_KEYS), did_you_mean(key, _TOP_KEYS))
     for key in ("scene", "design", "factors", "responses"):
         if key not in data:
@@ -236,7 +236,7 @@ def campaign_from_dict(data: dict, default_name: str = "campaign") -> Campaign:
 
     presets = get_scene(data["scene"]).presets  # the scene's own (the metering scene adds paper-soft-*)
     if preset not in presets:
-        raise ParameterError("preset", preset, " | ".join(presets))
+        raise ParameterError("preset", preset, " | ".join(presets), did_you_mean(str(preset), presets))
     return Campaign(name=data.get("name", default_name), scene=data["scene"], factors=factors, design_spec=dict(design),
                     responses=tuple(responses), preset=preset, seeds_per_row=data.get("seeds_per_row", 1),
                     seed=data.get("seed", 0), fixed=fixed, device=data.get("device"), batch_size=data.get("batch_size"))
@@ -265,7 +265,6 @@ def check_campaign(campaign: Campaign) -> list:
     of the scene, every response a scalar result of it, and every design point (row) resolves within the
     parameters' accepted ranges. Errors name the factor, response or row, the value as typed and a did-you-mean.
     Returns the resolved parameters of the first task of each design row."""
-    from warpdem.scenes.params import did_you_mean
     from warpdem.scenes.base import get_scene
 
     scene = get_scene(campaign.scene)

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -96,16 +97,30 @@ def _check_seeds(seeds) -> list[int]:
 DROP_MATERIALS = ("fertilizer", "PA", "PC", "PLA")
 
 
-def drop_rig(preset: str = "small", device=None, seeds=(0, 1, 2)) -> dict:
-    """Restitution from the rebound height on each plate material, one batch of worlds (material × seed)."""
-    from warpdem.scenes.base import advance
+def _advance(sim, label: str, log) -> None:
+    """Run a rig's batch, with a progress bar on stderr (compiling kernels, then the time left) when it logs."""
+    from warpdem.scenes.base import Progress, advance
+
+    bar = Progress(label, enabled=log is not None)
+    try:
+        advance(sim, progress=bar)
+        bar(1.0)
+    finally:
+        bar.close()
+
+
+def drop_rig(preset: str = "small", device=None, seeds=(0, 1, 2), log=None) -> dict:
+    """Restitution from the rebound height on each plate material, one batch of worlds (material × seed);
+    ``log``: a function for progress lines (None: silent)."""
     from warpdem.scenes.drop import SCENE
     from warpdem.scenes.materials import FERTILIZER, pair_defaults
 
     seeds = _check_seeds(seeds)
     worlds = [SCENE.resolve({"material": m}, (), preset) for m in DROP_MATERIALS for _ in seeds]
+    if log:
+        log(f"drop rig: {len(DROP_MATERIALS)} plates x {len(seeds)} seeds, one batch of {len(worlds)} worlds")
     sim = SCENE.build(worlds, seeds * len(DROP_MATERIALS), device)
-    advance(sim)
+    _advance(sim, "drop rig", log)
     results = SCENE.measure(sim)
     rows = []
     for i, m in enumerate(DROP_MATERIALS):
@@ -176,10 +191,10 @@ def incline_readings(preset: str = "small") -> list[dict]:
     return rows
 
 
-def incline_rig(preset: str = "small", device=None, seeds=(0, 1, 2), readings=None) -> dict:
+def incline_rig(preset: str = "small", device=None, seeds=(0, 1, 2), readings=None, log=None) -> dict:
     """One batch: every reading × material × seed at Table 5's μr (Table 13 defaults), and the study's μr sweep
-    (Table 3's 0.10–0.20) of every reading × material, inverted as the study did (Tables 4–5)."""
-    from warpdem.scenes.base import advance
+    (Table 3's 0.10–0.20) of every reading × material, inverted as the study did (Tables 4–5); ``log``: a
+    function for progress lines (None: silent)."""
     from warpdem.scenes.incline import (PAPER_TABLE5, RELEASE_READINGS, SCENE, SWEEP_MU_R, invert_distances,
                                         measured_rolling_distances)
     from warpdem.scenes.materials import MACHINE_MATERIALS
@@ -199,8 +214,11 @@ def incline_rig(preset: str = "small", device=None, seeds=(0, 1, 2), readings=No
                 worlds.append(SCENE.resolve({"material": m, "release_reading": reading, "rolling_friction": mu},
                                             (), preset))
                 world_seeds.append(seeds[0])
+    if log:
+        log(f"incline rig: {len(readings)} readings x {len(MACHINE_MATERIALS)} plates (seeds and the μr sweep), one "
+            f"batch of {len(worlds)} worlds")
     sim = SCENE.build(worlds, world_seeds, device)
-    advance(sim)
+    _advance(sim, "incline rig", log)
     results = SCENE.measure(sim)
     distance = [r["rolling_distance_mm"].value for r in results]
     rows = []
@@ -297,7 +315,6 @@ def repose_factors(variants=tuple(REPOSE_VARIANTS), preset: str = "small", devic
     ``cone_angle_deg`` (atan of pile height over base radius, a silhouette-like reading) as seed statistics,
     the error against 22.57°, the batch's dt and wall time."""
     from warpdem.calibration.gap.effects import build_with_effects
-    from warpdem.scenes.base import advance
     from warpdem.scenes.repose import SCENE
 
     seeds = _check_seeds(seeds)
@@ -306,13 +323,18 @@ def repose_factors(variants=tuple(REPOSE_VARIANTS), preset: str = "small", devic
            "edem_verification_deg": list(PAPER["verification_deg"]), "tolerance_deg": REPOSE_TOLERANCE_DEG,
            "device": None, "wall_time_s": 0.0, "rows": []}
     if command:
-        out["command"] = command
+        from warpdem.io.provenance import provenance
+
+        out.update(provenance(command))
     for (scale, law), names in batches:
         t0 = time.perf_counter()
         worlds = [worlds_of[n] for n in names for _ in seeds]
         shapes = [REPOSE_VARIANTS[n][1].get("effects") for n in names for _ in seeds]
+        if log:
+            log(f"repose batch stiffness_scale {scale:.4g}, {law}: {', '.join(names)} x {len(seeds)} seeds, "
+                f"{len(worlds)} worlds")
         sim = build_with_effects(SCENE, worlds, seeds * len(names), device, shapes)
-        advance(sim)
+        _advance(sim, "repose rig", log)
         results = SCENE.measure(sim)
         wall = time.perf_counter() - t0
         out["device"] = str(sim.model.device)
@@ -327,14 +349,31 @@ def repose_factors(variants=tuple(REPOSE_VARIANTS), preset: str = "small", devic
                 cylinder_mm=[worlds_of[name]["cylinder_diameter_mm"], worlds_of[name]["cylinder_height_mm"]],
                 fill_mass_g=worlds_of[name]["fill_mass_g"], effects=REPOSE_VARIANTS[name][1].get("effects"),
                 **stats,
+                failed_seeds=_failures(seeds, mine),
                 settled=all(bool(r["settled"].value) for r in mine),
                 particles_in_cylinder=max(int(r["particles_in_cylinder"].value) for r in mine),
                 dt_s=sim.solver.dt, batch_wall_s=wall))
         if log:
-            log(f"repose batch stiffness_scale {scale:.4g}, {law}: {', '.join(names)} x {len(seeds)} seeds, "
-                f"{wall:.0f} s")
+            log(f"repose batch done in {wall:.0f} s")
+            for row in out["rows"][-len(names):]:
+                for f in row["failed_seeds"]:
+                    log(f"  {row['variant']}, seed {f['seed']}: {f['reason']}")
+                if row["failed_seeds"]:
+                    log(f"  {row['variant']}: {len(row['failed_seeds'])} of {len(seeds)} seeds gave no angle; its "
+                        f"statistics pool the {len(seeds) - len(row['failed_seeds'])} measured")
         if json_path:
             Path(json_path).write_text(json.dumps(out, indent=2))
+    return out
+
+
+def _failures(seeds, results) -> list[dict]:
+    """The seeds of a repose row whose angle could not be measured, each with the scene's reason."""
+    out = []
+    for seed, r in zip(seeds, results):
+        angle = r["repose_angle_deg"].value
+        if angle is None or not math.isfinite(angle):
+            reason = r["measurement_failure"].value if "measurement_failure" in r else None
+            out.append({"seed": int(seed), "reason": reason or "no angle of repose (reason not recorded)"})
     return out
 
 
@@ -368,7 +407,8 @@ def merge_repose_factors(parts: list[dict]) -> dict:
                 raise ParameterError("--merge", f"{name}.{key}", f"the same in every file ({rows[0][key]} in file 1)")
         stats = _angle_stats([v for r in rows for v in r["angle_deg"]["values"]],
                              [v for r in rows for v in r["cone_angle_deg"]["values"]])
-        out["rows"].append({**rows[0], **stats, "settled": all(r["settled"] for r in rows),
+        out["rows"].append({**rows[0], **stats, "failed_seeds": [f for r in rows for f in r.get("failed_seeds", [])],
+                            "settled": all(r["settled"] for r in rows),
                             "particles_in_cylinder": max(r["particles_in_cylinder"] for r in rows),
                             "batch_wall_s": sum(r["batch_wall_s"] for r in rows)})
     return out
@@ -377,23 +417,28 @@ def merge_repose_factors(parts: list[dict]) -> dict:
 # --- report ----------------------------------------------------------------------------------------------------
 
 
+RIGS = ("drop", "incline", "repose")
+"""The rigs of :func:`run_rigs` (``warpdem calibrate rigs --rigs``)."""
+
+
 def run_rigs(preset: str = "small", device=None, seeds=(0, 1, 2), out="rigs_report", rigs=("drop", "incline", "repose"),
              log=print, command: str | None = None) -> dict:
     """Every rig of ``rigs`` at ``preset``; writes ``out/rigs.json``, ``out/rigs.md`` and ``out/<rig>.png``
     (``command``: how the report was made, for its header)."""
+    from warpdem.io.provenance import provenance
+    from warpdem.scenes.params import did_you_mean
+
     out = Path(out)
+    for r in rigs:
+        if r not in RIGS:
+            raise ParameterError("rigs", r, ", ".join(RIGS), did_you_mean(r, RIGS))
     out.mkdir(parents=True, exist_ok=True)
-    unknown = [r for r in rigs if r not in ("drop", "incline", "repose")]
-    if unknown:
-        raise ParameterError("rigs", unknown[0], "drop, incline, repose")
     t0 = time.perf_counter()
-    result = {"preset": preset, "seeds": list(seeds), "rigs": {}}
-    if command:
-        result["command"] = command
+    result = {"preset": preset, "seeds": list(seeds), "rigs": {}, **provenance(command)}
     if "drop" in rigs:
-        result["rigs"]["drop"] = drop_rig(preset, device, seeds)
+        result["rigs"]["drop"] = drop_rig(preset, device, seeds, log)
     if "incline" in rigs:
-        result["rigs"]["incline"] = incline_rig(preset, device, seeds)
+        result["rigs"]["incline"] = incline_rig(preset, device, seeds, log=log)
     if "repose" in rigs:
         result["rigs"]["repose"] = repose_factors(RIG_VARIANTS, preset, device, seeds, log=log)
     import warp as wp
@@ -473,8 +518,11 @@ def report_markdown(result: dict, plots: dict | None = None) -> str:
         for r in d["rows"]:
             cone_error = r["cone_angle_deg"]["mean"] - d["target_deg"]
             cone_ok = "yes" if abs(cone_error) <= d["tolerance_deg"] else "no"
-            L.append(f"| {r['variant']}: {r['description']} | {r['stiffness_scale']:.4g} | {r['rolling_model']} | "
-                     f"{_pm(r['angle_deg'])} | {_pm(r['cone_angle_deg'])} | {r['error_deg']:+.2f} | "
+            failed = r.get("failed_seeds") or []
+            seeds_note = (f" ({len(failed)} of {r['angle_deg']['n'] + len(failed)} seeds gave no angle)" if failed
+                          else "")
+            L.append(f"| {r['variant']}: {r['description']}{seeds_note} | {r['stiffness_scale']:.4g} | "
+                     f"{r['rolling_model']} | {_pm(r['angle_deg'])} | {_pm(r['cone_angle_deg'])} | {r['error_deg']:+.2f} | "
                      f"{cone_error:+.2f} | {r['angle_deg']['mean'] - edem['mean']:+.2f} | "
                      f"{'yes' if r['within_target'] else 'no'} / {cone_ok} |")
         L += [""] + ([f"![repose]({plots['repose']})", ""] if "repose" in plots else [])
@@ -539,16 +587,13 @@ def _factor_report(result: dict) -> str:
 def run_cli(args) -> int:
     """``warpdem calibrate rigs`` (arguments in :mod:`warpdem.cli.calibrate`): the rig report, or with
     ``--variants`` the repose factor study (``OUT/repose_factors.json``, rewritten after every batch)."""
-    import warp as wp
-
     if args.seeds < 1:
         raise ParameterError("--seeds", args.seeds, "an integer ≥ 1")
     first = getattr(args, "first_seed", 0)
     if first < 0:
         raise ParameterError("--first-seed", first, "an integer ≥ 0")
     seeds = range(first, first + args.seeds)
-    wp.config.quiet = True
-    log = None if args.quiet else print
+    log = None if args.quiet else (lambda m: print(m, file=sys.stderr))
     out = Path(args.out)
     command = f"warpdem calibrate rigs --preset {args.preset} --seeds {args.seeds}" + (
         f" --first-seed {first}" if first else "") + (f" --device {args.device}" if args.device else "")

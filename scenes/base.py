@@ -19,6 +19,7 @@ from typing import Any, Callable, NamedTuple
 import numpy as np
 
 from warpdem.errors import ParameterError, SimulationError, WarpDEMError
+from warpdem.io.provenance import command_line, provenance, versions
 from warpdem.scenes.params import ParamSet, ResolvedParams, did_you_mean
 
 PRESETS = ("tiny", "small", "paper")
@@ -220,6 +221,51 @@ class WallLimitReached(Exception):
                          f"checkpoint {self.checkpoint}")
 
 
+class Interrupted(WallLimitReached):
+    """The user stopped the run (Ctrl-C): like :class:`WallLimitReached`, the end of the current interval was
+    checkpointed and the run resumes from there; the command exits 130."""
+
+    reason = "interrupted (Ctrl-C)"
+
+    def __init__(self, checkpoint: Path, time: float, duration: float):
+        super().__init__(checkpoint, time, duration)
+        self.args = (f"interrupted (Ctrl-C) at t = {self.time:.6g} s of {self.duration:.6g} s; checkpoint "
+                     f"{self.checkpoint}",)
+
+
+class StopRequest:
+    """Ctrl-C as a request to stop at the end of the current interval (checkpointed there, see :func:`advance`)
+    instead of in the middle of a step: the first SIGINT sets :attr:`requested` and says so on stderr; a second
+    one interrupts at once. A context manager; it installs its handler only in the main thread."""
+
+    def __init__(self):
+        self.requested = False
+        self._previous = None
+
+    def _handler(self, signum, frame):
+        import sys
+
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+        print("\nwarpdem: stopping at the end of this interval to keep the run (Ctrl-C again: stop at once, "
+              "keeping only the last checkpoint)", file=sys.stderr)
+
+    def __enter__(self) -> "StopRequest":
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import signal
+
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+
+
 def wall_deadline(limit_s: float | None, field: str = "--wall-limit", start: float | None = None) -> float | None:
     """The epoch time [s] (``time.time()``, comparable across processes and hosts of one cluster) at which a
     ``limit_s`` wall-time limit counted from ``start`` (default now) passes; None without a limit."""
@@ -249,7 +295,7 @@ def resume_message(stop: Exception, argv: list[str], option: str | None = None, 
 
 
 def advance(sim: Simulation, duration: float | None = None, progress=None, frames=None, frame_interval=None,
-            control=None, deadline: float | None = None) -> None:
+            control=None, deadline: float | None = None, stop: StopRequest | None = None) -> None:
     """Run ``sim`` for ``duration`` (default: the scene's) calling its hooks every ``hook_interval`` and writing
     frames every ``frame_interval`` [s]. ``progress(done_fraction)`` is called after every hook interval.
 
@@ -257,7 +303,9 @@ def advance(sim: Simulation, duration: float | None = None, progress=None, frame
     a checkpoint and return the loop position to continue from; ``control.after_interval(sim, loop)`` runs at
     the end of every interval (checkpoints). ``deadline`` (epoch seconds, :func:`wall_deadline`): once it has
     passed, the end of the current interval is checkpointed through ``control.save`` and
-    :class:`WallLimitReached` is raised; every call advances at least one interval, so repeated resumes end."""
+    :class:`WallLimitReached` is raised; every call advances at least one interval, so repeated resumes end.
+    ``stop`` (a :class:`StopRequest`): once ``stop.requested`` (Ctrl-C), the end of the current interval is
+    checkpointed the same way and :class:`Interrupted` is raised (KeyboardInterrupt without a checkpoint folder)."""
     solver = sim.solver
     total = sim.duration if duration is None else duration
     if deadline is not None and control is None:
@@ -291,6 +339,13 @@ def advance(sim: Simulation, duration: float | None = None, progress=None, frame
             if deadline is not None and more and time.time() >= deadline:
                 solver.check()  # a blown-up state is an error now, never a checkpoint to resume
                 raise WallLimitReached(control.save(sim, position), sim.state.time - start, total)
+            if stop is not None and stop.requested and more:
+                if control.directory is None:
+                    raise KeyboardInterrupt
+                solver.check()
+                raise Interrupted(control.save(sim, position), sim.state.time - start, total)
+        elif stop is not None and stop.requested:
+            raise KeyboardInterrupt
     solver.check()
 
 
@@ -475,21 +530,26 @@ def run_scene(
     if deadline is not None and out is None:
         raise ParameterError("deadline", deadline, "a value only together with an output folder (out) that holds "
                              "its checkpoint")
+    if out is not None:
+        out = io.check_output_dir(out, "--out", create=False)  # checked now, made once the build has succeeded
+    checkpoint = _resume_checkpoint(resume)  # a folder without checkpoints fails before the build
+    t0 = time.perf_counter()
+    sim = scene.build(worlds, seeds, device)  # a refused value (an unstable dt) fails here: nothing written yet
+    build_s = time.perf_counter() - t0
     log = None
     if out is not None:
-        out = io.check_output_dir(out, "--out")
+        io.check_output_dir(out, "--out")
+        if resume is None:
+            cleared = io.clear_previous_run(out)
+            if cleared:
+                import sys
+
+                print(f"warpdem: {out} held an earlier run: removed its {', '.join(cleared)} (run.log keeps its "
+                      "lines)", file=sys.stderr)
         log = io.RunLog(out / RUN_LOG)
         log.line(f"command: {command or command_line()}")
         log.line("versions: " + ", ".join(f"{k} {v}" for k, v in versions().items()))
         log.line(f"scene {scene.name}, preset {preset or '-'}, {len(worlds)} world(s), seeds {seeds}")
-    t0 = time.perf_counter()
-    try:
-        sim = scene.build(worlds, seeds, device)
-    except WarpDEMError as err:
-        if log is not None:
-            log.line(f"FAILED in the build: {err}")
-        raise
-    build_s = time.perf_counter() - t0
     if frame_interval == "auto":
         frame_interval = sim.duration / DEFAULT_FRAME_COUNT if sim.duration > 0 else None
     frames = io.FrameWriter(out) if out is not None and frame_interval else None
@@ -498,14 +558,25 @@ def run_scene(
                  f"simulated time {sim.duration:.6g} s, particle capacity {sim.model.particle_count}, "
                  f"built in {build_s:.1f} s")
     bar = Progress(f"{scene.name}", enabled=progress)
-    control, dog = _robustness(sim, scene, worlds, seeds, out, checkpoint_every, resume, watchdog)
+    control, dog = _robustness(sim, scene, worlds, seeds, out, checkpoint_every, checkpoint, watchdog)
     try:
-        advance(sim, progress=bar, frames=frames, frame_interval=frame_interval, control=control, deadline=deadline)
+        with StopRequest() as stop:
+            advance(sim, progress=bar, frames=frames, frame_interval=frame_interval, control=control,
+                    deadline=deadline, stop=stop)
         bar(1.0)
     except SimulationError as err:
         if log is not None:
             log.line(f"FAILED: {err}")
         raise SimulationError(f"{err}\n{control.describe_last()}") from None
+    except WallLimitReached as halt:
+        if log is not None:
+            log.line(f"stopped: {halt}; resume with the same command and --resume {out}")
+        raise
+    except KeyboardInterrupt:
+        if log is not None:
+            log.line(f"interrupted (Ctrl-C) at t = {sim.state.time:.6g} s of {sim.duration:.6g} s, no checkpoint; "
+                     "the frames so far are kept")
+        raise
     finally:
         bar.close()
     results = scene.measure(sim)
@@ -566,29 +637,6 @@ def _write_run_outputs(scene, sim, worlds, seeds, results, out, frames, renders,
     return written
 
 
-def command_line() -> str:
-    """This process's command line as a shell would take it (``warpdem run drop ...`` for the console script)."""
-    import shlex
-    import sys
-
-    argv = list(sys.argv) or ["python"]
-    if Path(argv[0]).name in ("warpdem", "__main__.py"):
-        argv[0] = "warpdem"
-    return shlex.join(argv)
-
-
-def versions() -> dict[str, str]:
-    """Versions of what produced a result: warpdem, Warp, NumPy, Python."""
-    import platform
-
-    import warp as wp
-
-    import warpdem
-
-    return {"warpdem": warpdem.__version__, "warp": wp.__version__, "numpy": np.__version__,
-            "python": platform.python_version()}
-
-
 def device_name(device) -> str:
     """The card's name for a CUDA device (e.g. ``NVIDIA H100 80GB HBM3``), the processor's model for the CPU."""
     import warp as wp
@@ -645,8 +693,7 @@ def run_summary(scene: Scene, sim: Simulation, worlds, seeds, results, preset: s
     summary = {
         "scene": scene.name,
         "preset": preset,
-        "command": command or command_line(),
-        "versions": versions(),
+        **provenance(command),
         "warpdem_version": versions()["warpdem"],
         "device": str(sim.model.device),
         "device_name": device_name(sim.model.device),
@@ -664,12 +711,23 @@ def run_summary(scene: Scene, sim: Simulation, worlds, seeds, results, preset: s
     return summary
 
 
-def _robustness(sim, scene, worlds, seeds, out, checkpoint_every, resume, watchdog):
-    """Watchdog, particle accounting and checkpointing of a run (the robustness hooks of :func:`run_scene`)."""
+def _resume_checkpoint(resume):
+    """The checkpoint ``resume`` (a file or a run folder) names, or None; invalid newer files are skipped with a
+    warning on stderr, a folder without any fails (a ParameterError)."""
     import sys
 
+    from warpdem.engine.checkpoint import latest_checkpoint
+
+    if not resume:
+        return None
+    return latest_checkpoint(resume, warn=lambda m: print(f"warpdem: {m}", file=sys.stderr))
+
+
+def _robustness(sim, scene, worlds, seeds, out, checkpoint_every, checkpoint, watchdog):
+    """Watchdog, particle accounting and checkpointing of a run (the robustness hooks of :func:`run_scene`;
+    ``checkpoint``: the one to resume from, or None)."""
     from warpdem.engine.accounting import start_accounting
-    from warpdem.engine.checkpoint import CHECKPOINT_DIR, Checkpointer, latest_checkpoint
+    from warpdem.engine.checkpoint import CHECKPOINT_DIR, Checkpointer
     from warpdem.engine.watchdog import install_watchdog
 
     dog = None
@@ -677,7 +735,7 @@ def _robustness(sim, scene, worlds, seeds, out, checkpoint_every, resume, watchd
         dog = install_watchdog(sim, **(watchdog if isinstance(watchdog, dict) else {}))
     start_accounting(sim)
     run = {"scene": scene.name, "params": [_jsonable(w.as_dict()) for w in worlds], "seeds": list(seeds)}
-    ck = latest_checkpoint(resume, warn=lambda m: print(f"warpdem: {m}", file=sys.stderr)) if resume else None
+    ck = checkpoint
     directory = Path(out) / CHECKPOINT_DIR if out is not None else None
     control = Checkpointer(directory, checkpoint_every, run, resume_from=ck)
     return control, dog

@@ -298,13 +298,15 @@ class ReposeScene(Scene):
             rim = stage.pose(("cylinder", w))[1][2]  # bottom rim height now [m]
             rho = np.hypot(x[:, 0], x[:, 1])
             inside = int(np.count_nonzero((rho < 0.5e-3 * p["cylinder_diameter_mm"]) & (x[:, 2] - r > rim)))
+            failure = None
             try:
                 pile = repose_angle(x, r, centre=(0.0, 0.0, 0.0), floor_height=0.0, sector_count=p["sector_count"])
                 angle, sd = pile.mean_deg, pile.sd_deg
                 base_radius = float(np.nanmean(pile.pile_radius))
                 sectors = pile.sector_deg.tolist()
-            except ParameterError:
+            except ParameterError as err:
                 angle, sd, base_radius, sectors = math.nan, math.nan, math.nan, []
+                failure = measurement_failure(err)
             factory = sim.outputs.factories[w]
             rms = float(np.sqrt(np.mean(np.sum(qd[on] ** 2, axis=1)))) if on.any() else 0.0
             out.append({
@@ -324,8 +326,15 @@ class ReposeScene(Scene):
                 "settled": Measurement(bool(1e3 * rms < p["settle_speed_mm_per_s"])),
                 "extra_settle_s": Measurement(settle_time, "s"),
                 "dt_s": Measurement(sim.solver.dt, "s"),
+                "measurement_failure": Measurement(failure),
             })
         return out
+
+
+def measurement_failure(err: ParameterError) -> str:
+    """Why :func:`repose_angle` gave no angle (the ``measurement_failure`` result; NaN angle and base radius):
+    the flank-fit requirement it names and the pile it met."""
+    return f"no angle of repose: the flank fit needs {err.accepted}; this world left {err.value}"
 
 
 def rms_speed(sim) -> np.ndarray:

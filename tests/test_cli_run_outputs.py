@@ -261,10 +261,12 @@ def test_plane_patches_meet_where_the_incline_meets_the_floor():
     assert (incline.vertices @ uphill).max() == pytest.approx(reach + margin, rel=1e-5)  # past it by the margin
 
 
-def test_a_refused_build_is_in_the_run_log(tmp_path, capsys):
-    assert main(DROP + ["--set", "dt=1e-3", "--out", str(tmp_path)]) == 2
-    log = (tmp_path / "run.log").read_text()
-    assert "command: warpdem run drop" in log and "FAILED in the build: dt = 0.001" in log
+def test_a_refused_build_writes_nothing(tmp_path, capsys):
+    """An unstable --set dt is refused at the build, before the run folder or its run.log exists (issue 26)."""
+    out = tmp_path / "runs" / "drop"
+    assert main(DROP + ["--set", "dt=1e-3", "--out", str(out)]) == 2
+    _one_error_line(capsys, "dt = 0.001", "--force-dt")
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_a_resumed_series_keeps_only_frames_its_folder_holds(tmp_path):

@@ -115,7 +115,9 @@ def test_worker_processes_give_the_results_of_one_process_and_feed_the_store(tmp
         got = two.results(VARIANTS)
         assert len(two._pools) == 2
     assert two._pools == []  # the with block stopped its worker processes
-    assert two.runs == 12 and len(lines) == 3  # three chunks of one variant, over two processes
+    # the stage's line, then one per chunk (three chunks of one variant, over two processes): worlds done of total
+    assert two.runs == 12 and len(lines) == 4 and "12 worlds (3 variants x 2 conditions x 2 seeds)" in lines[0]
+    assert [line.split()[0] for line in lines[1:]] == ["4/12", "8/12", "12/12"]
     for a, b in zip(np.ravel(one), np.ravel(got)):
         assert b["restitution"][0] == pytest.approx(a["restitution"][0], rel=1e-9)
     again = Runner(scene, "tiny", CONDITIONS, [0, 1], "cpu", {"dt": 5e-6}, store, workers=2)

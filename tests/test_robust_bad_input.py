@@ -1,5 +1,6 @@
 """Bad input through the user-facing entry point (``warpdem run`` via warpdem.cli.main): every case gives one
-clear message naming the field, the value and what is accepted, exit code 2 and no Python traceback.
+clear message naming the field, the value and what is accepted, exit code 2 and no Python traceback, and
+writes nothing (issue 26: every check runs before anything is written).
 
 Configs, parameters, time step and devices go through the drop scene. Meshes, geometry, pairs and capacities go
 through ``probe``, a scene defined here and registered for the test only, whose build calls the same library
@@ -205,9 +206,11 @@ def test_bad_input_gives_one_clear_message(name, argv, fragments, tmp_path, caps
     args = _expand(argv, tmp_path)
     if args[0].endswith(".toml"):
         args = [args[0], "--device", "cpu", "--no-render"]
+    before = sorted(tmp_path.rglob("*"))
     rc = main(["run", *args])
     err = capsys.readouterr().err
     assert rc == 2, err
+    assert sorted(tmp_path.rglob("*")) == before, "a refused run wrote files"  # every check before any write
     assert "Traceback" not in err
     message = [line for line in err.splitlines() if line.startswith("warpdem run: error:")]
     assert len(message) == 1, err

@@ -10,6 +10,10 @@ Importing warpdem imports Warp and NumPy only; trimesh, scipy, pyvista and matpl
 
 __version__ = "0.1.0"
 
+from warpdem.engine.warp_logging import configure_warp_logging as _configure_warp_logging, env_verbose as _env_verbose
+
+_configure_warp_logging(_env_verbose())  # quiet Warp (no banner) unless WARPDEM_VERBOSE=1
+
 from warpdem.engine.builder import ModelBuilder, resolve_device
 from warpdem.engine.contact_model import ContactModel
 from warpdem.errors import CapacityError, ParameterError, SimulationError, WarpDEMError

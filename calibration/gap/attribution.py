@@ -107,14 +107,15 @@ def split_variant(variant) -> tuple[dict, dict]:
 
 
 def simulate(scene, preset: str, conditions: list[dict], seeds: list[int], variants: list, device=None,
-             overrides: dict | None = None) -> list[list[list[dict]]]:
+             overrides: dict | None = None, progress=None) -> list[list[list[dict]]]:
     """Flattened results [variant][condition][seed] (dicts observable → (value, unit)): the scene's results and
     the derived ones (:mod:`warpdem.calibration.gap.observables`), restricted to the observables the diagnosis
     compares for the scene.
 
     ``overrides``: scene parameters applied to every world (e.g. a time step); a parameter candidate's value
     goes over them. Every (variant, condition, seed) is one world; worlds that agree in :func:`batch_keys` are
-    one batched build."""
+    one batched build. ``progress(worlds)``, if given, is called as the builds advance with the worlds done so far
+    (a float: a build's worlds count in proportion to its simulated time)."""
     from warpdem.calibration.gap.observables import derived, selected
     from warpdem.scenes.base import advance
 
@@ -129,9 +130,11 @@ def simulate(scene, preset: str, conditions: list[dict], seeds: list[int], varia
     for job in jobs:
         groups.setdefault(tuple(str(job[4].values.get(k)) for k in keys), []).append(job)
     out = [[[None] * len(seeds) for _ in conditions] for _ in variants]
+    done = 0
     for group in groups.values():
         sim = build_with_effects(scene, [j[4] for j in group], [j[3] for j in group], device, [j[5] for j in group])
-        advance(sim)
+        advance(sim, progress=None if progress is None else lambda f, d=done, n=len(group): progress(d + f * n))
+        done += len(group)
         for (vi, c, si, _, params, _), r in zip(group, scene.measure(sim)):
             out[vi][c][si] = selected(scene.name, flatten_results({**r, **derived(scene.name, params, r)}))
     return out
@@ -237,8 +240,10 @@ class Runner:
     ``store``: a :class:`warpdem.calibration.store.CampaignStore` (SQLite) that keeps every finished call's
     results under a campaign named by the hash of what they depend on (scene, preset, conditions, seeds,
     overrides, warpdem version); a run that is stopped (a wall-time limit, a killed process) and started again
-    with the same store simulates only what it had not finished. ``progress``: called with a line after every
-    call of :func:`simulate` made in chunks.
+    with the same store simulates only what it had not finished. ``progress``: called with a line of text as
+    the work goes on: what each call of :meth:`results` simulates (its stage: the unmodified model, the prior
+    grids of which candidates, the fine runs), then its worlds done of total with the time so far and an
+    estimate of the time left, every tenth of the total or :data:`PROGRESS_EVERY_S`, whichever comes first.
 
     ``workers`` > 1: the chunks run in that many worker processes at once (each one Warp context: on the CPU
     one core each, since a Warp CPU kernel is one thread; on CUDA one visible GPU each, pinned through
@@ -284,23 +289,36 @@ class Runner:
         else:
             step = max(1, -(-len(missing) // max(1, len(self.plan))))
         parts = [missing[i:i + step] for i in range(0, len(missing), step)]
+        meter = _WorldMeter(self.progress, len(missing) * per_variant, self.runs, self.loaded)
+        if missing:
+            meter.start(f"stage {self._stage + 1}, {stage_label(missing)}: {len(missing) * per_variant} worlds "
+                        f"({len(missing)} variant{'s' if len(missing) != 1 else ''} x {len(self.conditions)} "
+                        f"condition{'s' if len(self.conditions) != 1 else ''} x {len(self.seeds)} seeds)")
+            self._stage += 1
         done = 0
         for part, res in (self._parallel(parts) if len(self.plan) > 1 and len(parts) > 1 else
-                          ((part, self._simulate(part)) for part in parts)):
+                          ((part, self._simulate(part, lambda w, d=done: meter(d + w))) for part in parts)):
             for v, r in zip(part, res):
                 self.cache[variant_key(v)] = r
                 if self.store is not None:
                     self.store.set_value(self.campaign, "variant:" + variant_key(v), r)
             self.runs += len(part) * per_variant
-            done += len(part)
-            if self.progress and len(parts) > 1:
-                self.progress(f"    {done}/{len(missing)} variants simulated ({self.runs} worlds)")
+            done += len(part) * per_variant
+            meter(done, force=len(parts) > 1)
         return [self.cache[variant_key(v)] for v in variants]
 
-    def _simulate(self, part):
-        # looked up at call time, so a test may stand in for the simulation
-        return sys.modules[__name__].simulate(self.scene, self.preset, self.conditions, self.seeds, part,
-                                              self.device, self.overrides)
+    _stage = 0
+    """Calls of :meth:`results` that simulated something (the stage numbers of the progress lines)."""
+
+    def _simulate(self, part, progress=None):
+        # looked up at call time, so a test may stand in for the simulation (without a progress argument)
+        import inspect
+
+        run = sys.modules[__name__].simulate
+        if progress is not None and self.progress is not None and "progress" in inspect.signature(run).parameters:
+            return run(self.scene, self.preset, self.conditions, self.seeds, part, self.device, self.overrides,
+                       progress=progress)
+        return run(self.scene, self.preset, self.conditions, self.seeds, part, self.device, self.overrides)
 
     def _parallel(self, parts):
         """(part, results) of every part as the worker processes finish them, each worker fed the next part."""
@@ -342,6 +360,56 @@ class Runner:
     def matrices(self, variants: list, rows) -> list[np.ndarray]:
         """[row, seed] arrays of ``variants`` for ``rows``."""
         return [sim_matrix(r, rows) for r in self.results(variants)]
+
+
+PROGRESS_EVERY_S = 30.0
+"""A progress line of :class:`Runner` at least this often [s] while a stage runs (and at every tenth of it)."""
+
+
+def stage_label(variants) -> str:
+    """What a call of :meth:`Runner.results` simulates, in words: the unmodified model, or the candidates whose
+    values it runs (the prior grids and fine runs of a diagnosis)."""
+    names = list(dict.fromkeys(n for v in variants if v for n in v))
+    parts = (["the unmodified model"] if any(not v for v in variants) else []) + (
+        [("candidate " if len(names) == 1 else "candidates ") + ", ".join(names[:4])
+         + (f" and {len(names) - 4} more" if len(names) > 4 else "")] if names else [])
+    return " and ".join(parts)
+
+
+def _clock(seconds: float) -> str:
+    seconds = int(round(seconds))
+    return f"{seconds // 3600}:{seconds // 60 % 60:02d}:{seconds % 60:02d}" if seconds >= 3600 else \
+        f"{seconds // 60}:{seconds % 60:02d}"
+
+
+class _WorldMeter:
+    """The progress lines of one :meth:`Runner.results` call: worlds done of ``total``, time so far and left."""
+
+    def __init__(self, say, total: int, runs: int, loaded: int):
+        import time
+
+        self.say, self.total, self.before, self.loaded = say, total, runs, loaded
+        self.t0 = self.last_t = time.perf_counter()
+        self.last_done = 0.0
+
+    def start(self, text: str) -> None:
+        if self.say:
+            self.say("  " + text + (f"; {self.before} simulated and {self.loaded} read from the store before"
+                                    if self.before or self.loaded else ""))
+
+    def __call__(self, done: float, force: bool = False) -> None:
+        import time
+
+        if not self.say or not self.total:
+            return
+        now = time.perf_counter()
+        step = done - self.last_done >= 0.1 * self.total or now - self.last_t >= PROGRESS_EVERY_S
+        if not (step or (force and done > self.last_done)) or done <= 0:
+            return
+        self.last_done, self.last_t = done, now
+        elapsed = now - self.t0
+        left = elapsed * (self.total - done) / done
+        self.say(f"    {int(done)}/{self.total} worlds, {_clock(elapsed)} elapsed, ~{_clock(left)} left")
 
 
 @dataclass

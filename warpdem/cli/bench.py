@@ -19,53 +19,85 @@ SCENE_BENCHMARKS = {"drum": bench_drum, "metering": bench_metering, "batch": ben
 BENCHMARKS = {"settle": bench_settle, "scaling": bench_scaling, **SCENE_BENCHMARKS}
 
 
+BENCHMARK_HELP = {
+    "settle": "N spheres settling in a box (sphere-steps/s, contacts, memory per sphere)",
+    "scaling": "settle at several --n (how the speed grows with N)",
+    "drum": "N spheres in a closed drum turning about its horizontal axis",
+    "metering": "the metering device scene at --preset, timed after a warm-up",
+    "batch": "the operating Box-Behnken design (17 rows) as one batch vs its centre row alone",
+    "softening": "the metering scene at several fertilizer stiffness scales, seeds each (a table, resumable)",
+    "compare": "compare two JSON results, flag a slowdown over --threshold",
+}
+"""One line per benchmark for ``warpdem bench --help``."""
+
+
 def register(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("benchmark", choices=sorted(BENCHMARKS) + ["compare"], help="benchmark to run, or "
+    parser.epilog = "benchmarks:\n" + "\n".join(f"  {k:10s} {v}" for k, v in BENCHMARK_HELP.items())
+    parser.formatter_class = _Formatter
+    parser.add_argument("benchmark", choices=sorted(BENCHMARKS) + ["compare"], help="benchmark to run (below), or "
                         "'compare' to compare two JSON results (flags a slowdown > 20 %%)")
-    parser.add_argument("--n", type=int, nargs="+", default=[20000], help="particle count (several for scaling)")
-    parser.add_argument("--steps", type=int, default=200, help="timed steps")
-    parser.add_argument("--settle-time", type=float, default=SETTLE_TIME, help="untimed settling [s]")
-    parser.add_argument("--jitter", type=float, default=0.0,
+    common = parser.add_argument_group("every benchmark")
+    common.add_argument("--device", default=None, help="cpu or cuda:0 (default: CUDA if present, else the CPU)")
+    common.add_argument("--json", default=None, help="write the result to this JSON file")
+    common.add_argument("--n", type=int, nargs="+", default=[20000],
+                        help="particle count (settle, scaling: several; drum)")
+    common.add_argument("--steps", type=int, default=200, help="timed steps (settle, scaling, drum)")
+    common.add_argument("--settle-time", type=float, default=SETTLE_TIME,
+                        help="untimed settling [s] (metering, batch: the warm-up in which the factories fill)")
+    settle = parser.add_argument_group("settle and scaling")
+    settle.add_argument("--jitter", type=float, default=0.0,
                         help="random lattice offset in radii (0: the literal lattice, which settles into columns; "
                              "0.05 gives a dense random bed); the same as the peers' --jitter")
-    parser.add_argument("--skin", type=float, default=None, help="neighbour skin [m] (default: the solver's)")
-    parser.add_argument("--contact-slots", type=int, default=16, help="contact slots per sphere (settle)")
-    parser.add_argument("--wall-slots", type=int, default=8, help="wall contact slots per sphere (settle)")
-    parser.add_argument("--contact-layout", choices=["particle-major", "slot-major"], default=None,
+    settle.add_argument("--skin", type=float, default=None, help="neighbour skin [m] (default: the solver's)")
+    settle.add_argument("--contact-slots", type=int, default=16, help="contact slots per sphere (settle)")
+    settle.add_argument("--wall-slots", type=int, default=8, help="wall contact slots per sphere (settle)")
+    settle.add_argument("--contact-layout", choices=["particle-major", "slot-major"], default=None,
                         help="contact slot layout (settle; default: slot-major on CUDA, particle-major on the CPU)")
-    parser.add_argument("--threads", type=int, default=1,
+    settle.add_argument("--threads", type=int, default=1,
                         help="CPU threads for the particle stages (settle; Solver(threads=…)); 1 on CUDA")
-    parser.add_argument("--profile", type=int, default=0, metavar="STEPS",
+    settle.add_argument("--profile", type=int, default=0, metavar="STEPS",
                         help="also time each stage over STEPS un-captured steps (settle; metering and batch: also "
                              "every hook, device synchronised, and one frame write)")
-    parser.add_argument("--device", default=None)
-    parser.add_argument("--json", default=None, help="write the result to this JSON file")
-    parser.add_argument("--baseline", default=None, help="(compare) previous JSON")
-    parser.add_argument("--current", default=None, help="(compare) new JSON")
-    parser.add_argument("--threshold", type=float, default=0.2, help="(compare) slowdown fraction to flag")
-    _register_scene_flags(parser)  # --preset, --rpm, --sim-time
+    compare_group = parser.add_argument_group("compare")
+    compare_group.add_argument("--baseline", default=None, help="previous JSON")
+    compare_group.add_argument("--current", default=None, help="new JSON")
+    compare_group.add_argument("--threshold", type=float, default=0.2, help="slowdown fraction to flag")
+    _register_scene_flags(parser)  # --preset, --rpm, --sim-time, softening's
+
+
+class _Formatter(argparse.RawDescriptionHelpFormatter):
+    """Each option's default after its help (unless the help already says it); the epilog as written."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "default" in text or action.default in (None, False, argparse.SUPPRESS) or not action.option_strings:
+            return text
+        value = " ".join(map(str, action.default)) if isinstance(action.default, list) else action.default
+        return f"{text} (default: {value})"
 
 
 def _register_scene_flags(parser: argparse.ArgumentParser) -> None:
     """The flags of these benchmarks that ``settle`` lacks (``--n``, ``--steps``, ``--settle-time``, ``--skin``,
     ``--device``, ``--json`` are :func:`register`'s)."""
-    parser.add_argument("--preset", default=None,
-                        help="(metering, batch) metering scene preset tiny | small | paper (default: tiny on the "
-                             "CPU, small on CUDA); --settle-time is its untimed warm-up")
-    parser.add_argument("--rpm", type=float, default=DEFAULT_RPM,
+    scenes = parser.add_argument_group("drum, metering and batch")
+    scenes.add_argument("--preset", default=None,
+                        help="(metering, batch; softening: default paper) metering scene preset tiny | small | paper "
+                             "(default: tiny on the CPU, small on CUDA)")
+    scenes.add_argument("--rpm", type=float, default=DEFAULT_RPM,
                         help=f"(drum) drum speed about its horizontal axis [r/min], in [0, {MAX_RPM:g}]")
-    parser.add_argument("--sim-time", type=float, default=DEFAULT_SIM_TIME,
+    scenes.add_argument("--sim-time", type=float, default=DEFAULT_SIM_TIME,
                         help=f"(metering, batch) timed simulated time [s], in (0, {MAX_SIM_TIME:g}]")
-    parser.add_argument("--stiffness", type=float, nargs="+", default=list(SOFTENING_SCALES),
-                        help="(softening) fertilizer stiffness scales, in (0, 1] (default 1 0.3 0.1 0.03)")
-    parser.add_argument("--seeds", type=int, default=3, help="(softening) seeds per stiffness scale")
-    parser.add_argument("--work", default="runs/softening",
-                        help="(softening) folder of each scale's run (summary.json, checkpoints); reruns resume")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="(softening) a metering parameter for every run")
-    parser.add_argument("--checkpoint-every", type=float, default=None, metavar="SECONDS",
-                        help="(softening) checkpoint each run every SECONDS of simulated time")
-    parser.add_argument("--csv", default=None, help="(softening) also write the table as CSV")
+    soft = parser.add_argument_group("softening")
+    soft.add_argument("--stiffness", type=float, nargs="+", default=list(SOFTENING_SCALES),
+                      help="fertilizer stiffness scales, in (0, 1]")
+    soft.add_argument("--seeds", type=int, default=3, help="seeds per stiffness scale")
+    soft.add_argument("--work", default="runs/softening",
+                      help="folder of each scale's run (summary.json, checkpoints); reruns resume")
+    soft.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                      help="a metering parameter for every run")
+    soft.add_argument("--checkpoint-every", type=float, default=None, metavar="SECONDS",
+                      help="checkpoint each run every SECONDS of simulated time")
+    soft.add_argument("--csv", default=None, help="also write the table as CSV")
 
 
 def _run_scene_benchmark(args) -> dict:
@@ -89,9 +121,10 @@ def _run_scene_benchmark(args) -> dict:
         if args.seeds < 1:
             raise ParameterError("--seeds", args.seeds, "an integer ≥ 1")
         def write(table):  # after every finished scale
+            from warpdem.io import frames as io
+
             if args.json:
-                with open(args.json, "w") as f:
-                    json.dump(table, f, indent=2)
+                io.write_text_safely(args.json, json.dumps(table, indent=2))
             if args.csv:
                 write_softening_csv(table, args.csv)
 
@@ -105,7 +138,7 @@ def run(args) -> int:
     from warpdem.errors import ParameterError
 
     if args.json:
-        io.check_output_file(args.json, "--json")  # before the benchmark, not after it
+        io.check_output_file(args.json, "--json", create=False)  # before the benchmark, not after it
 
     if args.benchmark == "compare":
         if not args.baseline or not args.current:
@@ -137,6 +170,5 @@ def run(args) -> int:
                               args.threads)
     print(json.dumps(result, indent=2))
     if args.json:
-        with open(args.json, "w") as f:
-            json.dump(result, f, indent=2)
+        io.write_text_safely(args.json, json.dumps(result, indent=2))
     return 0

@@ -41,11 +41,12 @@ def run_paper(args) -> int:
     from warpdem.calibration.pipeline import run_pipeline
     from warpdem.scenes.base import wall_deadline
 
-    deadline = wall_deadline(args.wall_limit)
+    from warpdem.calibration.pipeline import STAGES
     from warpdem.io import frames as io
 
-    io.check_output_dir(args.out, "--out")  # before the pipeline runs, not after it
-    stages = tuple(s.strip() for s in args.stages.split(",") if s.strip())
+    deadline = wall_deadline(args.wall_limit)
+    stages = check_names("--stages", args.stages, STAGES)
+    io.check_output_dir(args.out, "--out", create=False)  # before the pipeline runs, not after it
     executor = make_executor(args.executor, args.scheduler, args.workers, args.gpus)
     results = run_with_executor(args, executor, lambda: run_pipeline(
         args.preset, args.device, args.out, executor, stages, progress=not args.quiet, deadline=deadline))
@@ -57,10 +58,29 @@ def run_paper(args) -> int:
     return 0
 
 
+def check_names(field: str, text: str, accepted) -> tuple[str, ...]:
+    """A comma-separated list of names (``--stages``, ``--rigs``), each one of ``accepted``: else a ParameterError
+    naming it, with a did-you-mean, before anything runs or is written."""
+    from warpdem.errors import ParameterError
+    from warpdem.scenes.params import did_you_mean
+
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    if not names:
+        raise ParameterError(field, text, "one or more of " + ", ".join(accepted) + " (comma-separated)")
+    for name in names:
+        if name not in accepted:
+            raise ParameterError(field, name, "one or more of " + ", ".join(accepted) + " (comma-separated)",
+                                 did_you_mean(name, accepted))
+    return names
+
+
 def run_rigs(args) -> int:
     """``calibrate rigs``: the drop, incline and repose rigs at the study's parameters."""
-    from warpdem.calibration.rigs import run_cli
+    from warpdem.calibration.rigs import RIGS, run_cli
+    from warpdem.io import frames as io
 
+    check_names("--rigs", args.rigs, RIGS)
+    io.check_output_dir(args.out, "--out", create=False)
     return run_cli(args)
 
 

@@ -187,4 +187,6 @@ def load_campaign(path: str | Path):
     try:
         return campaign_from_dict(data, default_name=path.stem)
     except ParameterError as err:
-        raise ParameterError(f"{path.name}: {err.field}", err.value, err.accepted) from None
+        named = ParameterError(f"{path.name}: {err.field}", err.value, err.accepted)
+        named.args = (f"{path.name}: {err}",)  # keep the original hint (a did-you-mean)
+        raise named from None

@@ -35,6 +35,15 @@ def demo_params(preset: str = "demo"):
     return SCENE.resolve(DEMO if preset == "demo" else {}, preset="tiny" if preset == "demo" else preset)
 
 
+def torque_meaning(torque: float) -> str:
+    """What the sign of the shaft torque [N m] says (the convention of the metering scene's summary)."""
+    if torque > 0:
+        return "> 0: the shaft drives the wheels against the fertilizer's resistance"
+    if torque < 0:
+        return "< 0: the fertilizer pushes the wheels round (filled grooves descending)"
+    return "0: no net torque on the wheels"
+
+
 def tracked_particle(sim) -> int:
     """A particle for the trajectory picture: the first generated of those that reached the ground (else the
     first generated)."""
@@ -87,14 +96,19 @@ def run(args) -> int:
         print(f"warpdem demo: the run failed: {r['failed'].value}")
         return 1
     cells = ", ".join(f"{m:.2f}" for m in r["cell_masses_g"].value)
+    torque = r["shaft_torque_N_m"].value
     print(f"cell masses [g]: {cells}; CVFU {r['cvfu_pct'].value:.1f} %; mean outlet flow "
-          f"{r['mean_mass_flow_g_per_s'].value:.1f} g/s; shaft torque {r['shaft_torque_N_m'].value:.2e} N m "
-          "(> 0: the shaft drives the wheels against the fertilizer)")
+          f"{r['mean_mass_flow_g_per_s'].value:.1f} g/s; shaft torque {torque:.2e} N m ({torque_meaning(torque)})")
     summary_path = out / "summary.json"
-    written = json.loads(summary_path.read_text()).get("outputs", {}) if summary_path.is_file() else {}
+    summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+    written = summary.get("outputs", {})
     paths = {"summary": summary_path, "log": out / "run.log", **{k: Path(v) for k, v in written.items()}}
     if not args.no_render:
-        paths.update(render_all(out, tracked_particle(kept["sim"])))
+        renders = render_all(out, tracked_particle(kept["sim"]))
+        paths.update(renders)
+        if summary:  # the summary lists every file of the folder, the demo's pictures included
+            summary["outputs"] = {**written, **{k: str(v) for k, v in renders.items()}}
+            summary_path.write_text(json.dumps(summary, indent=2))
     for name, path in paths.items():
         print(f"  {name:22s} {path}")
     return 0

@@ -9,8 +9,14 @@ from pathlib import Path
 from warpdem.errors import ParameterError
 
 
+CAMPAIGN_FORMAT = ("the campaign file's format (every key, design kinds and their options, factors, responses, "
+                   "[fixed]): python -m pydoc warpdem.calibration.campaign; an example: the README's DOE campaigns "
+                   "section; the responses a scene offers: warpdem gap observables SCENE")
+
+
 def register(parser) -> None:
-    parser.add_argument("campaign", help="campaign TOML file (scene, factors, design, responses, ...)")
+    parser.epilog = CAMPAIGN_FORMAT
+    parser.add_argument("campaign", help="campaign TOML file (scene, factors, design, responses, ...; format below)")
     parser.add_argument("--store", required=True, metavar="PATH.sqlite", help="SQLite store (created if absent; resumes if present)")
     parser.add_argument("--device", default=None, help="cpu or cuda:N (default: the campaign's, else CUDA if present)")
     parser.add_argument("--batch-size", type=int, default=None, help="worlds per batch (default: as many as fit)")

@@ -19,16 +19,21 @@ import json
 import shlex
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
 from warpdem.errors import ParameterError
+from warpdem.io.provenance import provenance
 from warpdem.scenes.params import did_you_mean
 
 STUDY_OPTIMUM = {"working_length_mm": 31.0, "shaft_speed_rpm": 28.0, "flap_angle_deg": -1.0,
                  "inscribed_diameter_mm": 38.0, "grooves": 6, "lead_angle_deg": 65.0}
 """The study's operating optimum (L 31 mm, n 28 rpm, α −1°) on the centre wheel (D 38 mm, Z 6, θ 65°)."""
 
+
+TABLE20_RUNTIME = "see the README's Sim-to-real gap section"
+"""The measured run time of the README's Table 20 diagnosis (set below once measured)."""
 
 DIAGNOSE_HELP = """Compare measured data with simulations of the scene that reproduces the test, locate
 the gap and rank candidate effects by how far each closes it.
@@ -42,6 +47,11 @@ DIAGNOSE_OUTPUTS = """writes into --out:
   report.md      the report: verdict, definitions, ledger, where the gap is, ranking, prediction
   report.json    the same content for scripts (warpdem.calibration.gap.report.rerender re-renders report.md)
   waterfall.png  bar chart of the rms gap without and with each effect (not with --no-plot)
+  runs.sqlite    every finished batch of worlds (the store, unless --store names another): stopped (Ctrl-C,
+                 a kill), the same command resumes and simulates only what is missing
+
+how long: progress lines on stderr give each stage's worlds done of total and the time left. Table 20
+(--real calibration/gap/data/table20_soilbin_cells.csv, 3 conditions, 5 seeds, all candidates): """ + TABLE20_RUNTIME + """
 
 real-data CSV format: python -m pydoc warpdem.calibration.gap.data
 observable names and units of a scene: warpdem gap observables SCENE"""
@@ -80,7 +90,7 @@ def register(parser) -> None:
     d.add_argument("--out", default="gap-report", metavar="DIR",
                    help="output folder for report.md, report.json, waterfall.png (default: %(default)s)")
     d.add_argument("--no-plot", action="store_true", help="do not draw waterfall.png (no matplotlib needed)")
-    _store_arguments(d)
+    _store_arguments(d, f"OUT/{DEFAULT_STORE}, so the same command resumes")
     s = sub.add_parser("selftest", help="withheld-cause check on synthetic data (nulls, effects, parameter errors)")
     s.add_argument("--scene", default="drop", help="drop | incline | repose | metering | all (default: %(default)s)")
     s.add_argument("--preset", default="tiny", help="tiny | small | paper (default: %(default)s)")
@@ -97,10 +107,11 @@ def register(parser) -> None:
     o.add_argument("scene", help="drop | incline | repose | metering")
 
 
-def _store_arguments(p) -> None:
+def _store_arguments(p, default: str = "none") -> None:
     p.add_argument("--store", default=None, metavar="FILE",
                    help="SQLite file keeping every finished batch of runs: the same command started again with it "
-                        "(after a wall-time limit or a kill) simulates only what it had not finished")
+                        f"(after Ctrl-C, a wall-time limit or a kill) simulates only what it had not finished "
+                        f"(default: {default})")
     p.add_argument("--chunk-worlds", type=int, default=None, metavar="N",
                    help="at most N worlds per batched build (default: all of a stage at once); with --store, what "
                         "a stop loses is at most one chunk")
@@ -117,13 +128,32 @@ def _check_chunk(args) -> None:
     worker_processes(args.device, args.workers)  # a bad --workers fails before any run
 
 
-def _open_store(args):
-    """The CampaignStore of ``--store`` (or None)."""
-    if args.store is None:
+DEFAULT_STORE = "runs.sqlite"
+"""``gap diagnose`` keeps its finished batches in ``--out``/this file unless ``--store`` names another."""
+
+
+def _open_store(args, path=None):
+    """The CampaignStore of ``path`` (default ``--store``; None without either)."""
+    path = args.store if path is None else path
+    if path is None:
         return None
     from warpdem.calibration.store import CampaignStore
 
-    return CampaignStore(args.store)
+    return CampaignStore(path)
+
+
+def _check_real_path(path) -> None:
+    """``--real PATH`` names a file: a folder is refused with the CSV files it holds as the suggestion."""
+    from pathlib import Path
+
+    p = Path(path)
+    if p.is_dir():
+        csvs = sorted(q.name for q in p.glob("*.csv"))
+        hint = ("did you mean " + " or ".join(repr(str(p / c)) for c in csvs[:3]) + "?") if csvs else ""
+        raise ParameterError("--real", str(path), "a measured-data CSV file, not a folder", hint)
+    if not p.is_file():
+        hint = did_you_mean(p.name, [q.name for q in p.parent.glob("*.csv")]) if p.parent.is_dir() else ""
+        raise ParameterError("--real", str(path), "an existing measured-data CSV file (not found)", hint)
 
 
 def _parse_sets(items) -> dict:
@@ -191,9 +221,9 @@ def run(args) -> int:
         from warpdem.io import frames as io
 
         _check_chunk(args)
-        io.check_output_file(args.json, "--json")  # before the runs, not after them
+        io.check_output_file(args.json, "--json", create=False)  # before the runs, not after them
         if args.markdown:
-            io.check_output_file(args.markdown, "--markdown")
+            io.check_output_file(args.markdown, "--markdown", create=False)
         effects = None if args.effects is None else (
             "all" if args.effects.strip() == "all" else [e.strip() for e in args.effects.split(",") if e.strip()])
         # every scene's case is set up before any run, so a misspelt effect fails first
@@ -203,16 +233,58 @@ def run(args) -> int:
                                       progress=lambda m: print(m, file=sys.stderr), config=configs[name],
                                       store=store, chunk_worlds=args.chunk_worlds, workers=args.workers)
                    for name in scenes}
+        for r in results.values():
+            r.update(provenance(getattr(args, "command_line", None)))
+        io.check_output_file(args.json, "--json")
         write_json(results if len(scenes) > 1 else results[scenes[0]], args.json)
         if args.markdown:
+            io.check_output_file(args.markdown, "--markdown")
             with open(args.markdown, "w") as f:
                 f.write(markdown(results))
-        keys = ("ledger_false_alarm_rate", "attribution_false_alarm_rate", "top1_rate", "group_rate",
-                "parameter_rate", "mean_shrink", "null_redraws", "detectable_effect_cases",
-                "detectable_parameter_cases", "wall_time_s")
-        print(json.dumps({name: {k: r[k] for k in keys} for name, r in results.items()}, indent=1))
+        for name, r in results.items():
+            print(selftest_summary(name, r))
+        print(f"wrote {args.json}" + (f" and {args.markdown}" if args.markdown else ""))
         return 0
     return _diagnose(args)
+
+
+RATES = {
+    "ledger_false_alarm_rate": "ledger false alarms (null data flagged as a gap)",
+    "attribution_false_alarm_rate": "attribution false alarms (null data 'explained')",
+    "top1_rate": "hidden effect named first",
+    "group_rate": "hidden effect in the chosen alias group",
+    "parameter_rate": "parameter error found by a re-fit",
+    "two_effects_one_named_rate": "two hidden effects: one of them named",
+    "mean_shrink": "mean held-out shrink R",
+}
+"""The selftest's rates in words, in the order its summary lists them (the targets are the selftest's own
+``TARGETS``, reported per rate in its result's ``targets``)."""
+
+
+def selftest_summary(scene: str, result: dict) -> str:
+    """A selftest result as a readable table: each rate, its value, its target and whether it is met, then how
+    many targets were met and over how many cases each rate was measured."""
+    targets = result.get("targets", {})
+    lines = [f"selftest {scene} (preset {result.get('preset')}, {result.get('device')}): "
+             f"{result.get('null_redraws', 0)} null redraws, {result.get('detectable_effect_cases', 0)} detectable "
+             f"effect cases, {result.get('detectable_parameter_cases', 0)} detectable parameter cases, "
+             f"{result.get('wall_time_s', 0.0):.0f} s"]
+    width = max(len(v) for v in RATES.values())
+    for key, words in RATES.items():
+        value = result.get(key)
+        t = targets.get(key, {})
+        met = t.get("met")
+        verdict = "" if not t else ("not measurable here" if met is None else "met" if met else "NOT met")
+        shown = "–" if value is None else f"{value:.2f}"
+        lines.append(f"  {words:{width}s}  {shown:>5s}  {('target ' + t['target']) if t else '':14s}  "
+                     f"{verdict}".rstrip())
+    judged = [k for k, t in targets.items() if t.get("met") is not None]
+    missed = [k for k in judged if not targets[k]["met"]]
+    lines.append(f"  {len(judged) - len(missed)} of {len(judged)} measurable targets met"
+                 + (": not met " + ", ".join(RATES.get(k, k) for k in missed) if missed else "")
+                 + (f"; {len(targets) - len(judged)} not measurable (no detectable case)" if len(judged) < len(targets)
+                    else ""))
+    return "\n".join(lines)
 
 
 def command_line(args) -> str:
@@ -260,11 +332,11 @@ def _diagnose(args) -> int:
     _check_chunk(args)
     if args.seeds < 5:
         raise ParameterError("--seeds", args.seeds, "an integer >= 5 (the ledger needs a seed spread)")
-    io.check_output_dir(args.out, "--out")  # before the runs, not after them
     if not args.real and not args.study:
         raise ParameterError("--real", "none", "a measured data CSV (or --study for the study's data)")
     real = study_data() if args.study else None
     for path in args.real:
+        _check_real_path(path)
         d = load_real_data(path)
         real = d if real is None else real.merge(d)
     scenes = real.scenes()
@@ -300,18 +372,35 @@ def _diagnose(args) -> int:
         scene.resolve({**target, **(overrides or {})}, preset=args.preset)  # a bad key fails before the runs
     from warpdem.calibration.gap.attribution import Runner
 
-    store = _open_store(args)
+    # every check has passed: only now is anything written (the folder, its store)
+    store_path = Path(args.store) if args.store is not None else Path(args.out) / DEFAULT_STORE
+    io.check_output_dir(args.out, "--out", create=False)
+    io.check_output_file(store_path, "--store", create=False)
+    io.check_output_dir(args.out, "--out")
+    store = _open_store(args, store_path)
+    say = lambda m: print(m, file=sys.stderr)  # noqa: E731
     t0 = time.perf_counter()
-    with Runner(scene, args.preset, conditions, list(range(args.seeds)), args.device, overrides, store,
-                args.chunk_worlds, lambda m: print(m, file=sys.stderr), args.workers) as runner:
-        diag, raw = run_diagnosis(scene, args.preset, conditions, real, heldout, effects, list(range(args.seeds)),
-                                  args.grid, args.device, overrides, parameters=parameters, runner=runner)
+    runner = None
+    try:
+        with Runner(scene, args.preset, conditions, list(range(args.seeds)), args.device, overrides, store,
+                    args.chunk_worlds, say, args.workers) as runner:
+            if runner.loaded:
+                say(f"gap diagnose: {runner.loaded} worlds read back from the store {store_path} (a run of the same "
+                    "conditions, seeds and settings); delete it to simulate afresh")
+            diag, raw = run_diagnosis(scene, args.preset, conditions, real, heldout, effects,
+                                      list(range(args.seeds)), args.grid, args.device, overrides,
+                                      parameters=parameters, runner=runner)
+    except KeyboardInterrupt:
+        kept = (runner.runs + runner.loaded) if runner is not None else 0
+        say(f"\ngap diagnose: interrupted; {kept} finished worlds are kept in {store_path}. The same command "
+            "resumes, simulating only the rest:\n" + shlex.join(["warpdem", *getattr(args, "argv", sys.argv[1:])]))
+        return 130
     prediction = None
     if target is not None:
         best = next((c for c in diag.candidates if c.name == diag.best), None)
         setting = {best.name: best.best} if best else None
         prediction = predict(scene, args.preset, target, list(range(args.seeds)), setting, args.device, overrides)
-    content = {**summary(diag, conditions, prediction, raw["catalogue"]), "command": command_line(args)}
+    content = {**summary(diag, conditions, prediction, raw["catalogue"]), **provenance(command_line(args))}
     content["settings"] = {**run_settings(scene, args.preset, overrides), "seeds": args.seeds, "grid": args.grid,
                            "effects": effects, "parameters": [n for n in raw["catalogue"] if n not in effects],
                            "heldout": [h + 1 for h in heldout], "worlds_simulated": raw["runner"].runs,

@@ -58,18 +58,33 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import sys
+    import time
+
     from warpdem.io import frames as io, render
 
     section = parse_section(args.section)
     frames = io.open_frames(args.dir)
-    written = [render.render_frame(args.dir, frame=frames.index(args.frame))]
+    index = frames.index(args.frame)
+    t0 = time.perf_counter()
+
+    def stage(text: str) -> None:  # renders take seconds each (pyvista, off-screen): say what is being drawn
+        print(f"render [{time.perf_counter() - t0:5.1f} s]: {text}", file=sys.stderr, flush=True)
+
+    stage(f"frame {index} of {len(frames)} (the first picture also loads pyvista)")
+    written = [render.render_frame(args.dir, frame=index)]
     if section is not None:
-        written.append(render.render_frame(args.dir, frame=frames.index(args.frame), section=section))
+        stage("the cut-away of the same frame")
+        written.append(render.render_frame(args.dir, frame=index, section=section))
     if args.trajectory is not None:
+        stage(f"the path of particle {args.trajectory}")
         written.extend(render.render_trajectory(args.dir, args.trajectory).values())
     if args.movie:
+        count = len(range(0, len(frames), max(1, args.every)))
+        stage(f"a movie of {count} frames")
         written.append(render.render_movie(args.dir, section=section, fps=args.fps, every=args.every,
                                            fmt=args.movie_format))
+    stage("done")
     for path in written:
         print(path)
     return 0

@@ -11,7 +11,7 @@ from warpdem.errors import ParameterError, check_range
 
 def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scene", help="drop | incline | repose | metering, or a TOML run file")
-    parser.add_argument("--preset", default=None, help="tiny | small | paper (default: small, or the file's)")
+    parser.add_argument("--preset", default=None, help=preset_help())
     parser.add_argument("--device", default=None, help="cpu or cuda:0 (default: CUDA if present, else CPU)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="set a parameter")
     parser.add_argument("--seed", type=int, default=None, help="particle seed (default 0)")
@@ -34,9 +34,48 @@ def register(parser: argparse.ArgumentParser) -> None:
                              "(needs --out)")
 
 
+def listed_values(scene, params) -> dict:
+    """The values ``--list-params`` shows: ``params``, with an ``auto`` parameter whose value is known before the
+    build shown as that value marked "(auto)" — the main pair's contact properties (Table 13 for fertilizer
+    against ``material``, or a ``pair.`` key given for that pair) and what the scene derives from the parameters
+    alone (the repose lift height). ``dt`` stays auto: it comes from the smallest particle at the build."""
+    from warpdem.engine.materials import PAIR_PROPERTIES
+    from warpdem.scenes.materials import FERTILIZER, pair_defaults
+
+    values = params.as_dict()
+    known = {}
+    main = values.get("material")
+    if main in scene.params.materials and main != "ground":
+        table = pair_defaults(FERTILIZER, main)
+        for k in PAIR_PROPERTIES:
+            given = values.get(f"pair.{FERTILIZER}.{main}.{k}", values.get(f"pair.{main}.{FERTILIZER}.{k}"))
+            known[k] = table.get(k) if given is None else given
+    try:  # a scene whose auto values follow from the parameters alone answers without a built simulation
+        known.update(scene.auto_values(None, params, 0))
+    except (AttributeError, TypeError, KeyError):
+        pass
+    for k, v in known.items():
+        if k in values and values[k] is None and v is not None:
+            values[k] = f"{v:.6g} (auto)"
+    return values
+
+
+def preset_help() -> str:
+    """``--preset``'s help: the presets every scene has and those only some have (metering's paper-soft-*)."""
+    from warpdem.scenes.base import SCENES, get_scene
+
+    presets = {name: list(get_scene(name).presets) for name in SCENES}
+    common = [p for p in next(iter(presets.values())) if all(p in v for v in presets.values())]
+    extra = "; ".join(f"{name} also " + ", ".join(p for p in v if p not in common) for name, v in presets.items()
+                      if any(p not in common for p in v))
+    return (" | ".join(common) + (f" ({extra})" if extra else "") + "; default: small, or the run file's. tiny: "
+            "seconds on a CPU (tests); small: minutes on a CPU; paper: the study's size, for a GPU")
+
+
 def run(args) -> int:
     from warpdem.engine.builder import resolve_device
-    from warpdem.scenes.base import WallLimitReached, get_scene, resume_message, run_scene, wall_deadline
+    from warpdem.scenes.base import (Interrupted, WallLimitReached, get_scene, resume_message, run_scene,
+                                     wall_deadline)
 
     deadline = wall_deadline(args.wall_limit)
 
@@ -55,7 +94,7 @@ def run(args) -> int:
     params = scene.resolve(values, args.set, preset)
     if args.list_params:
         print(f"scene {scene.name}, preset {preset}: the values a run would use")
-        print(scene.params.format_table(params.as_dict(), f"preset {preset}"))
+        print(scene.params.format_table(listed_values(scene, params), f"preset {preset}"))
         print("\npresets: " + ", ".join(scene.presets) + "  (--list-params --preset P shows P's values)")
         return 0
     device = resolve_device(args.device or (config.device if config else None))
@@ -80,9 +119,9 @@ def run(args) -> int:
                             frame_interval=frame_interval if out else None, renders=not args.no_render, progress=True,
                             checkpoint_every=args.checkpoint_every, resume=args.resume, deadline=deadline,
                             command=getattr(args, "command_line", None))
-    except WallLimitReached as stop:
+    except WallLimitReached as stop:  # the wall-time limit, or Ctrl-C (Interrupted): checkpointed, resumable
         print(resume_message(stop, getattr(args, "argv", sys.argv[1:]), "--resume", str(out)))
-        return 0
+        return 130 if isinstance(stop, Interrupted) else 0
     for k, r in enumerate(results):
         head = f"seed {seed0 + k}: " if args.seeds > 1 else ""
         if "failed" in r:
@@ -90,6 +129,8 @@ def run(args) -> int:
             continue
         print(head + ", ".join(f"{name} = {_fmt(m.value)} {m.unit}".rstrip() for name, m in r.items()
                                if not scene.headline or name in scene.headline))
+        if r.get("measurement_failure") is not None and r["measurement_failure"].value:
+            print(head + r["measurement_failure"].value)
     if out:
         print_outputs(Path(out))
     return 0

@@ -8,6 +8,7 @@ import json
 import sys
 from dataclasses import asdict
 
+from warpdem.io.provenance import provenance
 from warpdem.tools.verify import CASES, run_cases
 
 
@@ -25,7 +26,7 @@ def run(args) -> int:
 
     device = resolve_device(args.device)
     if args.json:
-        io.check_output_file(args.json, "--json")  # before the cases run, not after
+        io.check_output_file(args.json, "--json", create=False)  # before the cases run, not after
     results = []
     names = args.case or list(CASES)
     with tqdm(names, desc="verify", unit="case", file=sys.stderr, leave=False, disable=None) as bar:
@@ -34,11 +35,12 @@ def run(args) -> int:
             results += run_cases(device, [name])
     for r in results:
         mark = "ok  " if r.passed else "FAIL"
-        print(f"{mark} {r.case:24s} {r.quantity:32s} sim {r.simulated:<12.6g} ref {r.reference:<12.6g} "
-              f"err {r.rel_error:.2e} (tol {r.tolerance:g})")
+        print(f"{mark} {r.case:24s} {r.quantity:32s} {r.describe()}")
     if args.json:
-        io.write_text_safely(args.json, json.dumps({"device": device.name if hasattr(device, "name") else str(device),
-                                                    "results": [asdict(r) for r in results]}, indent=2))
+        io.write_text_safely(args.json, json.dumps({
+            **provenance(getattr(args, "command_line", None)),
+            "device": device.name if hasattr(device, "name") else str(device),
+            "results": [asdict(r) for r in results]}, indent=2))
     failed = sum(not r.passed for r in results)
     print(f"{len(results) - failed} passed, {failed} failed")
     return 1 if failed else 0

@@ -13,6 +13,7 @@ import warp as wp
 from warpdem.errors import CapacityError, ParameterError, check_range
 from warpdem.engine.contact_model import ContactModel
 from warpdem.engine.materials import Material, MaterialTable, PairProperties
+from warpdem.engine.warp_logging import init_warp
 from warpdem.engine.types import Model, State
 
 
@@ -32,7 +33,9 @@ def finalize_hook(fn):
 
 
 def resolve_device(device=None) -> wp.context.Device:
-    """The user's device, or CUDA when present, else the CPU. Asking for CUDA without one is a clear error."""
+    """The user's device, or CUDA when present, else the CPU. Asking for CUDA without one is a clear error.
+    Initialises Warp quietly on first use (:func:`warpdem.engine.warp_logging.init_warp`)."""
+    init_warp()
     if device is None:
         return wp.get_device("cuda:0") if wp.is_cuda_available() else wp.get_device("cpu")
     name = str(device)

@@ -52,6 +52,7 @@ from pathlib import Path
 
 import numpy as np
 
+from warpdem.engine.checkpoint import CHECKPOINT_DIR
 from warpdem.engine.clumps import quaternion_to_matrix
 from warpdem.errors import OutputError, ParameterError, WarpDEMError
 
@@ -93,44 +94,87 @@ def _first_existing(path: Path) -> Path:
     return Path(".")
 
 
-def check_output_dir(path, field: str = "--out", min_free_bytes: int = MIN_FREE_BYTES) -> Path:
-    """Create the folder ``path`` (and its parents) and check that a run can write into it: not a file, writable,
-    at least ``min_free_bytes`` free. Raises :class:`OutputError` naming ``field``, the path and the problem, so a
-    command fails before its first step instead of after the work. Returns ``path``."""
+def check_output_dir(path, field: str = "--out", min_free_bytes: int = MIN_FREE_BYTES, create: bool = True) -> Path:
+    """Check that a run can write into the folder ``path``: not a file, nothing in its way, writable, at least
+    ``min_free_bytes`` free; with ``create`` (default) the folder and its parents are made. Raises
+    :class:`OutputError` naming ``field``, the path and the problem, so a command fails before its first step
+    instead of after the work. ``create=False`` checks the nearest existing folder instead and makes nothing, so
+    a command can check its outputs first and write only once every other check has passed. Returns ``path``."""
     path = Path(path)
     base = _first_existing(path)
     if not base.is_dir():
         what = "exists and is a file, not a folder" if base == path else f"cannot be made: {base} is a file"
         raise OutputError(f"{field} {path}: {what}")
+    if create:
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise OutputError(f"{field} {path}: cannot create the folder ({err.strerror or err})") from None
+    where = path if create else base
     try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise OutputError(f"{field} {path}: cannot create the folder ({err.strerror or err})") from None
-    try:
-        with tempfile.NamedTemporaryFile(dir=path, prefix=".warpdem-write-test-"):
+        with tempfile.NamedTemporaryFile(dir=where, prefix=".warpdem-write-test-"):
             pass
     except OSError as err:
-        raise OutputError(f"{field} {path}: the folder is not writable ({err.strerror or err})") from None
-    free = shutil.disk_usage(path).free
+        what = "the folder is not writable" if where == path else f"cannot be made: {where} is not writable"
+        raise OutputError(f"{field} {path}: {what} ({err.strerror or err})") from None
+    free = shutil.disk_usage(where).free
     if free < min_free_bytes:
         raise OutputError(f"{field} {path}: no space: {free / 2**20:.1f} MiB free, at least "
                           f"{min_free_bytes / 2**20:.0f} MiB needed")
     return path
 
 
-def check_output_file(path, field: str, min_free_bytes: int = MIN_FREE_BYTES) -> Path:
-    """Check that the file ``path`` can be written (its folder created and checked by :func:`check_output_dir`;
-    not a folder itself; writable if it exists). Raises :class:`OutputError`; returns ``path``."""
+def check_output_file(path, field: str, min_free_bytes: int = MIN_FREE_BYTES, create: bool = True) -> Path:
+    """Check that the file ``path`` can be written (its folder checked, and made with ``create``, by
+    :func:`check_output_dir`; not a folder itself; writable if it exists). Raises :class:`OutputError`; returns
+    ``path``."""
     path = Path(path)
     if path.is_dir():
         raise OutputError(f"{field} {path}: is a folder, not a file")
     base = _first_existing(path.parent)
     if not base.is_dir():
         raise OutputError(f"{field} {path}: cannot be made: {base} is a file")
-    check_output_dir(path.parent, field, min_free_bytes)
+    check_output_dir(path.parent, field, min_free_bytes, create)
     if path.exists() and not os.access(path, os.W_OK):
         raise OutputError(f"{field} {path}: the file exists and is not writable")
     return path
+
+
+RUN_FOLDERS = (FRAMES_DIR, RENDERS_DIR, CHECKPOINT_DIR)
+"""The sub-folders of a run folder that hold one run's series (frames, renders and movie, checkpoints)."""
+
+
+def clear_previous_run(out) -> list[str]:
+    """Remove an earlier run's series from the run folder ``out`` before a new run (not a resumed one) writes
+    there, so ParaView's series and the renders never mix two runs: :data:`RUN_FOLDERS`, the earlier
+    ``summary.json`` and the files it lists as outputs inside ``out``. Only a warpdem run folder (it holds a
+    ``summary.json``, ``run.log`` or ``frames/particles.pvd``) is touched; ``run.log`` is kept (it appends).
+    Returns the names removed (for the console)."""
+    import json
+
+    out = Path(out)
+    if not any((out / name).exists() for name in ("summary.json", "run.log", f"{FRAMES_DIR}/{PARTICLES_PREFIX}.pvd")):
+        return []
+    removed = []
+    summary = out / "summary.json"
+    listed = []
+    if summary.is_file():
+        try:
+            listed = [Path(p) for p in json.loads(summary.read_text()).get("outputs", {}).values()]
+        except (OSError, ValueError, AttributeError):
+            listed = []
+        listed.append(summary)
+    for name in RUN_FOLDERS:
+        if (out / name).is_dir():
+            shutil.rmtree(out / name)
+            removed.append(name + "/")
+    root = out.resolve()
+    for path in listed:
+        path = path if path.is_absolute() else Path.cwd() / path
+        if path.is_file() and path.resolve().parent == root:
+            path.unlink()
+            removed.append(path.name)
+    return removed
 
 
 def fallback_path(path) -> Path:

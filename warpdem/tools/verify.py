@@ -40,6 +40,11 @@ E_STAR = ContactModel.effective_youngs_modulus
 HERTZ_TIME_FACTOR = 2.0 * math.gamma(1.4) * math.sqrt(math.pi) / math.gamma(0.9)  # t_c = factor · δ_max / v
 
 
+CHECKS = ("relative", "absolute", "above")
+"""How a case's quantity is judged: relative error |sim − ref| / |ref| ≤ tolerance, absolute error
+|sim − ref| ≤ tolerance, or an inequality sim > ref (``reference`` is then the bound; no error, no tolerance)."""
+
+
 @dataclass
 class CaseResult:
     case: str
@@ -47,14 +52,32 @@ class CaseResult:
     simulated: float
     reference: float
     rel_error: float
+    """The error the check uses: relative or absolute per ``check`` (0 for an inequality)."""
     tolerance: float
     passed: bool
+    check: str = "relative"
+    """One of :data:`CHECKS`."""
+
+    def describe(self) -> str:
+        """The check in words: ``sim 0.421 ref 0.42 rel. error 2.4e-03 (tol 0.01)``, or ``sim 0.0123 > 0.001``."""
+        if self.check == "above":
+            return f"sim {self.simulated:<12.6g} > {self.reference:<12.6g} required"
+        kind = "rel. error" if self.check == "relative" else "abs. error"
+        return (f"sim {self.simulated:<12.6g} ref {self.reference:<12.6g} {kind} {self.rel_error:.2e} "
+                f"(tol {self.tolerance:g})")
 
 
 def _result(case, quantity, simulated, reference, tolerance, absolute=False) -> CaseResult:
     simulated, reference = float(simulated), float(reference)
     err = abs(simulated - reference) if absolute else abs(simulated - reference) / max(abs(reference), 1e-300)
-    return CaseResult(case, quantity, simulated, reference, err, tolerance, bool(err <= tolerance))
+    return CaseResult(case, quantity, simulated, reference, err, tolerance, bool(err <= tolerance),
+                      "absolute" if absolute else "relative")
+
+
+def _above(case, quantity, simulated, bound) -> CaseResult:
+    """An inequality check: ``simulated`` > ``bound``."""
+    simulated = float(simulated)
+    return CaseResult(case, quantity, simulated, float(bound), 0.0, 0.0, bool(simulated > bound), "above")
 
 
 GLASS = Material("glass", poisson_ratio=0.2, density=2800.0, youngs_modulus=4.8e10)
@@ -344,7 +367,7 @@ def rolling_epsd_slope(device=None) -> list[CaseResult]:
     held = _slope_drift(0.5 * mu_r, mu_r, device)
     rolls = _slope_drift(2.0 * mu_r, mu_r, device, settle=0.05, hold=0.1)
     return [_result("rolling_epsd_slope", "drift_m_tan_below_mu_r", held, 0.0, 1e-6, absolute=True),
-            CaseResult("rolling_epsd_slope", "drift_m_tan_above_mu_r", rolls, 1e-3, 0.0, 0.0, bool(rolls > 1e-3))]
+            _above("rolling_epsd_slope", "drift_m_tan_above_mu_r", rolls, 1e-3)]
 
 
 def momentum_energy(device=None) -> list[CaseResult]:
@@ -385,8 +408,7 @@ def momentum_energy(device=None) -> list[CaseResult]:
     p1 = momentum()
     dp = float(np.linalg.norm(p1 - p0) / np.linalg.norm(p0))
     return [_result("momentum_energy", "momentum_rel_change", dp, 0.0, 1e-6, absolute=True),
-            CaseResult("momentum_energy", "energy_dissipated_fraction", (e0 - energy()) / e0, 0.01, 0.0, 0.0,
-                       bool((e0 - energy()) / e0 > 0.01)),
+            _above("momentum_energy", "energy_dissipated_fraction", (e0 - energy()) / e0, 0.01),
             _result("momentum_energy", "max_energy_growth_fraction", max(worst_growth, 0.0), 0.0, 1e-4, True)]
 
 

@@ -107,16 +107,28 @@ def test_readme_commands_run_in_order(fresh, capsys):
 
 def test_readme_doe_campaigns_run_in_order(fresh, capsys):
     """The README's DOE commands in order in one folder: the campaign file its TOML block defines, then the same
-    file on two Dask workers (each command's store and export appear)."""
+    file on two Dask workers (each command's store and export appear). The first example's response has real
+    scatter (the seeds of a row differ) and its factors and responses have different names (issue 26)."""
+    import csv
+    import tomllib
+
     doe = [c for c in RUN if c[0][1] == "doe"]
     assert doe
+    first = tomllib.loads(doe[0][2])
+    factors = {f["name"] for f in first["factors"]}
+    assert not factors & set(first["responses"]) and first["seeds_per_row"] >= 2
     for argv, name, body in doe:
         code, err = _run(argv, name, body, fresh, capsys)
         assert code == 0, f"{shlex.join(argv)} failed:\n{err[-2000:]}"
         store = argv[argv.index("--store") + 1]
         assert (fresh / store).is_file()
         if "--export" in argv:
-            assert (fresh / argv[argv.index("--export") + 1]).is_file()
+            export = fresh / argv[argv.index("--export") + 1]
+            rows = list(csv.DictReader(export.open()))
+            by_row = {}
+            for r in rows:
+                by_row.setdefault(r["row"], []).append(float(r["response." + first["responses"][0]]))
+            assert all(len(set(v)) == len(v) > 1 for v in by_row.values()), by_row  # every row scatters
 
 
 def test_readme_python_blocks_run(fresh):

@@ -4,6 +4,7 @@ not blank — the last frame, the wheel section (Fig. 14), one particle's path a
 prints where they are."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -58,6 +59,8 @@ def test_demo_renders_are_not_blank(demo_dir):
         assert img.std() > 5.0, p.name  # more than a flat background
     assert list(renders.glob("movie.*"))
     assert list(renders.glob("trajectory_*.csv"))
+    listed = json.loads((demo_dir / "summary.json").read_text())["outputs"]  # the pictures are listed too (issue 26)
+    assert {"frame", "section", "movie"} <= set(listed) and all(os.path.isfile(p) for p in listed.values())
 
 
 def test_demo_preset_is_the_centre_point():

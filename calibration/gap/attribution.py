@@ -409,7 +409,10 @@ class _WorldMeter:
         self.last_done, self.last_t = done, now
         elapsed = now - self.t0
         left = elapsed * (self.total - done) / done
-        self.say(f"    {int(done)}/{self.total} worlds, {_clock(elapsed)} elapsed, ~{_clock(left)} left")
+        # inside one build its worlds advance together: a share of the stage, whole worlds between builds
+        share = f"{int(done)}/{self.total} worlds" if done == int(done) else \
+            f"{100.0 * done / self.total:.0f} % of {self.total} worlds"
+        self.say(f"    {share}, {_clock(elapsed)} elapsed, ~{_clock(left)} left")
 
 
 @dataclass

@@ -9,6 +9,10 @@ from warpdem.cli.doe import add_batch_options, run_with_executor
 
 
 def register(parser) -> None:
+    parser.epilog = ("how long on a 2-core CPU: 'rigs --preset small --rigs drop,incline' 294 s; a repose variant at "
+                     "small 10 min (3 seeds, the preset's rig) to 50 min a seed (the study's cylinder); 'paper' at "
+                     "small: hours (it resumes from OUT/pipeline.sqlite; --wall-limit). The paper preset is for a "
+                     "GPU. Every batch shows a progress bar.")
     parser.add_argument("target", choices=tuple(TARGETS), help="'paper' = the fluted-wheel EDEM study; 'rigs' = its "
                         "three calibration rigs at its parameters (warpdem.calibration.rigs)")
     parser.add_argument("--preset", default="small", help="tiny | small | paper (default small)")

@@ -69,6 +69,8 @@ def render_all(out, particle_id: int) -> dict[str, Path]:
 def run(args) -> int:
     import json
 
+    from warpdem.errors import WarpDEMError
+
     from warpdem.engine.builder import resolve_device
     from warpdem.scenes.base import run_scene
     from warpdem.scenes.metering import SCENE
@@ -103,12 +105,16 @@ def run(args) -> int:
     summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
     written = summary.get("outputs", {})
     paths = {"summary": summary_path, "log": out / "run.log", **{k: Path(v) for k, v in written.items()}}
+    renders = {}
     if not args.no_render:
-        renders = render_all(out, tracked_particle(kept["sim"]))
+        try:
+            renders = render_all(out, tracked_particle(kept["sim"]))
+        except WarpDEMError as err:  # no pyvista or no OpenGL: the run and its files stand, the pictures are missing
+            print(f"warpdem demo: no renders: {err}")
         paths.update(renders)
-        if summary:  # the summary lists every file of the folder, the demo's pictures included
-            summary["outputs"] = {**written, **{k: str(v) for k, v in renders.items()}}
-            summary_path.write_text(json.dumps(summary, indent=2))
+    if renders and summary:  # the summary lists every file of the folder, the demo's pictures included
+        summary["outputs"] = {**written, **{k: str(v) for k, v in renders.items()}}
+        summary_path.write_text(json.dumps(summary, indent=2))
     for name, path in paths.items():
         print(f"  {name:22s} {path}")
     return 0

@@ -61,6 +61,18 @@ def output_paths(paths: list[tuple[str, str, bool]]) -> None:
         (Path(value) if folder else Path(value).parent).mkdir(parents=True, exist_ok=True)
 
 
+def _unmeasured(rows, name: str) -> list[tuple[int, int]]:
+    """(row, seed) of the stored runs whose response ``name`` is missing or not a finite number."""
+    import math
+
+    out = []
+    for r in rows:
+        value = (r.responses or {}).get(name)
+        if not isinstance(value, (int, float)) or not math.isfinite(value):
+            out.append((r.row, r.seed))
+    return out
+
+
 def run_with_executor(args, executor, work):
     """``work()`` with the batches on ``executor``, closed afterwards; a wall-time stop (CampaignInterrupted)
     prints the command that resumes and gives None (exit 0), else ``work``'s result."""
@@ -91,8 +103,8 @@ def run(args) -> int:
         if args.batch_size < 1:
             raise ParameterError("--batch-size", args.batch_size, "an integer >= 1")
         campaign.batch_size = args.batch_size
+    check_campaign(campaign)  # the whole file, before any folder, store or worker is made
     executor = make_executor(args.executor, args.scheduler, args.workers, args.gpus)
-    check_campaign(campaign)  # the whole file, before any folder or store is made
     output_paths([("--store", args.store, False)] + ([("--export", args.export, False)] if args.export else [])
                  + ([("--plots", args.plots, True)] if args.plots else []))
     result = run_with_executor(args, executor, lambda: run_campaign(
@@ -108,7 +120,12 @@ def run(args) -> int:
             try:
                 fit = result.fit(name, model)
             except ParameterError as err:
-                print(f"\n{name}: no {model} fit ({err})")
+                missing = _unmeasured(result.rows, name)
+                why = (f"{len(missing)} of {len(result.rows)} (row, seed) runs gave no value: "
+                       + ", ".join(f"row {r} seed {k}" for r, k in missing[:8]) + (" …" if len(missing) > 8 else "")
+                       + " (their scene could not measure it; `warpdem run` of that row prints why)"
+                       if missing else str(err))
+                print(f"\n{name}: no {model} fit: {why}")
                 continue
             print("\n" + fit.report())
             if args.plots:

@@ -32,8 +32,9 @@ STUDY_OPTIMUM = {"working_length_mm": 31.0, "shaft_speed_rpm": 28.0, "flap_angle
 """The study's operating optimum (L 31 mm, n 28 rpm, α −1°) on the centre wheel (D 38 mm, Z 6, θ 65°)."""
 
 
-TABLE20_RUNTIME = "see the README's Sim-to-real gap section"
-"""The measured run time of the README's Table 20 diagnosis (set below once measured)."""
+TABLE20_RUNTIME = ("at tiny about 540 worlds, 1-2 h on a 2-core\nCPU; at small, for a GPU (more than 9 min on "
+                   "one H100). --workers N runs N processes at once.")
+"""How long the README's Table 20 diagnosis takes (the README's Sim-to-real gap section)."""
 
 DIAGNOSE_HELP = """Compare measured data with simulations of the scene that reproduces the test, locate
 the gap and rank candidate effects by how far each closes it.
@@ -50,11 +51,20 @@ DIAGNOSE_OUTPUTS = """writes into --out:
   runs.sqlite    every finished batch of worlds (the store, unless --store names another): stopped (Ctrl-C,
                  a kill), the same command resumes and simulates only what is missing
 
-how long: progress lines on stderr give each stage's worlds done of total and the time left. Table 20
-(--real calibration/gap/data/table20_soilbin_cells.csv, 3 conditions, 5 seeds, all candidates): """ + TABLE20_RUNTIME + """
+how long: progress lines on stderr give each stage's worlds done of total and the time left.
+Table 20 (--real calibration/gap/data/table20_soilbin_cells.csv: 1 condition, 5 seeds, all 14
+candidates): """ + TABLE20_RUNTIME + """
 
 real-data CSV format: python -m pydoc warpdem.calibration.gap.data
 observable names and units of a scene: warpdem gap observables SCENE"""
+
+
+SELFTEST_HELP = """Hide a cause in synthetic "real" data, diagnose it blind and report the rates (false alarms,
+hidden effect named first, parameter error re-fitted, shrink) against their targets.
+
+How long at tiny on a 2-core CPU (calibration/gap/reports/selftest_tiny.md): drop 500 s, incline 192 s, repose
+86 min, metering 54 min with --workers 2; at small, run it on a GPU. --store FILE keeps every finished batch, so
+the same command resumes after Ctrl-C or a kill."""
 
 
 def register(parser) -> None:
@@ -91,7 +101,8 @@ def register(parser) -> None:
                    help="output folder for report.md, report.json, waterfall.png (default: %(default)s)")
     d.add_argument("--no-plot", action="store_true", help="do not draw waterfall.png (no matplotlib needed)")
     _store_arguments(d, f"OUT/{DEFAULT_STORE}, so the same command resumes")
-    s = sub.add_parser("selftest", help="withheld-cause check on synthetic data (nulls, effects, parameter errors)")
+    s = sub.add_parser("selftest", help="withheld-cause check on synthetic data (nulls, effects, parameter errors)",
+                       description=SELFTEST_HELP)
     s.add_argument("--scene", default="drop", help="drop | incline | repose | metering | all (default: %(default)s)")
     s.add_argument("--preset", default="tiny", help="tiny | small | paper (default: %(default)s)")
     s.add_argument("--json", required=True, help="output JSON path")
@@ -392,7 +403,9 @@ def _diagnose(args) -> int:
                                       parameters=parameters, runner=runner)
     except KeyboardInterrupt:
         kept = (runner.runs + runner.loaded) if runner is not None else 0
-        say(f"\ngap diagnose: interrupted; {kept} finished worlds are kept in {store_path}. The same command "
+        lost = "" if args.chunk_worlds else (" (the stage that was running starts again: --chunk-worlds N keeps a "
+                                             "stage's finished chunks of N worlds)")
+        say(f"\ngap diagnose: interrupted; {kept} finished worlds are kept in {store_path}{lost}. The same command "
             "resumes, simulating only the rest:\n" + shlex.join(["warpdem", *getattr(args, "argv", sys.argv[1:])]))
         return 130
     prediction = None

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -363,8 +364,10 @@ def render_movie(run_dir, section=None, out=None, fps: float = 10.0, every: int 
     plotter = _plotter(pv, window_size)
     from tqdm import tqdm
 
+    tty = bool(getattr(sys.stderr, "isatty", lambda: False)())
+    quarter = max(1, len(indices) // 4)
     try:
-        # a bar on a terminal (disable=None: none in a log file)
+        # a bar on a terminal (disable=None: none in a log file, which gets a line every quarter instead)
         for k, i in enumerate(tqdm(indices, desc="movie frames", unit="frame", disable=None, leave=False)):
             _draw(plotter, pv, particle_frames[k], body_frames[k], clim, cut, True)
             if k == 0:
@@ -372,6 +375,8 @@ def render_movie(run_dir, section=None, out=None, fps: float = 10.0, every: int 
             plotter.add_text(f"t = {frames.particles[i][0]:.3f} s", position="upper_left", font_size=12,
                              color="black", name="time")
             images.append(plotter.screenshot(return_img=True))
+            if not tty and ((k + 1) % quarter == 0 or k + 1 == len(indices)):
+                print(f"movie frames: {k + 1} of {len(indices)}", file=sys.stderr, flush=True)
     finally:
         plotter.close()
     out = Path(out) if out is not None else _renders_dir(run_dir) / f"movie.{fmt}"

@@ -539,8 +539,8 @@ def run_scene(
     log = None
     if out is not None:
         io.check_output_dir(out, "--out")
-        if resume is None:
-            cleared = io.clear_previous_run(out)
+        if resume is None or not Path(resume).resolve().is_relative_to(Path(out).resolve()):
+            cleared = io.clear_previous_run(out)  # (a run resumed from this folder keeps its series)
             if cleared:
                 import sys
 

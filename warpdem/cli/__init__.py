@@ -17,10 +17,11 @@ from warpdem.errors import WarpDEMError
 
 # name -> (module, one-line help). Order is the order of ``warpdem --help``.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("warpdem.cli.demo", "run the fluted-wheel metering device at a CPU-friendly preset (1.5-3.3 min on "
-                                 "a 2-core CPU)"),
+    "demo": ("warpdem.cli.demo", "run the fluted-wheel metering device at a CPU-friendly preset (90-200 s on a "
+                                 "2-core CPU)"),
     "run": ("warpdem.cli.run", "run a scene (drop, incline, repose, metering)"),
-    "render": ("warpdem.cli.render", "off-screen renders of a run directory"),
+    "render": ("warpdem.cli.render", "off-screen renders of a run directory (seconds a picture; a 50-frame movie "
+                                     "about 30 s on a CPU)"),
     "verify": ("warpdem.cli.verify", "verification against closed-form solutions"),
     "bench": ("warpdem.cli.bench", "benchmarks writing JSON"),
     "doe": ("warpdem.cli.doe", "run a DOE campaign as batched worlds"),

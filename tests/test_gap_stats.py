@@ -141,7 +141,9 @@ def test_a_parameter_re_fit_is_preferred_to_an_effect_that_explains_as_well():
     assert d.best == param.name and d.candidates[0].kind == "parameter"
     assert d.candidates[0].best[param.name] == pytest.approx(truth, abs=0.02)
     assert any(param.name in g and "ground_bounce" in g for g in d.alias_groups)
-    assert d.verdict.startswith("explained by one of") or d.verdict == f"re-fit {param.name}"
+    # the effect mimics the re-fit on the measured rows: it is the re-fit's alias, not the cause
+    assert d.verdict == f"re-fit {param.name} (alias: ground_bounce)"
+    assert next(c for c in d.candidates if c.name == "ground_bounce").alias_of == param.name
 
 
 def test_the_drop_offers_the_restitution_of_each_plate_material_around_its_table_value():

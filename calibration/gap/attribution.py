@@ -52,8 +52,8 @@ import numpy as np
 
 from warpdem.calibration.gap.data import RealData, condition_key
 from warpdem.calibration.gap.effects import EFFECTS, build_with_effects
-from warpdem.calibration.gap.ledger import ALPHA, flatten_results, holm, pooled_relative_sd, welch_tests
-from warpdem.calibration.gap.parameters import complexity, is_parameter
+from warpdem.calibration.gap.ledger import ALPHA, flatten_results, holm, measurement_sd, welch_tests
+from warpdem.calibration.gap.parameters import coded, complexity, decoded, is_parameter
 from warpdem.errors import ParameterError
 
 ALIAS_CORRELATION = 0.95
@@ -70,13 +70,26 @@ FINE_ROUNDS = 3
 lattice of step LATTICE / 4^k, so the first rounds are shared between redraws and the last is precise."""
 VERDICTS = {
     "no significant gap": "No compared quantity differs from its measurement beyond noise (Holm over the "
-                          "ledger); nothing to explain.",
+                          "ledger), and none would at any measurement CV: the simulation's own seed spread "
+                          "covers the gap; nothing to explain.",
+    "not testable": "No compared quantity could be tested (no measured spread, no stated CV, and an exact "
+                    "simulation): this is no agreement. The candidates are ranked by how far they close the "
+                    "relative gap, untested.",
+    "not testable unless the measurement CV is below <x> %": "The measured values come without a spread of their "
+                                                             "own; at the stated CV no row differs beyond noise, "
+                                                             "but one would at a CV below x %. This is no "
+                                                             "agreement: measure the spread (replicates) to "
+                                                             "decide.",
     "no gap on the held-out conditions": "The training conditions differ beyond noise but the held-out ones do "
                                          "not, so no candidate can be judged blind: hold out a condition that "
                                          "differs.",
-    "re-fit <parameter>": "A calibrated parameter of the model, re-fitted, explains the gap as well as any "
-                          "candidate, and it is the simplest explanation: re-calibrate it before adding "
-                          "physics.",
+    "re-fit <parameter>": "A calibrated parameter of the model (or one factor on a class of them, "
+                          "``shared.…``), re-fitted, explains the gap as well as any candidate, and it is the "
+                          "simplest explanation: re-calibrate it before adding physics. Effects named as its "
+                          "alias predict the same on the measured rows.",
+    "set-up <parameter>": "A set-up value of the test, mis-set or mis-read (``setup.…``: the same factor, offset "
+                          "or reading at every condition), explains the gap as well as any candidate and is the "
+                          "simplest explanation: check that value on the rig (the report says how).",
     "explained by <effect>": "One unmodelled effect passes the acceptance rule, no simpler candidate explains "
                              "as well, and no other accepted candidate is an alias of it.",
     "explained by one of <candidates>": "The best candidate passes the rule, but the observables cannot tell it "
@@ -96,14 +109,13 @@ def batch_keys(scene) -> tuple[str, ...]:
 
 
 def split_variant(variant) -> tuple[dict, dict]:
-    """A variant as (effect settings {effect: values}, scene parameters {key: value} of parameter candidates)."""
-    effects, sets = {}, {}
+    """A variant as (effect settings {effect: values}, hypotheses {name: values}: re-fits, shared factors and
+    set-up values, turned into scene parameters per condition by :func:`warpdem.calibration.gap.parameters.
+    scene_values`)."""
+    effects, hypotheses = {}, {}
     for name, values in (variant or {}).items():
-        if name in EFFECTS:
-            effects[name] = values
-        else:
-            sets.update(values)
-    return effects, sets
+        (effects if name in EFFECTS else hypotheses)[name] = values
+    return effects, hypotheses
 
 
 def simulate(scene, preset: str, conditions: list[dict], seeds: list[int], variants: list, device=None,
@@ -118,11 +130,14 @@ def simulate(scene, preset: str, conditions: list[dict], seeds: list[int], varia
     from warpdem.calibration.gap.observables import derived, selected
     from warpdem.scenes.base import advance
 
+    from warpdem.calibration.gap.parameters import scene_values
+
     jobs = []
     for vi, variant in enumerate(variants):
-        effects, sets = split_variant(variant)
+        effects, hypotheses = split_variant(variant)
         for c, cond in enumerate(conditions):
-            params = scene.resolve({**cond, **(overrides or {}), **sets}, preset=preset)
+            base = {**cond, **(overrides or {})}
+            params = scene.resolve({**base, **scene_values(scene, preset, base, hypotheses)}, preset=preset)
             jobs += [(vi, c, si, int(s), params, effects or None) for si, s in enumerate(seeds)]
     keys = batch_keys(scene)
     groups: dict[tuple, list] = {}
@@ -356,13 +371,30 @@ class Rows:
     train: np.ndarray  # bool
     units: list
     real_dof: np.ndarray | None = None
-    """Degrees of freedom of a pooled ``real_sd`` (nan: its own replicates' r − 1; None: none pooled)."""
+    """Degrees of freedom of a pooled or stated ``real_sd`` (nan: its own replicates' r − 1; inf: a stated CV
+    taken as known; None: none pooled)."""
+    sd_source: np.ndarray | None = None
+    """Where each row's ``real_sd`` comes from (:data:`warpdem.calibration.gap.ledger.SD_SOURCES`)."""
+    assumed: np.ndarray | None = None
+    """True where ``real_sd`` is a stated CV, not these data's spread (the rows :func:`cv_sensitivity` scales)."""
+    scene: str | None = None
+    """The scene the rows are of (the observables an alias group's separating measurement may name)."""
+
+    def with_cv_factor(self, factor: float) -> "Rows":
+        """These rows with every assumed measurement SD × ``factor`` (the rest unchanged)."""
+        if self.assumed is None or not self.assumed.any():
+            return self
+        sd = np.where(self.assumed, self.real_sd * factor, self.real_sd)
+        return Rows(self.keys, self.real_mean, sd, self.real_n, self.real_values, self.train, self.units,
+                    self.real_dof, self.sd_source, self.assumed, self.scene)
 
 
 def measured_rows(scene_name: str, conditions: list[dict], real: RealData, heldout: list[int],
-                  observables: set[str] | None = None, pool: bool = True) -> Rows:
-    """The rows of ``real`` at ``conditions``; ``pool``: the measured SD from the relative replicate SD pooled
-    per observable (:func:`warpdem.calibration.gap.ledger.pooled_relative_sd`)."""
+                  observables: set[str] | None = None, pool: bool = True, cv=None) -> Rows:
+    """The rows of ``real`` at ``conditions``, each with its measured SD (:func:`warpdem.calibration.gap.ledger.
+    measurement_sd`): ``pool`` the relative replicate SD pooled per observable; ``cv`` the measurement CV of
+    rows without spread (a fraction; None: the file's replicates of the observable, else the stated CV;
+    "none": no SD, such a row is not testable against an exact simulation)."""
     keys, mean, sd, n, vals, train, units = [], [], [], [], [], [], []
     for c, cond in enumerate(conditions):
         for o in real.for_condition(condition_key(scene_name, cond)):
@@ -379,10 +411,8 @@ def measured_rows(scene_name: str, conditions: list[dict], real: RealData, heldo
     if not keys:
         raise ParameterError("real data", "no (condition, observable) that the simulation reports",
                              "measured observables of the scene's conditions")
-    sd, dof = np.array(sd), None
-    if pool:
-        sd, dof = pooled_relative_sd([o for _, o in keys], mean, sd, n)
-    return Rows(keys, np.array(mean), sd, np.array(n), vals, np.array(train), units, dof)
+    sd, dof, source, assumed = measurement_sd([o for _, o in keys], mean, sd, n, cv, pool)
+    return Rows(keys, np.array(mean), sd, np.array(n), vals, np.array(train), units, dof, source, assumed, scene_name)
 
 
 def sim_matrix(results_cs: list[list[dict]], rows: Rows) -> np.ndarray:
@@ -519,6 +549,13 @@ class Candidate:
     """(θ* mean − unmodified mean) / SE of every row."""
     runs: int = 0
     """Fine-stage points simulated for it."""
+    tested: bool = True
+    """False where no judged row could be tested (no measured spread and no stated CV): R is then over the
+    relative gaps (sim − real) / real, a ranking, not a test, and the candidate is never accepted."""
+    alias_of: str | None = None
+    """The chosen hypothesis this candidate is an alias of (its predictions match it on the measured rows)."""
+    setting: str = ""
+    """The recalibrated value in words (a set-up value's factor and the values it gives, …)."""
 
     # the report's older name for the candidate
     @property
@@ -546,6 +583,19 @@ class Diagnosis:
     alpha: float = ALPHA
     min_shrink: float = MIN_SHRINK
     bootstrap: int = BOOTSTRAP
+    producers: list = field(default_factory=list)
+    """Groups (alias-linked) of the candidates that can produce most of the gap — R ≥ min_shrink, interval
+    above 0 — accepted or not: which set-up values, re-fits and effects could be its cause."""
+    producer_separations: list = field(default_factory=list)
+    """Per producer group, the measurements that would tell its members apart."""
+    runs_made: dict = field(default_factory=dict)
+    """Per candidate, the values of every run made for it (coarse and fine): what :func:`cv_sensitivity`
+    re-diagnoses from, without new runs."""
+    critical_cv_factor: float | None = None
+    """The largest factor on the stated (assumed) measurement CVs at which some row still differs beyond noise
+    (None: no row has an assumed CV, or none differs at any factor)."""
+    sensitivity: dict | None = None
+    """The verdict against the assumed measurement CV (:func:`cv_sensitivity`), where it was computed."""
 
     # the unmodified model's ledger, by the names the report and the selftest read
     baseline = property(lambda self: self.before.mean)
@@ -566,11 +616,11 @@ def accepted(c: Candidate, gap_on_judged: bool, min_shrink: float = MIN_SHRINK) 
 
 
 def _coded(candidate, values: dict) -> np.ndarray:
-    return np.array([2.0 * (values[p.name] - p.lo) / (p.hi - p.lo) - 1.0 for p in candidate.params])
+    return np.array([coded(p, values[p.name]) for p in candidate.params])
 
 
 def _decode(candidate, x: np.ndarray) -> dict:
-    return {p.name: float(p.lo + (xi + 1.0) / 2.0 * (p.hi - p.lo)) for p, xi in zip(candidate.params, x)}
+    return {p.name: decoded(p, xi) for p, xi in zip(candidate.params, x)}
 
 
 def _resampled_real(rows: Rows, rng) -> np.ndarray:
@@ -584,14 +634,14 @@ def _resampled_real(rows: Rows, rng) -> np.ndarray:
 
 
 def diagnose(rows: Rows, evaluate, catalogue: dict, grids: dict, bootstrap: int = BOOTSTRAP, rng_seed: int = 0,
-             alpha: float = ALPHA, min_shrink: float = MIN_SHRINK) -> Diagnosis:
+             alpha: float = ALPHA, min_shrink: float = MIN_SHRINK, fine_rounds: int = FINE_ROUNDS) -> Diagnosis:
     """Rank the candidates of ``grids`` ({name: [grid values]}) against ``rows``.
 
     ``evaluate(variants)`` returns a [row, seed] array per variant (None = the unmodified model), the same
     seeds for all (a :class:`Runner`'s ``matrices``, or a closed form in tests); ``catalogue`` maps a name to
     its effect or parameter candidate (priors, kind)."""
-    return drive([diagnosis_steps(rows, catalogue, grids, bootstrap, rng_seed, alpha, min_shrink)],
-                 lambda variants: evaluate(variants))[0]
+    return drive([diagnosis_steps(rows, catalogue, grids, bootstrap, rng_seed, alpha, min_shrink,
+                                  fine_rounds=fine_rounds)], lambda variants: evaluate(variants))[0]
 
 
 def drive(steps: list, evaluate) -> list:
@@ -615,35 +665,50 @@ def drive(steps: list, evaluate) -> list:
 
 
 def diagnosis_steps(rows: Rows, catalogue: dict, grids: dict, bootstrap: int = BOOTSTRAP, rng_seed: int = 0,
-                    alpha: float = ALPHA, min_shrink: float = MIN_SHRINK, lattice: float = LATTICE):
+                    alpha: float = ALPHA, min_shrink: float = MIN_SHRINK, lattice: float = LATTICE,
+                    fine_rounds: int = FINE_ROUNDS):
     """:func:`diagnose` as a generator: it yields the variants it needs and is sent their [row, seed] arrays;
-    it returns the Diagnosis (so :func:`drive` can batch the requests of many diagnoses)."""
+    it returns the Diagnosis (so :func:`drive` can batch the requests of many diagnoses).
+
+    A discrete candidate (a set-up reading) is run at each of its values; its θ* is the best run, in the
+    bootstrap too (no surrogate between readings). ``fine_rounds`` 0: no fine stage (a re-diagnosis from runs
+    already made)."""
     base = (yield [None])[0]
     t0 = row_tests(base, rows, alpha=alpha)
     judged = ~rows.train if (~rows.train).any() else np.ones(len(rows.keys), bool)
     gap_on_judged = bool((t0.significant & judged).any())
-    weight = np.maximum(t0.se, 1e-9 * np.maximum(np.abs(rows.real_mean), 1e-30))
+    untested = not np.isfinite(t0.z[judged]).any()
+    scale = np.maximum(np.abs(rows.real_mean), 1e-30)
+    weight = np.where(t0.se > 0, t0.se, 1e-9 * scale) if not untested else scale
+    weight = np.maximum(weight, 1e-9 * scale)
+
+    def zs(t, rm=None):
+        """Standardised gaps; every judged row untestable: the relative gaps (a ranking, not a test)."""
+        return t.z if not untested else (t.mean - (rows.real_mean if rm is None else rm)) / scale
+
     names = list(grids)
     coarse = yield [{n: g} for n in names for g in grids[n]]
-    data = {}  # name -> (coded points, arrays) of every run made for it
+    data = {}  # name -> (coded points, arrays, values) of every run made for it
     k = 0
     for n in names:
         cand = catalogue[n]
-        data[n] = ([_coded(cand, g) for g in grids[n]], coarse[k:k + len(grids[n])])
+        data[n] = ([_coded(cand, g) for g in grids[n]], coarse[k:k + len(grids[n])], [dict(g) for g in grids[n]])
         k += len(grids[n])
 
     def cost_of_run(arr):
         t = row_tests(arr, rows, alpha=alpha)
-        return float(np.nansum(np.where(np.isfinite(t.z[rows.train]), t.z[rows.train], 0.0) ** 2))
+        z = zs(t)[rows.train]
+        return float(np.nansum(np.where(np.isfinite(z), z, 0.0) ** 2))
 
     fine = {n: [] for n in names}  # indices into data[n] of the fine-stage runs
+    continuous = [n for n in names if not getattr(catalogue[n], "discrete", False)]
     # nothing to explain on the judged rows: the verdict cannot change, so no fine-stage runs are spent
-    for k in range(FINE_ROUNDS if gap_on_judged else 0):
+    for k in range(fine_rounds if (gap_on_judged or untested) else 0):
         wanted = {}
-        for n in names:
-            xs, arrs = data[n]
-            s = Surrogate(np.array(xs), np.array([_mean(a) for a in arrs]))
-            x = _snap(s.minimum(rows.real_mean, weight, rows.train), lattice / 4**k)
+        for n in continuous:
+            xs, arrs, _ = data[n]
+            sg = Surrogate(np.array(xs), np.array([_mean(a) for a in arrs]))
+            x = _snap(sg.minimum(rows.real_mean, weight, rows.train), lattice / 4**k)
             if not any(np.allclose(x, xs[i]) for i in fine[n]):
                 wanted[n] = x
         if not wanted:
@@ -652,6 +717,7 @@ def diagnosis_steps(rows: Rows, catalogue: dict, grids: dict, bootstrap: int = B
         for (n, x), arr in zip(wanted.items(), runs):
             data[n][0].append(x)
             data[n][1].append(arr)
+            data[n][2].append(_decode(catalogue[n], x))
             fine[n].append(len(data[n][0]) - 1)
 
     rng = np.random.default_rng(rng_seed)
@@ -660,26 +726,36 @@ def diagnosis_steps(rows: Rows, catalogue: dict, grids: dict, bootstrap: int = B
     candidates = []
     for n in names:
         cand = catalogue[n]
-        xs, arrs = data[n]
+        xs, arrs, vals = data[n]
         star = min(range(len(arrs)), key=lambda i: cost_of_run(arrs[i]))  # the best run, coarse or fine
         x_star, a_star = xs[star], arrs[star]
         t1 = row_tests(a_star, rows, alpha=alpha)
-        shrink_full = _shrink(t1.z, t0.z, judged)
+        shrink_full = _shrink(zs(t1), zs(t0), judged)
+        discrete = getattr(cand, "discrete", False)
         boot = []
         for cols, rm in draws:
-            z0 = row_tests(base[:, cols], rows, rm, alpha).z
-            s = Surrogate(np.array(xs), np.array([_mean(a[:, cols]) for a in arrs]))
-            xb = s.minimum(rm, weight, rows.train)
-            pred = _mean(a_star[:, cols]) + (s(xb) - s(x_star))[0]
-            boot.append(_shrink(row_tests(a_star[:, cols], rows, rm, alpha, mean=pred).z, z0, judged))
+            z0 = zs(row_tests(base[:, cols], rows, rm, alpha), rm)
+            if discrete:  # the best reading of this resample
+                means = [_mean(a[:, cols]) for a in arrs]
+                pick = min(range(len(arrs)), key=lambda i: float(np.nansum(
+                    (((means[i] - rm) / weight)[rows.train]) ** 2)))
+                zb = zs(row_tests(arrs[pick][:, cols], rows, rm, alpha), rm)
+            else:
+                sg = Surrogate(np.array(xs), np.array([_mean(a[:, cols]) for a in arrs]))
+                xb = sg.minimum(rm, weight, rows.train)
+                pred = _mean(a_star[:, cols]) + (sg(xb) - sg(x_star))[0]
+                zb = zs(row_tests(a_star[:, cols], rows, rm, alpha, mean=pred), rm)
+            boot.append(_shrink(zb, z0, judged))
         b = np.array([v for v in boot if np.isfinite(v)])
         shrink = float(np.median(b)) if b.size else shrink_full
         interval = (float(np.percentile(b, 5)), float(np.percentile(b, 95))) if b.size else (math.nan, math.nan)
-        c = Candidate(n, "parameter" if is_parameter(cand) else "effect", cand.title, complexity(cand),
-                      _decode(cand, x_star), shrink, interval, shrink_full, _rms(t1.z[rows.train]),
-                      _rms(t1.z[judged]), int((t1.significant & judged).sum()), predicted=t1.mean,
-                      predicted_sd=t1.sd, signature=(t1.mean - t0.mean) / weight, runs=len(fine[n]))
-        c.accepted = accepted(c, gap_on_judged, min_shrink)
+        best = dict(vals[star])
+        c = Candidate(n, getattr(cand, "kind", "effect"), cand.title, complexity(cand), best, shrink, interval,
+                      shrink_full, _rms(zs(t1)[rows.train]), _rms(zs(t1)[judged]),
+                      int((t1.significant & judged).sum()), predicted=t1.mean, predicted_sd=t1.sd,
+                      signature=(t1.mean - t0.mean) / weight, runs=len(fine[n]), tested=not untested,
+                      setting=cand.setting_text(best) if hasattr(cand, "setting_text") else "")
+        c.accepted = c.tested and accepted(c, gap_on_judged, min_shrink)
         candidates.append(c)
     candidates.sort(key=lambda c: (not c.accepted, -np.nan_to_num(c.shrink, nan=-np.inf)))
     ok = [c for c in candidates if c.accepted]
@@ -690,10 +766,20 @@ def diagnosis_steps(rows: Rows, catalogue: dict, grids: dict, bootstrap: int = B
         candidates.remove(chosen)
         candidates.insert(0, chosen)
     groups = alias_groups(ok)
-    separations = [separation(g, catalogue, {o for _, o in rows.keys}) for g in groups]
+    measured = {o for _, o in rows.keys}
+    separations = [separation(g, catalogue, measured, rows.scene) for g in groups]
+    producing = [c for c in candidates if np.isfinite(c.shrink) and c.shrink >= min_shrink
+                 and np.isfinite(c.interval[0]) and c.interval[0] > 0]
+    producers = [g for g in alias_groups(producing)] + [[c.name] for c in producing
+                                                         if not any(c.name in g for g in alias_groups(producing))]
+    producer_separations = [separation(g, catalogue, measured, rows.scene) if len(g) > 1 else [] for g in producers]
+    critical = critical_cv_factor(base, rows, alpha)
 
-    if not t0.significant.any():
-        verdict, best = "no significant gap", None
+    if untested or (not t0.significant.any() and not np.isfinite(t0.z).all()):
+        verdict, best = "not testable", None
+    elif not t0.significant.any():
+        verdict, best = ("no significant gap", None) if critical is None else (not_testable_unless(rows, critical),
+                                                                                None)
     elif not gap_on_judged:
         verdict, best = "no gap on the held-out conditions", None
     elif not ok:
@@ -701,14 +787,129 @@ def diagnosis_steps(rows: Rows, catalogue: dict, grids: dict, bootstrap: int = B
     else:
         best = candidates[0].name
         group = next((g for g in groups if best in g), [best])
-        if len(group) > 1:
-            verdict = "explained by one of " + ", ".join(group)
-        elif candidates[0].kind == "parameter":
-            verdict = f"re-fit {best}"
+        hypotheses = [g for g in group if is_parameter(catalogue[g])]
+        effects = [g for g in group if not is_parameter(catalogue[g])]
+        if len(group) > 1 and (len(hypotheses) != 1 or not is_parameter(catalogue[best])):
+            verdict = "explained by one of " + ", ".join([best] + [g for g in group if g != best])
+        elif is_parameter(catalogue[best]):
+            verdict = _hypothesis_verdict(candidates[0])
+            if effects:  # an effect that mimics the hypothesis on the measured rows is its alias, not the cause
+                verdict += " (alias: " + ", ".join(effects) + ")"
         else:
             verdict = f"explained by {best}"
+        for c in candidates[1:]:
+            if c.name in group:
+                c.alias_of = best
     return Diagnosis(rows, t0, judged, candidates, groups, separations, verdict, best,
-                     in_sample=not bool((~rows.train).any()), alpha=alpha, min_shrink=min_shrink, bootstrap=bootstrap)
+                     in_sample=not bool((~rows.train).any()), alpha=alpha, min_shrink=min_shrink,
+                     bootstrap=bootstrap, producers=producers, producer_separations=producer_separations,
+                     runs_made={n: [dict(v) for v in data[n][2]] for n in names}, critical_cv_factor=critical)
+
+
+def _hypothesis_verdict(c: Candidate) -> str:
+    """The verdict naming one calibration hypothesis: ``re-fit KEY`` (a re-fit or a shared factor) or
+    ``set-up KEY``."""
+    return f"set-up {c.name}" if c.kind == "setup" else f"re-fit {c.name}"
+
+
+def critical_cv_factor(base: np.ndarray, rows: Rows, alpha: float = ALPHA, lo: float = 1e-3, hi: float = 1e3
+                       ) -> float | None:
+    """The largest factor f on the rows' assumed measurement SDs at which some row still differs beyond noise
+    (Holm at ``alpha``), by bisection in log f to 0.1 %; None where no row's SD is assumed, or no row differs
+    even at f = ``lo`` (the simulation's own seed noise covers the gap). ``hi`` where rows differ even there."""
+    if rows.assumed is None or not rows.assumed.any():
+        return None
+
+    def gap_at(f):
+        return bool(row_tests(base, rows.with_cv_factor(f), alpha=alpha).significant.any())
+
+    if not gap_at(lo):
+        return None
+    if gap_at(hi):
+        return hi
+    a, b = math.log(lo), math.log(hi)
+    while b - a > 1e-3:
+        m = 0.5 * (a + b)
+        a, b = (m, b) if gap_at(math.exp(m)) else (a, m)
+    return math.exp(a)
+
+
+def assumed_cvs(rows: Rows) -> dict[str, float]:
+    """The assumed measurement CV of each observable (base name) that has one (a fraction)."""
+    out = {}
+    if rows.assumed is None:
+        return out
+    for r in np.flatnonzero(rows.assumed):
+        name = rows.keys[r][1].split("[")[0]
+        if rows.real_mean[r] != 0:
+            out.setdefault(name, float(rows.real_sd[r] / abs(rows.real_mean[r])))
+    return out
+
+
+def not_testable_unless(rows: Rows, factor: float) -> str:
+    """The verdict "not testable unless the measurement CV is below x %" (per observable with an assumed CV)."""
+    cvs = assumed_cvs(rows)
+    parts = [f"{100 * factor * cv:.2g} %" + (f" ({name})" if len(cvs) > 1 else "") for name, cv in cvs.items()]
+    return "not testable unless the measurement CV is below " + ", ".join(parts)
+
+
+SENSITIVITY_FACTORS = tuple(float(f) for f in np.geomspace(0.1, 10.0, 21))
+"""Factors on the assumed measurement CVs at which :func:`cv_sensitivity` re-diagnoses (0.1–10 ×, 21 steps)."""
+
+
+def verdict_kind(verdict: str) -> str:
+    """The verdict without its number ("not testable unless the measurement CV is below …" is one verdict)."""
+    return "not testable unless the measurement CV is below x %" if verdict.startswith("not testable unless") \
+        else verdict
+
+
+def cv_sensitivity(diagnosis: Diagnosis, evaluate, catalogue: dict, factors=SENSITIVITY_FACTORS,
+                   bootstrap: int = 40, bisections: int = 6) -> dict | None:
+    """The verdict against the assumed measurement CV: the diagnosis redone, from the runs it made (no new
+    runs: ``evaluate`` is served from the cache), with every assumed CV × f for each f of ``factors`` (and 1),
+    then each change of verdict next to f = 1 bisected ``bisections`` times in log f. None where no row's SD is
+    assumed.
+
+    Returns {"cv": {observable: assumed CV}, "grid": [{"factor", "verdict"}], "holds": [f_lo, f_hi] (the
+    factors around 1 with the verdict the re-diagnosis gives at 1; None: it holds to the end of the grid),
+    "below" / "above": the verdicts past them, "verdict_at_1", "critical_factor": the ledger's
+    (:func:`critical_cv_factor`)}."""
+    rows = diagnosis.rows
+    if rows.assumed is None or not rows.assumed.any():
+        return None
+    grids = diagnosis.runs_made
+
+    def verdicts(fs):
+        steps = [diagnosis_steps(rows.with_cv_factor(f), catalogue, grids, bootstrap, 0, diagnosis.alpha,
+                                 diagnosis.min_shrink, fine_rounds=0) for f in fs]
+        return [d.verdict for d in drive(steps, evaluate)]
+
+    fs = sorted(set(factors) | {1.0})
+    grid = dict(zip(fs, verdicts(fs)))
+    centre = verdict_kind(grid[1.0])
+    i = fs.index(1.0)
+    lo_i = i
+    while lo_i > 0 and verdict_kind(grid[fs[lo_i - 1]]) == centre:
+        lo_i -= 1
+    hi_i = i
+    while hi_i < len(fs) - 1 and verdict_kind(grid[fs[hi_i + 1]]) == centre:
+        hi_i += 1
+    edges = {}
+    for side, inside, outside in (("below", lo_i, lo_i - 1), ("above", hi_i, hi_i + 1)):
+        if 0 <= outside < len(fs):
+            edges[side] = [math.log(fs[inside]), math.log(fs[outside]), grid[fs[outside]]]
+    for _ in range(bisections if edges else 0):
+        mids = {side: 0.5 * (a + b) for side, (a, b, _) in edges.items()}
+        got = dict(zip(mids, verdicts([math.exp(m) for m in mids.values()])))
+        for side, m in mids.items():
+            a, b, v = edges[side]
+            edges[side] = [m, b, v] if verdict_kind(got[side]) == centre else [a, m, got[side]]
+    holds = [math.exp(edges["below"][0]) if "below" in edges else None,
+             math.exp(edges["above"][0]) if "above" in edges else None]
+    return {"cv": assumed_cvs(rows), "grid": [{"factor": f, "verdict": v} for f, v in grid.items()],
+            "holds": holds, "below": edges.get("below", [None, None, None])[2],
+            "above": edges.get("above", [None, None, None])[2], "verdict_at_1": grid[1.0],
+            "critical_factor": diagnosis.critical_cv_factor, "bootstrap": bootstrap}
 
 
 def alias_groups(candidates: list, threshold: float = ALIAS_CORRELATION) -> list[list[str]]:
@@ -739,23 +940,33 @@ def alias_groups(candidates: list, threshold: float = ALIAS_CORRELATION) -> list
     return [g for g in groups.values() if len(g) > 1]
 
 
-def separation(group: list[str], catalogue: dict, measured: set[str]) -> list[str]:
-    """Measurements that would tell the members of an alias group apart: an observable one member's physics
-    moves and another's does not (not measured yet, or measured at other conditions), and for a re-fit of a
-    fertilizer–material pair, a condition on another material (an effect acts whatever the material)."""
+def separation(group: list[str], catalogue: dict, measured: set[str], scene: str | None = None) -> list[str]:
+    """Measurements that would tell the members of an alias group apart: an observable of ``scene`` (any, when
+    None) one member's physics moves and another's does not (not measured yet, or measured at other
+    conditions); for a re-fit of a fertilizer–material pair, a condition on another material (an effect acts
+    whatever the material); for a set-up value, measuring it on the rig."""
+    from warpdem.calibration.gap.observables import OBSERVABLES
+
+    reported = {o.name for o in OBSERVABLES.get(scene, ())} if scene else None
     out = []
     for a, b in itertools.combinations(group, 2):
         ca, cb = catalogue[a], catalogue[b]
         only = [(a, o) for o in ca.observables if o not in cb.observables] + \
                [(b, o) for o in cb.observables if o not in ca.observables]
         for who, o in only:
+            if reported is not None and o not in reported:
+                continue
             done = any(m.split("[")[0] == o for m in measured)
             out.append(f"`{o}` ({'at other conditions; ' if done else ''}moved by {who}, not by "
                        f"{b if who == a else a})")
         for c, other in ((ca, b), (cb, a)):
             material = getattr(c, "material", None)
-            if material:
+            if material and getattr(catalogue[other], "material", None) != material:
                 out.append(f"a condition with another `material` than {material} (moves {other}, not {c.name})")
+    for name in group:
+        check = getattr(getattr(catalogue[name], "setup", None), "check_by", "")
+        if check:
+            out.append(f"{check} (`{name}`)")
     return list(dict.fromkeys(out))
 
 
@@ -783,9 +994,13 @@ def check_measured(scene_name: str, preset: str, conditions: list[dict], results
 def run_diagnosis(scene, preset: str, conditions: list[dict], real: RealData, heldout: list[int],
                   effects: list[str], seeds: list[int], grid_points: int = 4, device=None,
                   overrides: dict | None = None, bootstrap: int = BOOTSTRAP, observables=None,
-                  parameters: list[str] | None = None, runner: Runner | None = None):
+                  parameters: list[str] | None = None, runner: Runner | None = None, cv=None,
+                  sensitivity: bool = True):
     """Simulate the unmodified model and every candidate's prior (coarse grid, then the fine stage), then
-    :func:`diagnose`. ``parameters``: parameter candidates by key (None: all the scene offers; [] none).
+    :func:`diagnose`. ``parameters``: parameter hypotheses by key — re-fits, shared factors, set-up values
+    (None: all the scene offers; [] none). ``cv``: the measurement CV of rows without spread (see
+    :func:`measured_rows`); ``sensitivity``: also the verdict against that CV (:func:`cv_sensitivity`, from the
+    runs made) where it is assumed.
 
     Returns (Diagnosis, raw) with raw = {'runner', 'catalogue', 'grids'} for reports and re-use."""
     from warpdem.calibration.gap.parameters import catalogue as make_catalogue
@@ -793,11 +1008,13 @@ def run_diagnosis(scene, preset: str, conditions: list[dict], real: RealData, he
     cat = make_catalogue(scene, preset, conditions, effects, parameters, overrides)
     grids = prior_grids(cat, grid_points)
     runner = runner or Runner(scene, preset, conditions, seeds, device, overrides)
-    rows = measured_rows(scene.name, conditions, real, heldout, observables)
+    rows = measured_rows(scene.name, conditions, real, heldout, observables, cv=cv)
     # the unmodified model first (one batch), so a preset that measures nothing stops before the candidates run
     check_measured(scene.name, preset, conditions, runner.results([None])[0], {o for _, o in rows.keys})
     runner.results([None] + [{n: g} for n, grid in grids.items() for g in grid])  # the coarse stage: one batch
     d = diagnose(rows, lambda variants: runner.matrices(variants, rows), cat, grids, bootstrap)
+    if sensitivity:
+        d.sensitivity = cv_sensitivity(d, lambda variants: runner.matrices(variants, rows), cat)
     return d, {"runner": runner, "catalogue": cat, "grids": grids}
 
 

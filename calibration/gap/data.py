@@ -2,7 +2,7 @@
 
 CSV format (one measured value per row; ``#`` lines are comments)::
 
-    scene,observable,replicate,value,unit[,sd,n][,condition][,<parameter>...]
+    scene,observable,replicate,value,unit[,sd|cv,n][,condition][,<parameter>...]
 
 - ``scene``: the scene that reproduces the test (drop, incline, repose, metering).
 - ``observable``: a result name of that scene; one entry of a vector result is ``name[k]`` (k from 1), e.g.
@@ -10,11 +10,16 @@ CSV format (one measured value per row; ``#`` lines are comments)::
   study's 200 mm, or the preset's where the file does not say). ``warpdem gap observables SCENE`` lists the
   names, their units and their meaning.
 - ``replicate``: the repeat (1, 2, …), or ``mean`` for a row that summarises repeats not published one by
-  one; such a row may give ``sd`` (sample SD of the repeats, empty if unknown) and ``n`` (their number).
-  A single replicate, or a ``mean`` row without ``sd``, has no measured spread: the ledger compares it with
-  the simulation's noise only (and says so).
+  one; such a row may give ``sd`` (sample SD of the repeats, in ``unit``) **or** ``cv`` (their relative SD,
+  a fraction: 0.05 = 5 %), empty if unknown, and ``n`` (their number; a single measurement with a known
+  error is a ``mean`` row with ``n`` 1 and its ``sd`` or ``cv``). A ``mean`` row with neither, or a single
+  replicate, has no spread of its own: the ledger gives it the measurement CV of its observable
+  (:data:`warpdem.calibration.gap.ledger.MEASUREMENT_CV`: the file's own replicates of that observable where
+  it has them, else a stated default) and reports the verdict's sensitivity to it.
 - ``value`` and ``unit``: the measurement in the unit the scene reports it in (``-`` for a number without
-  unit); another unit is an error, the file is not converted.
+  unit); another unit is an error, the file is not converted. A value no measurement can have (a negative
+  distance, mass or time, an angle of repose outside 0–90°, a restitution outside 0–1:
+  :data:`VALUE_RANGES`) is refused naming the file, line and field.
 - the test condition: scene parameters, as extra columns (``drop_height_mm``, ``material``, …) and/or a
   ``condition`` column holding a JSON object; columns win over the JSON. Rows with the same scene and
   parameters are one condition; conditions are numbered from 1 in the order they first appear (``--heldout``
@@ -51,10 +56,32 @@ from warpdem.errors import ParameterError, WarpDEMError
 from warpdem.scenes.params import did_you_mean
 
 REQUIRED = ("scene", "observable", "replicate", "value", "unit")
-OPTIONAL = ("sd", "n", "condition")
+OPTIONAL = ("sd", "cv", "n", "condition")
 DATA_DIR = Path(__file__).with_name("data")
 TEST_SETUP = {"metering": ("cell_length_mm", "fertilizer_mass_g", "forward_speed_m_per_s")}
 """Per scene, the parameters of the test setup (not the device) that a file should give; else the preset's."""
+VALUE_RANGES = {
+    # name: (lo, hi, what) — the values a measurement of the observable can have at all
+    "rolling_distance_mm": (0.0, math.inf, "a distance"),
+    "stop_time_s": (0.0, math.inf, "a time"),
+    "foot_speed_m_per_s": (0.0, math.inf, "a speed"),
+    "restitution": (0.0, 1.0, "a coefficient of restitution"),
+    "rebound_height_mm": (0.0, math.inf, "a height"),
+    "repose_angle_deg": (0.0, 90.0, "an angle of repose"),
+    "sector_angles_deg": (0.0, 90.0, "an angle of repose"),
+    "repose_angle_sd_deg": (0.0, 90.0, "an SD of angles of repose"),
+    "pile_height_mm": (0.0, math.inf, "a height"),
+    "pile_radius_mm": (0.0, math.inf, "a radius"),
+    "pile_mass_g": (0.0, math.inf, "a mass"),
+    "cell_masses_g": (0.0, math.inf, "a mass"),
+    "mean_cell_mass_g": (0.0, math.inf, "a mass"),
+    "cvfu_pct": (0.0, math.inf, "a coefficient of variation"),
+    "mean_mass_flow_g_per_s": (0.0, math.inf, "a mass flow"),
+    "flow_harmonics_g_per_s": (0.0, math.inf, "an amplitude"),
+}
+"""Per observable (base name), the range [lo, hi] of values a measurement can have; a value outside is refused
+when the file is read. An observable not listed (a signed one, e.g. ``lateral_offset_mm``) is not bounded, except
+that a mass [g] or mass flow [g/s] is never negative."""
 STUDY_DATASETS = {
     "table02_rolling": "table02_rolling_distance.csv",
     "repose": "repose_angle_measured.csv",
@@ -79,15 +106,18 @@ class Observation:
     """Replicate values, in ``unit``."""
     summary: tuple | None = None
     """(mean, sd or None, n) of a ``mean`` row, when the replicates are not given one by one."""
+    cv: float | None = None
+    """Relative SD (a fraction) a ``mean`` row gives instead of ``sd`` (None: not given)."""
 
     @property
     def key(self) -> str:
         return condition_key(self.scene, self.condition)
 
     def stats(self) -> tuple[float, float | None, int]:
-        """(mean, sample SD or None if unknown, number of replicates)."""
+        """(mean, sample SD or None if unknown, number of replicates); a ``cv`` row's SD is cv · |mean|."""
         if self.summary is not None:
-            return self.summary
+            mean, sd, n = self.summary
+            return mean, (self.cv * abs(mean) if sd is None and self.cv is not None else sd), n
         v = np.asarray(self.values, float)
         return float(v.mean()), (float(v.std(ddof=1)) if v.size > 1 else None), int(v.size)
 
@@ -129,6 +159,18 @@ def _number(text: str, field_name: str, where: str) -> float:
     if not math.isfinite(v):
         raise ParameterError(f"{where} {field_name}", text, "a finite number")
     return v
+
+
+def check_value(observable: str, unit: str, value: float, where: str) -> None:
+    """Refuse a measured ``value`` no measurement of ``observable`` can have (:data:`VALUE_RANGES`), naming
+    ``where`` (file and line) and the field."""
+    base = observable.split("[")[0]
+    lo, hi, what = VALUE_RANGES.get(base, (0.0, math.inf, "a mass") if unit.strip() in ("g", "g/s")
+                                    else (-math.inf, math.inf, ""))
+    if not lo <= value <= hi:
+        span = f">= {lo:g}" if hi == math.inf else f"in [{lo:g}, {hi:g}]"
+        raise ParameterError(f"{where} value", value, f"{observable} {span} {unit.strip() or '-'} ({what}: no "
+                             "measurement can be outside this)")
 
 
 def _coerce(text: str):
@@ -203,19 +245,32 @@ def parse_real_data(text: str, source: str = "<text>") -> RealData:
         params = _condition_params(row["scene"], cond, where, checked)
         check_observable(row["scene"], row["observable"], row["unit"], params, where)
         value = _number(row["value"], "value", where)
+        check_value(row["observable"], row["unit"], value, where)
         obs = Observation(row["scene"], cond, row["observable"], row["unit"])
         key = obs.key + " " + obs.observable
         obs = out.observations.setdefault(key, obs)
         if row["replicate"].lower() == "mean":
-            n = int(_number(row.get("n") or "1", "n", where))
+            n = _number(row.get("n") or "1", "n", where)
+            if n < 1 or not n.is_integer():
+                raise ParameterError(f"{where} n", row.get("n"), "an integer >= 1 (the number of repeats the mean "
+                                     "is over)")
             sd = _number(row["sd"], "sd", where) if row.get("sd") else None
-            if n < 1 or (sd is not None and sd < 0):
-                raise ParameterError(f"{where} n/sd", f"n={n}, sd={sd}", "n >= 1 and sd >= 0")
+            cv = _number(row["cv"], "cv", where) if row.get("cv") else None
+            if sd is not None and sd < 0:
+                raise ParameterError(f"{where} sd", sd, "a number >= 0 (the repeats' sample SD)")
+            if cv is not None and not 0 <= cv < 1:
+                raise ParameterError(f"{where} cv", cv, "a fraction in [0, 1) (the repeats' relative SD: 0.05 = 5 %)")
+            if sd is not None and cv is not None:
+                raise ParameterError(f"{where} cv", cv, "sd or cv, not both (the same spread twice)")
             if obs.values or obs.summary:
                 raise ParameterError(f"{where} replicate", "mean", "one mean row, without replicate rows, per "
                                      "condition and observable")
-            obs.summary = (value, sd, n)
+            obs.summary, obs.cv = (value, sd, int(n)), cv
         else:
+            if row.get("sd") or row.get("cv"):
+                field_name = "sd" if row.get("sd") else "cv"
+                raise ParameterError(f"{where} {field_name}", row[field_name], "empty on a replicate row (a spread "
+                                     "is given on a `mean` row, with its n)")
             if obs.summary is not None:
                 raise ParameterError(f"{where} replicate", row["replicate"], "no replicate rows next to a mean row")
             obs.values.append(value)
@@ -250,12 +305,13 @@ def to_csv(data: RealData) -> str:
     """``data`` in the CSV format (conditions as a JSON column); parse_real_data reads it back."""
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(list(REQUIRED) + ["sd", "n", "condition"])
+    w.writerow(list(REQUIRED) + ["sd", "cv", "n", "condition"])
     for o in data.observations.values():
         cond = json.dumps(o.condition, sort_keys=True)
         if o.summary is not None:
             m, sd, n = o.summary
-            w.writerow([o.scene, o.observable, "mean", repr(m), o.unit, "" if sd is None else repr(sd), n, cond])
+            w.writerow([o.scene, o.observable, "mean", repr(m), o.unit, "" if sd is None else repr(sd),
+                        "" if o.cv is None else repr(o.cv), n, cond])
         for i, v in enumerate(o.values, 1):
-            w.writerow([o.scene, o.observable, i, repr(float(v)), o.unit, "", "", cond])
+            w.writerow([o.scene, o.observable, i, repr(float(v)), o.unit, "", "", "", cond])
     return buf.getvalue()

@@ -22,6 +22,16 @@ is liberal in the far tail (10–17 % of ledgers): an SD from 3 replicates is it
   identical samples, and **not testable** (p = nan, never significant) when one side is a single sample —
   an exact simulation against one measurement says nothing about noise.
 
+**A measurement without spread** (a published mean without SD — Table 2, the repose angle — or a single
+replicate) is the normal case of real data, so it is not left untestable: :func:`measurement_sd` gives it, in
+this order, the file's ``sd`` or ``cv``; the relative SD pooled over the file's own replicates of the same
+observable; else the stated measurement CV of its kind of observable, :data:`MEASUREMENT_CV` (taken from the
+study's own replicate spreads where it has them, else :data:`DEFAULT_CV`, an assumption). A CV from replicates
+carries their degrees of freedom; an assumed one is taken as known (ν = ∞: a z-test on that side), and the
+report gives the verdict's sensitivity to it — the measurement CV at which the verdict would change
+(:func:`warpdem.calibration.gap.attribution.cv_sensitivity`). "Not testable" stays what it is — no verdict, never
+agreement — where no CV is allowed (``--measurement-cv none``).
+
 Multiplicity: the ledger is one family, its rows rejected by **Holm's step-down** at family-wise level
 :data:`ALPHA` (Holm 1979). Family-wise, not false-discovery, control because the ledger's decision is one
 claim — "this simulation differs from this measurement" — and Holm keeps the chance of any false row ≤ α under
@@ -41,6 +51,90 @@ from warpdem.calibration.gap.data import RealData, condition_key
 
 ALPHA = 0.05
 """Family-wise level of the ledger: the chance that a ledger of null rows shows any gap (Holm)."""
+
+@dataclass(frozen=True)
+class MeasurementCV:
+    """The relative measurement SD of one kind of observable, where the data give none."""
+
+    cv: float
+    """Relative SD of one measurement (a fraction)."""
+    dof: float
+    """Degrees of freedom of the estimate (inf: an assumption, taken as known)."""
+    source: str
+
+
+DEFAULT_CV = MeasurementCV(0.10, math.inf, "assumed: the study publishes no spread for it; 10 % is the order of "
+                                           "the replicate CV it publishes for a single measured quantity, Table "
+                                           "20's cell masses (10.0 %)")
+"""The measurement CV of an observable without a source of its own (an assumption: the report gives the verdict's
+sensitivity to it)."""
+MEASUREMENT_CV = {
+    # Table 20: 5 repeats of the soil-bin test at the optimum, five 200 mm cells each
+    "cell_masses_g": MeasurementCV(0.100, 20.0, "Table 20: replicate CV of the five cells over the 5 repeats, "
+                                                "pooled (9.0–11.7 % per cell; ν = 5 × 4)"),
+    "mean_cell_mass_g": MeasurementCV(0.045, 4.0, "Table 20: CV of the 5 repeats' mean cell mass"),
+    "cvfu_pct": MeasurementCV(0.138, 4.0, "Table 20: CV of the 5 repeats' CVFU (7.03–10.06 %)"),
+    # the text after Table 12: t = −1.442 < t(0.05/2) = 2.776 (ν = 4) for the EDEM runs' mean 22.40° against the
+    # 5 measured repeats' 22.57°: s / √5 = 0.167 / 1.442, s = 0.26°
+    "repose_angle_deg": MeasurementCV(0.0115, 4.0, "the study's t-test of its repose angle (t = −1.442, ν = 4, "
+                                                   "EDEM mean 22.40° against 22.57°) implies a measured SD of "
+                                                   "0.26° over its 5 repeats"),
+}
+"""Measurement CV per observable (base name) where the study's own replicate spreads give one; every other
+observable has :data:`DEFAULT_CV`."""
+
+
+def measurement_cv(observable: str) -> MeasurementCV:
+    """The stated measurement CV of ``observable`` (``name`` or ``name[k]``)."""
+    return MEASUREMENT_CV.get(observable.split("[")[0], DEFAULT_CV)
+
+
+SD_SOURCES = ("replicates", "pooled replicates", "file", "file's replicates", "stated", "override", "none")
+"""Where a row's measured SD comes from (:func:`measurement_sd`): its own replicates; the relative SD pooled
+over the rows of its observable; the file's ``sd`` / ``cv`` of a single value; the file's own replicates of the
+observable (a row without spread); the stated CV of :data:`MEASUREMENT_CV`; a CV the user gave for rows without
+spread (``--measurement-cv``); none (not testable where the simulation is exact)."""
+
+
+def measurement_sd(observables, mean, sd, n, cv_override=None, pool: bool = True):
+    """The measured SD of every row, its degrees of freedom, where it comes from and whether it is assumed.
+
+    ``observables`` [rows] names, ``mean`` / ``sd`` / ``n`` [rows] the rows' statistics (sd nan where the data
+    give none). Rows with their own SD (n ≥ 2, or a ``mean`` row's sd / cv) keep it, pooled per observable
+    (:func:`pooled_relative_sd`; ``pool``); a single value with a stated sd / cv has it as known (ν = ∞). A row
+    without spread gets the pooled relative SD of its observable's rows in the same data where there are any
+    (their ν), else ``cv_override`` (a fraction; ``"none"``: no SD, the old not-testable rule) or
+    :func:`measurement_cv` (an assumption: ν as stated, ∞ where assumed). Returns (sd, dof, source, assumed)
+    arrays: dof nan where it is the row's own r − 1, source one of :data:`SD_SOURCES`, assumed True where the
+    SD is a stated CV rather than these data's spread (the rows :func:`~warpdem.calibration.gap.attribution.
+    cv_sensitivity` scales)."""
+    mean, sd, n = (np.asarray(x, float) for x in (mean, sd, n))
+    own = np.isfinite(sd)
+    if pool:
+        out_sd, dof = pooled_relative_sd(observables, mean, sd, n)
+    else:
+        out_sd, dof = sd.copy(), np.full(len(sd), np.nan)
+    source = np.where(own, np.where(np.isfinite(dof), "pooled replicates", "replicates"), "none").astype(object)
+    single = own & (n < 2)
+    dof = np.where(single, np.inf, dof)
+    source[single] = "file"
+    assumed = np.zeros(len(sd), bool)
+    base = np.array([o.split("[")[0] for o in observables])
+    for r in np.flatnonzero(~own):
+        donors = (base == base[r]) & own & (n >= 2) & (mean != 0)
+        if donors.any() and cv_override is None:
+            weight = n[donors] - 1
+            cv2 = float((weight * (sd[donors] / mean[donors]) ** 2).sum() / weight.sum())
+            out_sd[r], dof[r], source[r] = math.sqrt(cv2) * abs(mean[r]), float(weight.sum()), "file's replicates"
+        elif cv_override == "none":
+            continue
+        elif cv_override is not None:
+            out_sd[r], dof[r], source[r], assumed[r] = float(cv_override) * abs(mean[r]), np.inf, "override", True
+        else:
+            stated = measurement_cv(observables[r])
+            out_sd[r], dof[r], source[r], assumed[r] = stated.cv * abs(mean[r]), stated.dof, "stated", True
+    return out_sd, dof, source.astype(str), assumed
+
 
 def flatten_results(result: dict) -> dict[str, tuple[float, str]]:
     """A scene's result dict (name → Measurement) as scalar observables: name → (value, unit); a vector result
@@ -118,8 +212,8 @@ def welch_tests(sim_mean, sim_sd, sim_n, real_mean, real_sd, real_n, real_dof=No
     """Per-row gap tests (module docstring): arrays → (se, z, dof, p, note codes).
 
     ``real_sd`` nan where unknown (a ``mean`` row without ``sd``); ``sim_n`` / ``real_n`` counts; ``real_dof``
-    the degrees of freedom of ``real_sd`` where it is pooled (:func:`pooled_relative_sd`; nan: its own
-    r − 1). Note codes:
+    the degrees of freedom of ``real_sd`` where it is pooled or stated (:func:`measurement_sd`; nan: its own
+    r − 1; inf: a stated SD taken as known, which a single value may have too). Note codes:
     0 both spreads used, 1 sim exact, 2 real exact, 3 sim borrows the real SD, 4 real borrows the sim SD,
     5 both exact, 6 not testable (p and z nan: no spread on either side and one of them a single sample)."""
     from scipy.stats import t as student_t  # lazily: importing warpdem does not import scipy
@@ -128,7 +222,10 @@ def welch_tests(sim_mean, sim_sd, sim_n, real_mean, real_sd, real_n, real_dof=No
     s_sd, s_n = np.asarray(sim_sd, float) * np.ones_like(gap), np.asarray(sim_n, float) * np.ones_like(gap)
     r_sd, r_n = np.asarray(real_sd, float) * np.ones_like(gap), np.asarray(real_n, float) * np.ones_like(gap)
     s_one = (s_n < 2) | ~np.isfinite(s_sd)
-    r_one = (r_n < 2) | ~np.isfinite(r_sd)
+    # a measured side without an SD; a single value has one where its SD comes with degrees of freedom of its
+    # own (pooled from other rows, or stated: ∞)
+    r_given = np.zeros(gap.shape, bool) if real_dof is None else ~np.isnan(np.asarray(real_dof, float)) * np.ones(gap.shape, bool)
+    r_one = ~np.isfinite(r_sd) | ((r_n < 2) & ~r_given)
     s_sd, r_sd = np.where(s_one, 0.0, s_sd), np.where(r_one, 0.0, r_sd)
     note = np.zeros(gap.shape, int)
     # one sample: borrow the other side's SD (and its degrees of freedom)
@@ -139,7 +236,7 @@ def welch_tests(sim_mean, sim_sd, sim_n, real_mean, real_sd, real_n, real_dof=No
     note[borrow_s], note[borrow_r] = 3, 4
     a, b = s_sd**2 / np.maximum(s_n, 1), r_sd**2 / np.maximum(r_n, 1)
     se = np.sqrt(a + b)
-    r_nu = r_n - 1 if real_dof is None else np.where(np.isfinite(real_dof), real_dof, r_n - 1) * np.ones_like(gap)
+    r_nu = r_n - 1 if real_dof is None else np.where(np.isnan(real_dof), r_n - 1, real_dof) * np.ones_like(gap)
     with np.errstate(divide="ignore", invalid="ignore"):
         denom = np.where(a > 0, a**2 / np.maximum(s_n - 1, 1), 0.0) + np.where(b > 0, b**2 / np.maximum(r_nu, 1), 0.0)
         dof = np.where(denom > 0, (a + b) ** 2 / denom, np.inf)
@@ -163,7 +260,7 @@ def welch_tests(sim_mean, sim_sd, sim_n, real_mean, real_sd, real_n, real_dof=No
 
 NOTES = {
     0: "",
-    1: "simulation exact (no seed spread): one-sample t on the replicates",
+    1: "simulation exact (no seed spread): a one-sample test on the measured SD",
     2: "measurement exact (no replicate spread): one-sample t on the seeds",
     3: "one seed: the simulation borrows the measured SD",
     4: "measured SD unknown (one replicate or no sd): it borrows the simulation's SD",

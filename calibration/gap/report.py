@@ -24,6 +24,8 @@ from warpdem.calibration.gap.observables import OBSERVABLES, unit_text
 def _fmt(x, digits=4) -> str:
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
         return "–"
+    if isinstance(x, str):
+        return x
     return f"{x:.{digits}g}"
 
 
@@ -51,7 +53,11 @@ def summary(diagnosis, conditions: list[dict], prediction: dict | None = None, c
                      "real_n": int(d.rows.real_n[r]), "gap": float(d.baseline[r] - d.rows.real_mean[r]),
                      "z": float(d.z[r]), "dof": float(d.dof[r]), "p": float(d.p[r]), "p_holm": float(d.p_holm[r]),
                      "significant": bool(d.significant[r]),
-                     "note": NOTES[int(d.notes[r])] if d.notes is not None else ""})
+                     "note": NOTES[int(d.notes[r])] if d.notes is not None else "",
+                     "real_sd_source": str(d.rows.sd_source[r]) if d.rows.sd_source is not None else "",
+                     "real_sd_assumed": bool(d.rows.assumed[r]) if d.rows.assumed is not None else False,
+                     "real_dof": None if d.rows.real_dof is None or not np.isfinite(d.rows.real_dof[r])
+                     else float(d.rows.real_dof[r])})
     finite = np.where(np.isfinite(d.z), d.z, 0.0)  # a row that cannot be tested has no share
     where = localise([labels[c] for c, _ in d.rows.keys], [o for _, o in d.rows.keys], finite)
     return {
@@ -64,9 +70,15 @@ def summary(diagnosis, conditions: list[dict], prediction: dict | None = None, c
                      "param_help": {p.name: p.help for p in catalogue[c.name].params},
                      "heldout_shrink": c.shrink, "interval_90": list(c.interval), "shrink_full_data": c.shrink_full,
                      "train_rms_z": c.train_rms_z, "heldout_rms_z": c.heldout_rms_z, "accepted": c.accepted,
-                     "judged_significant_after": c.judged_significant_after} for c in d.candidates],
+                     "judged_significant_after": c.judged_significant_after, "tested": c.tested,
+                     "alias_of": c.alias_of, "setting": c.setting,
+                     "check_by": getattr(getattr(catalogue[c.name], "setup", None), "check_by", "")}
+                    for c in d.candidates],
         "alias_groups": d.alias_groups,
         "alias_separation": d.separations,
+        "producers": d.producers,
+        "producer_separation": d.producer_separations,
+        "measurement_error": measurement_error(d),
         "in_sample": bool(d.in_sample),
         "scale_ratio": _scale_ratio(rows),
         "thresholds": {"alpha": d.alpha, "min_shrink": d.min_shrink, "alias_correlation": ALIAS_CORRELATION,
@@ -76,6 +88,26 @@ def summary(diagnosis, conditions: list[dict], prediction: dict | None = None, c
         "condition_parameters": [dict(c) for c in conditions],
         "prediction": prediction,
     }
+
+
+def measurement_error(d) -> dict:
+    """The measurement-error model of the ledger's rows for the report: where each observable's measured SD
+    comes from, the assumed CVs with their sources, and the verdict's sensitivity to them."""
+    from warpdem.calibration.gap.attribution import assumed_cvs
+    from warpdem.calibration.gap.ledger import measurement_cv
+
+    rows = d.rows
+    sources = {}
+    for r, (_, obs) in enumerate(rows.keys):
+        name = obs.split("[")[0]
+        src = str(rows.sd_source[r]) if rows.sd_source is not None else ""
+        sources.setdefault(name, {}).setdefault(src, 0)
+        sources[name][src] += 1
+    assumed = assumed_cvs(rows)
+    stated = {name: {"cv": cv, "source": measurement_cv(name).source if any(
+        s == "stated" for s in sources.get(name, {})) else "--measurement-cv"} for name, cv in assumed.items()}
+    return {"sources": sources, "assumed": stated, "critical_factor": d.critical_cv_factor,
+            "sensitivity": d.sensitivity}
 
 
 def _thresholds(content: dict) -> dict:
@@ -105,7 +137,9 @@ def waterfall(content: dict, path) -> None:
     import matplotlib.pyplot as plt
 
     held = [r for r in content["ledger"] if r["role"] == "heldout"] or content["ledger"]
-    base = _rms([r["z"] for r in held])
+    untested = not any(r["z"] is not None and math.isfinite(r["z"]) for r in held)
+    # an untestable row has no z: the bars are over the testable rows, or the relative gaps where none is
+    base = _rms([r["gap"] / abs(r["real_mean"]) if untested and r["real_mean"] else r["z"] for r in held])
     names = ["unmodified"] + [c["effect"] for c in content["ranking"]]
     values = [base] + [c["heldout_rms_z"] if c["heldout_rms_z"] == c["heldout_rms_z"] else 0.0
                        for c in content["ranking"]]
@@ -114,11 +148,13 @@ def waterfall(content: dict, path) -> None:
     ax.bar(range(len(values)), values, color=colors)
     for i, c in enumerate(content["ranking"], start=1):
         ax.text(i, values[i], f"R={_fmt(c['heldout_shrink'], 2)}", ha="center", va="bottom", fontsize=8)
-    ax.axhline(1.0, color="k", lw=0.8, ls="--")
-    ax.text(len(values) - 0.5, 1.02, "rms z of pure noise ≈ 1", ha="right", va="bottom", fontsize=8)
+    if not untested:
+        ax.axhline(1.0, color="k", lw=0.8, ls="--")
+        ax.text(len(values) - 0.5, 1.02, "rms z of pure noise ≈ 1", ha="right", va="bottom", fontsize=8)
     ax.set_xticks(range(len(values)), names, rotation=20, ha="right")
-    ax.set_ylabel(f"rms z, {judged_rows(content)}")
-    ax.set_title("Gap waterfall: how far each recalibrated effect closes the gap")
+    ax.set_ylabel(("rms relative gap (untested)" if untested else "rms z") + f", {judged_rows(content)}")
+    ax.set_title("Gap waterfall: how far each recalibrated candidate closes the gap"
+                 + (" (not testable: relative gaps)" if untested else ""))
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -207,6 +243,9 @@ def headline(content: dict) -> list[str]:
     significant = [r for r in content["ledger"] if r["significant"]]
     out = [f"{len(significant)} of {len(content['ledger'])} compared quantities differ beyond noise "
            f"(Holm, α = {t.get('alpha', ALPHA):g}; rms z {_fmt(_rms([r['z'] for r in content['ledger']]), 3)})."]
+    if content["verdict"].startswith("not testable"):
+        out.append("*Not testable is no agreement*: the candidates below are ranked by how far they close the "
+                   "gap, untested.")
     if ranking and significant:
         top = ranking[0]
         lo, hi = top["interval_90"]
@@ -238,7 +277,10 @@ def _priors(ranked: dict) -> str:
 
 
 def _values(ranked: dict) -> str:
-    """``name = value unit`` of a ranked candidate's recalibrated parameters."""
+    """``name = value unit`` of a ranked candidate's recalibrated parameters (a set-up value or a shared
+    factor: its setting in words)."""
+    if ranked.get("setting"):
+        return ranked["setting"]
     units = ranked.get("recalibrated_units") or {p.name: p.unit for p in EFFECTS[ranked["effect"]].params}
     return ", ".join(f"{k} = {_fmt(v, 3)}" + (f" {units[k]}" if units.get(k, "-") != "-" else "")
                      for k, v in ranked["recalibrated"].items())
@@ -265,7 +307,10 @@ def definitions(content: dict) -> list[str]:
              "**real**: mean over the test's replicates (n of them) ± the measurement SD: the replicates' "
              "relative SD pooled over the rows of the same observable (one measurement procedure, one relative "
              "error; its degrees of freedom Σ (n − 1) over those rows), or the row's own SD where it is the only "
-             "one; **gap** = sim − real.",
+             "one; a value without a spread of its own (a mean without SD, a single replicate) has the "
+             "measurement CV stated for its observable (section *Measurement error*: the data's own replicates "
+             "of the observable where they have them, else the study's, else an assumption, with the verdict's "
+             "sensitivity to it); **gap** = sim − real.",
              "- **z** = (sim − real) / SE with SE = sqrt(sd_sim² / n_sim + sd_real² / n_real) (n_sim seeds, "
              "n_real replicates). z < 0: the simulation is too low; z > 0: too high. z is for reading and plots; "
              "the decisions use p.",
@@ -279,9 +324,12 @@ def definitions(content: dict) -> list[str]:
              "- **rms z** = sqrt(mean of z²) over a set of rows (pure noise gives about 1).",
              f"- **stage**: where along the granules' path an observable is measured: {stages} (read from its "
              "name).",
-             "- **candidate**: an **effect** (physics the simulation leaves out) or a **re-fit** of one of the "
-             "model's own calibrated parameters (restitution, friction of a pair, stiffness scale), swept over "
-             "a prior range (a coarse grid, then runs at the surrogate's minimum); its **recalibrated value** "
+             "- **candidate**: an **effect** (physics the simulation leaves out), a **re-fit** of one of the "
+             "model's own calibrated parameters (restitution, friction of a pair, stiffness scale), a **shared "
+             "factor** on a class of them (`shared.wall.rolling_friction`: every fertilizer–wall rolling "
+             "friction × one factor, a systematic calibration error) or a **set-up** value of the test mis-set "
+             "or mis-read (`setup.release_height_mm`: one factor, offset or reading at every condition), swept "
+             "over a prior range (a coarse grid, then runs at the surrogate's minimum); its **recalibrated value** "
              "is the run that best matches the training rows (least Σ z², each run with its own seed spread).",
              f"- **R** (shrink) = 1 − rms z_with / rms z_without over the {judged}, z_with with the effect at "
              "its recalibrated value, z_without of the unmodified model: 1 closes the gap, 0 no help, < 0 worse."
@@ -310,6 +358,87 @@ def definitions(content: dict) -> list[str]:
         lines += [f"  - `{o.label()}` [{unit_text(o.unit)}]: {o.description}" for o in explained]
     lines += ["- `warpdem gap selftest` checks this procedure on synthetic data with a known hidden effect.", ""]
     return lines
+
+
+def _pct(fraction) -> str:
+    return "–" if fraction is None else f"{100 * fraction:.3g} %"
+
+
+SOURCE_TEXT = {"replicates": "its own replicates", "pooled replicates": "its replicates, the relative SD pooled "
+               "over the observable's rows", "file": "the file's sd / cv of a single value",
+               "file's replicates": "the file's own replicates of the observable (pooled CV)",
+               "stated": "the stated measurement CV", "override": "--measurement-cv", "none": "none (not testable "
+               "against an exact simulation)"}
+
+
+def measurement_lines(content: dict) -> list[str]:
+    """The measurement-error paragraph: where each observable's measured SD comes from, the assumed CVs with
+    their source, and the verdict's sensitivity to them (the CV at which the verdict would change)."""
+    me = content.get("measurement_error")
+    if not me:
+        return []
+    lines = ["## Measurement error", ""]
+    for name, sources in me["sources"].items():
+        parts = [f"{SOURCE_TEXT.get(src, src)} ({n} row{'s' if n > 1 else ''})" for src, n in sources.items()]
+        lines.append(f"- `{name}`: measured SD from " + "; ".join(parts) + ".")
+    for name, a in me["assumed"].items():
+        lines.append(f"- `{name}` has no spread of its own in the data: the ledger uses a measurement CV of "
+                     f"**{_pct(a['cv'])}**, taken as known (ν = ∞) — {a['source']}.")
+    sens, crit = me.get("sensitivity"), me.get("critical_factor")
+    cvs = me["assumed"]
+
+    def at(f):
+        return ", ".join(f"{_pct(f * a['cv'])}" + (f" ({n})" if len(cvs) > 1 else "") for n, a in cvs.items())
+
+    if cvs:
+        lines.append("")
+        if crit is not None:
+            lines.append(f"**Sensitivity**: at a measurement CV above {at(crit)} no row would differ beyond noise "
+                         "(the ledger's critical CV).")
+        else:
+            lines.append("**Sensitivity**: no measurement CV would make a row differ beyond noise (the seeds' "
+                         "spread covers the gap).")
+    if sens:
+        lo, hi = sens["holds"]
+        span = (f"from {at(lo)}" if lo is not None else "at any CV") + (f" up to {at(hi)}" if hi is not None else
+                                                                          " and above")
+        lines.append(f"The verdict *{sens['verdict_at_1']}* (re-diagnosed from the runs made, "
+                     f"{sens['bootstrap']} bootstrap resamples) holds {span}"
+                     + (f"; below, it would be *{sens['below']}*" if sens.get("below") else "")
+                     + (f"; above, *{sens['above']}*" if sens.get("above") else "") + ".")
+        lines.append("Verdict at each CV: " + "; ".join(f"{at(g['factor'])}: {g['verdict']}"
+                                                         for g in sens["grid"][::4]) + ".")
+    return lines + [""]
+
+
+def producers_lines(content: dict) -> list[str]:
+    """Which set-up values, re-fits and effects can produce most of the gap (R ≥ min shrink, interval above 0),
+    in alias groups, with the measurement that tells them apart; the set-up quantities not tried."""
+    from warpdem.calibration.gap.parameters import SETUP_MISSING
+
+    groups = content.get("producers")
+    if groups is None:
+        return []
+    t = _thresholds(content)
+    ranked = {c["effect"]: c for c in content["ranking"]}
+    lines = ["### What can produce this gap", "",
+             f"Candidates that close most of it (R ≥ {t['min_shrink']:g}, interval above 0), accepted or not, "
+             "grouped where the measured rows cannot tell them apart:", ""]
+    if not groups:
+        lines.append("- none of the candidates tried.")
+    for g, sep in zip(groups, content.get("producer_separation") or [[]] * len(groups)):
+        members = [f"{ranked[n]['title']} (`{n}`: {_values(ranked[n])}, R = {_fmt(ranked[n]['heldout_shrink'], 2)}"
+                   + (", accepted" if ranked[n]["accepted"] else "") + ")" for n in g]
+        lines.append("- " + " = ".join(members))
+        checks = [f"{ranked[n]['check_by']} (`{n}`)" for n in g if ranked[n].get("check_by")]
+        if len(g) > 1 and sep:
+            lines.append("  - to tell them apart, measure: " + "; ".join(sep) + ".")
+        elif checks:
+            lines.append("  - to check it: " + "; ".join(checks) + ".")
+    missing = SETUP_MISSING.get(content.get("scene", ""), ())
+    if missing:
+        lines += ["", "Set-up quantities the scene has no parameter for, so not tried: " + ", ".join(missing) + "."]
+    return lines + [""]
 
 
 def settings_lines(settings: dict | None, conditions: list[dict] | None = None, preset: str = "") -> list[str]:
@@ -370,6 +499,7 @@ def markdown(content: dict, scene: str, preset: str, source: str) -> str:
               f"**Verdict: {content['verdict']}.** {verdict_meaning(content['verdict'])}", ""]
     lines += scale_warning(content, scene, preset)
     lines += headline(content) + [""]
+    lines += measurement_lines(content)
     lines += definitions(content)
     lines += settings_lines(content.get("settings"), content.get("condition_parameters"), preset)
     lines += ["## 1. Ledger: simulation against measurement", "",
@@ -381,6 +511,8 @@ def markdown(content: dict, scene: str, preset: str, source: str) -> str:
               "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in content["ledger"]:
         real_sd = "SD n/a" if r["real_sd"] is None else f"± {_fmt(r['real_sd'], 3)}"
+        if r.get("real_sd_assumed"):
+            real_sd += f" (CV {_pct(r['real_sd'] / abs(r['real_mean']))} stated)" if r["real_mean"] else ""
         lines.append(f"| {numbers[r['condition']]} | {r['observable']} [{r['unit']}] | {r['role']} | "
                      f"{_fmt(r['sim_mean'])} ± {_fmt(r['sim_sd'], 3)} | {_fmt(r['real_mean'])} {real_sd} (n={r['real_n']}) | "
                      f"{_fmt(r['gap'], 3)} | {_fmt(r['z'], 3)} | {_fmt(r.get('dof'), 2)} | {_fmt(r.get('p_holm'), 2)} | "
@@ -404,7 +536,10 @@ def markdown(content: dict, scene: str, preset: str, source: str) -> str:
               "|---|---|---|---|---|---|"]
     for i, c in enumerate(content["ranking"], 1):
         lo, hi = c["interval_90"]
-        lines.append(f"| {i} | {c['title']} | {_values(c)} | {_fmt(c['heldout_shrink'], 2)} | "
+        mark = (" — *untested*" if c.get("tested") is False else "") + (
+            " — accepted" if c.get("accepted") else "") + (f" — alias of `{c['alias_of']}`" if c.get("alias_of")
+                                                           else "")
+        lines.append(f"| {i} | {c['title']}{mark} | {_values(c)} | {_fmt(c['heldout_shrink'], 2)} | "
                      f"[{_fmt(lo, 2)}, {_fmt(hi, 2)}] | {_fmt(c['heldout_rms_z'], 3)} |")
     lines += ["", "The candidates (`warpdem gap effects` lists the library):", ""]
     for c in content["ranking"]:
@@ -416,6 +551,7 @@ def markdown(content: dict, scene: str, preset: str, source: str) -> str:
     for g, sep in zip(groups, content.get("alias_separation") or []):
         if sep:
             lines += [f"To tell {' and '.join(g)} apart, measure: " + "; ".join(sep) + ".", ""]
+    lines += producers_lines(content)
     p = content.get("prediction")
     if p:
         lines += ["## 4. Prediction", "", f"Condition: {p['condition']}. Model: {p['model']}. "

@@ -11,6 +11,9 @@ Gaussian measurement error of relative SD :attr:`SelftestConfig.noise_cv` (5 %).
   prior, each redrawn :attr:`SelftestConfig.redraws` times;
 - **parameter**: a calibrated parameter off by a random factor in [0.75, 0.88] ∪ [1.12, 1.25] (the tests tune
   on 0.8 and 1.2 exactly, so no case equals theirs), redrawn likewise;
+- **set-up**: a set-up value of the test mis-set (:attr:`SelftestConfig.hidden_setup`; the data made with it,
+  the diagnosis told the nominal one): a factor in the same ranges as a parameter error (within the
+  candidate's prior), an offset of 50–100 % of its prior's end, or another reading, redrawn likewise;
 - **two effects** at once (:attr:`SelftestConfig.pairs`).
 
 The magnitudes come from ``numpy.random.default_rng(seed)`` with ``seed`` = 2026 by default, the hidden seeds
@@ -26,7 +29,7 @@ significant gap; 'unexplained' = a gap no candidate passes, or none on the held-
 (null redraws in which a candidate is named); **top-1** (the hidden effect chosen, over the effect cases whose
 hidden gap is detectable: a held-out row of the hidden effect against the null data beyond noise), **group
 rate** (it is chosen or in the chosen alias group); the **parameter rate** (the hidden parameter chosen or in
-the chosen alias group); the **mean held-out shrink** of the chosen candidate over detectable cases. Targets
+the chosen alias group); the **set-up rate** (likewise for a hidden set-up error); the **mean held-out shrink** of the chosen candidate over detectable cases. Targets
 (:data:`TARGETS`) are checked and reported, not assumed.
 """
 
@@ -47,7 +50,8 @@ from warpdem.errors import ParameterError
 from warpdem.scenes.params import did_you_mean
 
 TARGETS = {"ledger_false_alarm_rate": ("<=", 0.10), "attribution_false_alarm_rate": ("<=", 0.10),
-           "top1_rate": (">=", 0.90), "mean_shrink": (">=", 0.70), "parameter_rate": (">=", 0.90)}
+           "top1_rate": (">=", 0.90), "mean_shrink": (">=", 0.70), "parameter_rate": (">=", 0.90),
+           "setup_rate": (">=", 0.90)}
 """The issue's targets for the measured rates."""
 PARAMETER_FACTORS = ((0.75, 0.88), (1.12, 1.25))
 """Ranges of the factor a hidden parameter error multiplies the model's value by."""
@@ -64,6 +68,9 @@ class SelftestConfig:
     """Parameter candidates (keys; None: all the scene offers)."""
     hidden_parameters: list = field(default_factory=list)
     """Parameter keys hidden as errors (each a parameter case)."""
+    hidden_setup: list = field(default_factory=list)
+    """Set-up hypotheses (``setup.<parameter>``) hidden as errors of the test's set-up (each a set-up case);
+    their candidates join the case's."""
     pairs: list = field(default_factory=list)
     """Pairs of effects hidden together."""
     magnitudes: int = 2
@@ -101,6 +108,8 @@ CASES = {
         conditions=[{"drop_height_mm": 20.0, "material": "PA"}, {"drop_height_mm": 40.0, "material": "PA"},
                     {"drop_height_mm": 30.0, "material": "PA"}, {"drop_height_mm": 30.0, "material": "PLA"}],
         heldout=[2, 3], effects=["cohesion", "ground_bounce", "air_drag"],
+        # no set-up case: the measured restitution is read as √(rebound / nominal height), so a mis-set drop
+        # height moves it through the reading, which the scene's own e (from its own height) does not model
         hidden_parameters=["pair.fertilizer.PA.restitution"], pairs=[("ground_bounce", "air_drag")], dt=5e-6,
         observables=("restitution", "rebound_height_mm")),
     "incline": SelftestConfig(
@@ -110,6 +119,7 @@ CASES = {
         conditions=[{"release_height_mm": 8.0}, {"release_height_mm": 14.0}, {"release_height_mm": 11.0}],
         heldout=[2], effects=["cohesion", "air_drag", "particle_shape"],
         hidden_parameters=["pair.fertilizer.PA.rolling_friction", "pair.fertilizer.PA.restitution"],
+        hidden_setup=["setup.release_height_mm", "setup.incline_deg", "setup.release_reading"],
         pairs=[("cohesion", "air_drag")], dt=1e-5, redraws=3,
         observables=("rolling_distance_mm", "stop_time_s", "foot_speed_m_per_s")),
     "repose": SelftestConfig(
@@ -121,6 +131,7 @@ CASES = {
         heldout=[2], effects=["cohesion", "particle_shape", "size_width", "air_drag"],
         parameters=["pair.fertilizer.fertilizer.rolling_friction"],
         hidden_parameters=["pair.fertilizer.fertilizer.rolling_friction"], magnitudes=3, redraws=2,
+        hidden_setup=["setup.lift_speed_mm_per_s", "setup.fill_mass_g"],
         pairs=[("cohesion", "particle_shape")], grid_points=3, lattice=0.25,
         observables=("repose_angle_deg", "pile_height_mm")),
     "metering": SelftestConfig(
@@ -135,10 +146,14 @@ CASES = {
         preset_conditions={"tiny": ([{"shaft_speed_rpm": 70.0}, {"shaft_speed_rpm": 100.0},
                                      {"shaft_speed_rpm": 90.0, "flap_angle_deg": 5.0}, {"shaft_speed_rpm": 90.0}],
                                     [3])},
-        parameters=["pair.fertilizer.fertilizer.sliding_friction", "pair.fertilizer.PLA.sliding_friction"],
+        # the forward speed is the shaft speed's alias on the cell masses (mass per cell ∝ n / v), not on the
+        # mean outlet flow: a candidate, not hidden
+        parameters=["pair.fertilizer.fertilizer.sliding_friction", "pair.fertilizer.PLA.sliding_friction",
+                    "setup.forward_speed_m_per_s"],
         # three magnitudes per cause: at tiny one draw each left no case detectable (own held-out z 1.3-3.2
         # against the ledger's Holm-corrected Welch threshold; ~380 granules, cells of 1-2 g)
         hidden_parameters=["pair.fertilizer.PLA.sliding_friction"], magnitudes=3, redraws=2, grid_points=3,
+        hidden_setup=["setup.shaft_speed_rpm", "setup.working_length_mm"],
         lattice=0.25,
         observables=("cell_masses_g", "cvfu_pct", "mean_cell_mass_g", "mean_mass_flow_g_per_s"),
         excluded={"ground_bounce": "left out of the default case: the cells record the first ground contact, "
@@ -184,9 +199,30 @@ def hidden_cases(cfg: SelftestConfig, cat: dict, rng) -> list[tuple[str, str, di
         for _ in range(cfg.magnitudes):
             lo, hi = PARAMETER_FACTORS[int(rng.integers(0, 2))]
             cases.append(("parameter", key, {key: {key: float(value * rng.uniform(lo, hi))}}))
+    for key in cfg.hidden_setup:
+        cand = cat[key]
+        for _ in range(cfg.magnitudes):
+            cases.append(("set-up", key, {key: hidden_setup_value(cand, rng)}))
     for a, b in cfg.pairs:
         cases.append(("two effects", f"{a}+{b}", {a: draw(a), b: draw(b)}))
     return cases
+
+
+def hidden_setup_value(cand, rng) -> dict:
+    """A hidden set-up error of the candidate ``cand``: a factor in PARAMETER_FACTORS (within its prior), an
+    offset of 50–100 % of one end of its prior, or another reading."""
+    mode = cand.setup.mode
+    if mode == "choice":
+        return {cand.key: cand.choices[int(rng.integers(0, len(cand.choices)))]}
+    if mode == "offset":
+        end = cand.lo if rng.integers(0, 2) == 0 else cand.hi
+        return {cand.key: float(end * rng.uniform(0.5, 1.0))}
+    first = int(rng.integers(0, 2))
+    for lo, hi in (PARAMETER_FACTORS[first], PARAMETER_FACTORS[1 - first]):  # the other side where the prior
+        lo, hi = max(lo, cand.lo), min(hi, cand.hi)                          # does not reach this one
+        if lo < hi:
+            return {cand.key: float(rng.uniform(lo, hi))}
+    raise ParameterError(cand.name, (cand.lo, cand.hi), "a prior reaching a factor in " + str(PARAMETER_FACTORS))
 
 
 def with_effects(cfg: SelftestConfig, effects) -> SelftestConfig:
@@ -225,8 +261,8 @@ def run_selftest(scene: str = "drop", preset: str = "tiny", device=None, seed: i
     say = progress or (lambda msg: None)
     overrides = {"dt": cfg.dt} if cfg.dt else None
     cat = catalogue(sc, preset, cfg.conditions, cfg.effects, cfg.parameters, overrides)
-    for key in cfg.hidden_parameters:
-        if key not in cat:  # a hidden parameter needs its candidate (else it could never be found)
+    for key in cfg.hidden_parameters + cfg.hidden_setup:
+        if key not in cat:  # a hidden cause needs its candidate (else it could never be found)
             cat.update(catalogue(sc, preset, cfg.conditions, [], [key], overrides))
     grids = prior_grids(cat, cfg.grid_points)
     # the with blocks stop the worker processes when a stage ends, and on an error
@@ -298,12 +334,13 @@ def _record(label, truth, variant, d, rows, hidden_res, null_res, cat) -> dict:
     own_z = np.abs(own) / np.maximum(d.se, 1e-30)
     rejected, _ = holm(2.0 * student_t.sf(own_z, d.dof))
     detectable = bool(np.any(rejected & d.judged)) if label != "null" else False
-    if d.verdict == "no significant gap":
+    if d.verdict == "no significant gap" or d.verdict.startswith("not testable"):
         predicted = "null"
     elif d.best is None:
         predicted = "unexplained"
     else:
-        predicted = "parameter" if d.candidates[0].kind == "parameter" else d.best
+        predicted = {"parameter": "parameter", "shared": "parameter", "setup": "set-up"}.get(d.candidates[0].kind,
+                                                                                           d.best)
     group = next((g for g in d.alias_groups if d.best in g), [d.best]) if d.best else []
     top = d.candidates[0] if d.candidates else None
     return {
@@ -319,14 +356,16 @@ def _record(label, truth, variant, d, rows, hidden_res, null_res, cat) -> dict:
 
 def score(records: list[dict], effects: list[str]) -> dict:
     """Confusion matrix and rates of the selftest records (module docstring)."""
-    truths = ["null", "parameter"] + list(effects) + ["two effects"]
-    columns = ["null", "parameter"] + list(effects) + ["unexplained"]
+    truths = ["null", "parameter", "set-up"] + list(effects) + ["two effects"]
+    columns = ["null", "parameter", "set-up"] + list(effects) + ["unexplained"]
     confusion = {t: {c: 0 for c in columns} for t in truths}
     for r in records:
         confusion[r["label"]][r["predicted"] if r["predicted"] in columns else "unexplained"] += 1
     nulls = [r for r in records if r["label"] == "null"]
-    detect = [r for r in records if r["label"] not in ("null", "parameter", "two effects") and r["detectable"]]
+    detect = [r for r in records if r["label"] not in ("null", "parameter", "set-up", "two effects")
+              and r["detectable"]]
     params = [r for r in records if r["label"] == "parameter" and r["detectable"]]
+    setups = [r for r in records if r["label"] == "set-up" and r["detectable"]]
     pairs = [r for r in records if r["label"] == "two effects" and r["detectable"]]
 
     def rate(items, ok):
@@ -339,11 +378,13 @@ def score(records: list[dict], effects: list[str]) -> dict:
         "top1_rate": rate(detect, lambda r: r["chosen"] == r["truth"]),
         "group_rate": rate(detect, lambda r: r["chosen"] == r["truth"] or r["truth"] in r["alias_group"]),
         "parameter_rate": rate(params, lambda r: r["chosen"] == r["truth"] or r["truth"] in r["alias_group"]),
+        "setup_rate": rate(setups, lambda r: r["chosen"] == r["truth"] or r["truth"] in r["alias_group"]),
         "two_effects_one_named_rate": rate(pairs, lambda r: r["chosen"] in r["truth"].split("+")),
-        "mean_shrink": _f(float(np.mean([r["chosen_shrink"] for r in detect + params
+        "mean_shrink": _f(float(np.mean([r["chosen_shrink"] for r in detect + params + setups
                                          if r["chosen_shrink"] is not None])))
-        if any(r["chosen_shrink"] is not None for r in detect + params) else None,
+        if any(r["chosen_shrink"] is not None for r in detect + params + setups) else None,
         "null_redraws": len(nulls), "detectable_effect_cases": len(detect), "detectable_parameter_cases": len(params),
+        "detectable_setup_cases": len(setups),
         "detectable_two_effect_cases": len(pairs),
     }
     out["targets"] = {k: {"target": f"{op} {v:g}", "measured": out[k],
@@ -368,7 +409,7 @@ def markdown(results: dict[str, dict]) -> str:
              "with 5 % Gaussian noise), diagnosed without knowing it (`warpdem.calibration.gap.selftest`). "
              "Rates over the cases whose hidden gap the ledger's own test detects on a held-out row.", ""]
     keys = ("ledger_false_alarm_rate", "attribution_false_alarm_rate", "top1_rate", "group_rate", "parameter_rate",
-            "two_effects_one_named_rate", "mean_shrink")
+            "setup_rate", "two_effects_one_named_rate", "mean_shrink")
     for scene, r in results.items():
         cfg = r["config"]
         lines += [f"## {scene} (preset `{r['preset']}`, device `{r['device']}`)", "",
@@ -382,7 +423,7 @@ def markdown(results: dict[str, dict]) -> str:
                   f"{cfg['seeds']} seeds (dt {cfg['dt']}), {cfg['replicates']} replicates (dt {cfg['hidden_dt']}), "
                   f"noise {100 * cfg['noise_cv']:g} %; {r['null_redraws']} null redraws, "
                   f"{r['detectable_effect_cases']} detectable effect cases, {r['detectable_parameter_cases']} "
-                  f"detectable parameter cases.", ""]
+                  f"detectable parameter cases, {r.get('detectable_setup_cases', 0)} detectable set-up cases.", ""]
         if cfg.get("excluded"):
             lines += ["Left out: " + "; ".join(f"`{k}` ({v})" for k, v in cfg["excluded"].items()) + ".", ""]
         lines += ["| rate | measured | target |", "|---|---|---|"]

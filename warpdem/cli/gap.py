@@ -16,6 +16,7 @@ interval over seeds) at that condition with the best effect, e.g. the study's op
 from __future__ import annotations
 
 import json
+import math
 import shlex
 import sys
 import time
@@ -69,6 +70,11 @@ def register(parser) -> None:
     d.add_argument("--parameters", default=None, metavar="KEY[,KEY...]",
                    help="calibrated parameters to try as re-fits (default: all the scene offers at the data's "
                         "conditions, e.g. pair.fertilizer.PA.restitution; 'none': effects only)")
+    d.add_argument("--measurement-cv", default=None, metavar="PCT|none",
+                   help="measurement CV [%%] of the rows without a spread of their own (default: the data's own "
+                        "replicates of that observable, else the stated CV per observable, "
+                        "warpdem.calibration.gap.ledger.MEASUREMENT_CV); 'none': no CV, such a row is not "
+                        "testable against an exact simulation")
     d.add_argument("--grid", type=int, default=4,
                    help="prior grid points per one-parameter effect (two-parameter: at least 7; default: %(default)s)")
     d.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -208,8 +214,8 @@ def run(args) -> int:
             with open(args.markdown, "w") as f:
                 f.write(markdown(results))
         keys = ("ledger_false_alarm_rate", "attribution_false_alarm_rate", "top1_rate", "group_rate",
-                "parameter_rate", "mean_shrink", "null_redraws", "detectable_effect_cases",
-                "detectable_parameter_cases", "wall_time_s")
+                "parameter_rate", "setup_rate", "mean_shrink", "null_redraws", "detectable_effect_cases",
+                "detectable_parameter_cases", "detectable_setup_cases", "wall_time_s")
         print(json.dumps({name: {k: r[k] for k in keys} for name, r in results.items()}, indent=1))
         return 0
     return _diagnose(args)
@@ -221,7 +227,8 @@ def command_line(args) -> str:
     words += [w for path in args.real for w in ("--real", path)]
     for flag, value in (("--scene", args.scene), ("--preset", args.preset), ("--seeds", args.seeds),
                         ("--heldout", args.heldout), ("--effects", args.effects),
-                        ("--parameters", args.parameters), ("--grid", args.grid),
+                        ("--parameters", args.parameters), ("--measurement-cv", args.measurement_cv),
+                        ("--grid", args.grid),
                         ("--device", args.device), ("--store", args.store),
                         ("--chunk-worlds", args.chunk_worlds),
                         ("--workers", None if args.workers == 1 else args.workers)):
@@ -231,6 +238,19 @@ def command_line(args) -> str:
     words += ["--predict", *args.predict] if args.predict is not None else []
     words += ["--out", args.out] + (["--no-plot"] if args.no_plot else [])
     return shlex.join(words)
+
+
+def parse_measurement_cv(text):
+    """``--measurement-cv``: None (the default rule), "none", or a CV in per cent → a fraction."""
+    if text is None or text.strip().lower() == "none":
+        return None if text is None else "none"
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 < value < 100.0:
+        raise ParameterError("--measurement-cv", text, "a CV in per cent in (0, 100), or 'none'")
+    return value / 100.0
 
 
 def parse_heldout(text: str, count: int) -> list[int]:
@@ -258,6 +278,7 @@ def _diagnose(args) -> int:
     from warpdem.scenes.base import get_scene
 
     _check_chunk(args)
+    cv = parse_measurement_cv(args.measurement_cv)
     if args.seeds < 5:
         raise ParameterError("--seeds", args.seeds, "an integer >= 5 (the ledger needs a seed spread)")
     io.check_output_dir(args.out, "--out")  # before the runs, not after them
@@ -305,7 +326,8 @@ def _diagnose(args) -> int:
     with Runner(scene, args.preset, conditions, list(range(args.seeds)), args.device, overrides, store,
                 args.chunk_worlds, lambda m: print(m, file=sys.stderr), args.workers) as runner:
         diag, raw = run_diagnosis(scene, args.preset, conditions, real, heldout, effects, list(range(args.seeds)),
-                                  args.grid, args.device, overrides, parameters=parameters, runner=runner)
+                                  args.grid, args.device, overrides, parameters=parameters, runner=runner,
+                                  cv=cv)
     prediction = None
     if target is not None:
         best = next((c for c in diag.candidates if c.name == diag.best), None)
@@ -314,7 +336,8 @@ def _diagnose(args) -> int:
     content = {**summary(diag, conditions, prediction, raw["catalogue"]), "command": command_line(args)}
     content["settings"] = {**run_settings(scene, args.preset, overrides), "seeds": args.seeds, "grid": args.grid,
                            "effects": effects, "parameters": [n for n in raw["catalogue"] if n not in effects],
-                           "heldout": [h + 1 for h in heldout], "worlds_simulated": raw["runner"].runs,
+                           "heldout": [h + 1 for h in heldout], "measurement_cv": args.measurement_cv,
+                           "worlds_simulated": raw["runner"].runs,
                            "worlds_read_from_store": raw["runner"].loaded,
                            "wall_time_s": time.perf_counter() - t0}
     path = write_report(content, args.out, scene_name, args.preset, real.source, plot=not args.no_plot)

@@ -52,6 +52,9 @@ def test_selftest_incline_every_effect_runs_and_parameter_errors_are_re_fits():
     assert out["ledger_false_alarm_rate"] <= 0.10 and out["attribution_false_alarm_rate"] <= 0.10
     assert out["detectable_parameter_cases"] >= 3
     assert out["parameter_rate"] >= 0.9 and out["mean_shrink"] >= 0.7
+    # set-up errors (release height, incline angle, release reading) hidden too: diagnosed, mostly found; the
+    # measured rate (0.79 at seed 2026, 11 of 14) is below the 0.9 target where a μr re-fit closes the same rows
+    assert out["detectable_setup_cases"] >= 3 and out["setup_rate"] >= 0.6
     shapes = [c for c in out["cases"] if c["truth"] == "particle_shape"]
     assert shapes and all(c["verdict"] for c in shapes)  # clumps diagnosed end to end, no crash
     # a diagnosis never names an effect on a dataset made without one

@@ -31,8 +31,10 @@ parameters (:mod:`warpdem.calibration.gap.parameters`); both are swept over a pr
    explained. Among accepted candidates the simplest (:func:`warpdem.calibration.gap.parameters.complexity`)
    whose R reaches the best one's interval wins: a re-fit before new physics, fewer parameters before more.
 7. **Aliases**: accepted candidates whose predicted changes (θ* run − unmodified, over every row, in
-   standard errors) correlate above :data:`ALIAS_CORRELATION` or differ by < 1 SE rms are one alias group; the
-   report names the measurement that would separate them (:func:`separation`).
+   standard errors) correlate above :data:`ALIAS_CORRELATION` or differ by < 1 SE rms, or whose R each lie in
+   the other's interval, are one alias group; the report names the measurement that would separate them
+   (:func:`separation`). An effect in the group of a calibration hypothesis (a re-fit, a shared factor, a
+   set-up value) is reported as that hypothesis' alias, not as the cause.
 """
 
 from __future__ import annotations
@@ -596,6 +598,9 @@ class Diagnosis:
     (None: no row has an assumed CV, or none differs at any factor)."""
     sensitivity: dict | None = None
     """The verdict against the assumed measurement CV (:func:`cv_sensitivity`), where it was computed."""
+    predicted_separations: list = field(default_factory=list)
+    """Per alias or producer group, the unmeasured results its members' runs predict differently
+    (:func:`predicted_separation`)."""
 
     # the unmodified model's ledger, by the names the report and the selftest read
     baseline = property(lambda self: self.before.mean)
@@ -770,8 +775,8 @@ def diagnosis_steps(rows: Rows, catalogue: dict, grids: dict, bootstrap: int = B
     separations = [separation(g, catalogue, measured, rows.scene) for g in groups]
     producing = [c for c in candidates if np.isfinite(c.shrink) and c.shrink >= min_shrink
                  and np.isfinite(c.interval[0]) and c.interval[0] > 0]
-    producers = [g for g in alias_groups(producing)] + [[c.name] for c in producing
-                                                         if not any(c.name in g for g in alias_groups(producing))]
+    linked = alias_groups(producing)
+    producers = linked + [[c.name] for c in producing if not any(c.name in g for g in linked)]
     producer_separations = [separation(g, catalogue, measured, rows.scene) if len(g) > 1 else [] for g in producers]
     critical = critical_cv_factor(base, rows, alpha)
 
@@ -914,9 +919,21 @@ def cv_sensitivity(diagnosis: Diagnosis, evaluate, catalogue: dict, factors=SENS
 
 def alias_groups(candidates: list, threshold: float = ALIAS_CORRELATION) -> list[list[str]]:
     """Alias groups: the groups of two or more candidates whose signatures correlate above ``threshold`` or
-    differ by < 1 SE (rms), linked transitively. A candidate like no other is in no group."""
+    differ by < 1 SE (rms), or whose shrinks each lie in the other's 90 % interval (the data cannot rank them:
+    two hypotheses that both close the gap within noise, by other routes), linked transitively. A candidate
+    like no other is in no group."""
     names = [c.name for c in candidates]
     sig = {c.name: np.nan_to_num(c.signature) for c in candidates}
+    by_name = {c.name: c for c in candidates}
+
+    def inside(x, c):
+        lo, hi = getattr(c, "interval", (math.nan, math.nan))
+        return bool(np.isfinite(x) and np.isfinite(lo) and lo <= x <= hi)
+
+    def tied(a, b):
+        ca, cb = by_name[a], by_name[b]
+        return inside(getattr(ca, "shrink", math.nan), cb) and inside(getattr(cb, "shrink", math.nan), ca)
+
     parent = {n: n for n in names}
 
     def find(n):
@@ -932,7 +949,7 @@ def alias_groups(candidates: list, threshold: float = ALIAS_CORRELATION) -> list
             corr = float(np.corrcoef(sa, sb)[0, 1])
         elif len(sa) <= 2 and np.linalg.norm(sa) > 0 and np.linalg.norm(sb) > 0:
             corr = float(sa @ sb / (np.linalg.norm(sa) * np.linalg.norm(sb)))
-        if close or corr > threshold:
+        if close or corr > threshold or tied(a, b):
             parent[find(a)] = find(b)
     groups: dict[str, list[str]] = {}
     for n in names:
@@ -1015,7 +1032,50 @@ def run_diagnosis(scene, preset: str, conditions: list[dict], real: RealData, he
     d = diagnose(rows, lambda variants: runner.matrices(variants, rows), cat, grids, bootstrap)
     if sensitivity:
         d.sensitivity = cv_sensitivity(d, lambda variants: runner.matrices(variants, rows), cat)
+    d.predicted_separations = predicted_separation(d, runner)
     return d, {"runner": runner, "catalogue": cat, "grids": grids}
+
+
+def predicted_separation(d: Diagnosis, runner: Runner, top: int = 3, min_relative: float = 0.02) -> list[dict]:
+    """The measurements that would tell each alias group (and each group of candidates that could produce the
+    gap) apart, read from the members' own runs at their recalibrated values (cached: no new runs): the
+    results the scene reports but the data do not hold, at the data's conditions, whose predicted means differ
+    most between the members (relative spread of the means, at least ``min_relative``; the ``top`` observables,
+    each at the condition where they differ most). Returns [{"group", "results": [{"condition" (index),
+    "observable", "unit", "predictions" {member: mean}, "relative"}]}]."""
+    cands = {c.name: c for c in d.candidates}
+    measured = set(d.rows.keys)
+    groups = [g for g in d.alias_groups] + [g for g in d.producers if len(g) > 1
+                                            and set(g) not in [set(a) for a in d.alias_groups]]
+    out = []
+    for group in groups:
+        res = runner.results([{n: cands[n].best} for n in group])
+        found = []
+        for c in range(len(runner.conditions)):
+            names = sorted({k for r in res for k in r[c][0]})
+            for obs in names:
+                if (c, obs) in measured:
+                    continue
+                means, unit = {}, ""
+                for n, r in zip(group, res):
+                    unit = next((f[obs][1] for f in r[c] if obs in f), unit)
+                    vals = np.array([f[obs][0] for f in r[c] if obs in f], float)
+                    vals = vals[np.isfinite(vals)]
+                    if vals.size:
+                        means[n] = float(vals.mean())
+                if len(means) < 2:
+                    continue
+                level = float(np.mean(np.abs(list(means.values()))))
+                rel = (max(means.values()) - min(means.values())) / level if level > 0 else 0.0
+                if rel >= min_relative:
+                    found.append({"condition": c, "observable": obs, "unit": unit, "predictions": means,
+                                  "relative": rel})
+        found.sort(key=lambda f: -f["relative"])
+        best = {}  # each observable once, at the condition where the members differ most
+        for f in found:
+            best.setdefault(f["observable"], f)
+        out.append({"group": list(group), "results": list(best.values())[:top]})
+    return out
 
 
 def prior_grids(catalogue: dict, grid_points: int) -> dict[str, list[dict]]:

@@ -77,6 +77,7 @@ def summary(diagnosis, conditions: list[dict], prediction: dict | None = None, c
         "alias_groups": d.alias_groups,
         "alias_separation": d.separations,
         "producers": d.producers,
+        "predicted_separation": d.predicted_separations,
         "producer_separation": d.producer_separations,
         "measurement_error": measurement_error(d),
         "in_sample": bool(d.in_sample),
@@ -129,8 +130,13 @@ def condition_numbers(content: dict) -> dict[str, int]:
     return {label: i for i, label in enumerate(labels, 1)}
 
 
+WATERFALL_BARS = 8
+"""Candidates the waterfall shows (the first of the ranking; the report's table lists them all)."""
+
+
 def waterfall(content: dict, path) -> None:
-    """Bar chart of the rms z of the judged rows: unmodified model, then with each candidate (matplotlib)."""
+    """Bar chart of the rms z of the judged rows: unmodified model, then with each of the first
+    :data:`WATERFALL_BARS` candidates of the ranking (matplotlib)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -140,18 +146,18 @@ def waterfall(content: dict, path) -> None:
     untested = not any(r["z"] is not None and math.isfinite(r["z"]) for r in held)
     # an untestable row has no z: the bars are over the testable rows, or the relative gaps where none is
     base = _rms([r["gap"] / abs(r["real_mean"]) if untested and r["real_mean"] else r["z"] for r in held])
-    names = ["unmodified"] + [c["effect"] for c in content["ranking"]]
-    values = [base] + [c["heldout_rms_z"] if c["heldout_rms_z"] == c["heldout_rms_z"] else 0.0
-                       for c in content["ranking"]]
-    fig, ax = plt.subplots(figsize=(7, 3.5))
+    shown = content["ranking"][:WATERFALL_BARS]
+    names = ["unmodified"] + [c["effect"] for c in shown]
+    values = [base] + [c["heldout_rms_z"] if c["heldout_rms_z"] == c["heldout_rms_z"] else 0.0 for c in shown]
+    fig, ax = plt.subplots(figsize=(8, 4))
     colors = ["0.5"] + ["tab:green" if v < base else "tab:red" for v in values[1:]]
     ax.bar(range(len(values)), values, color=colors)
-    for i, c in enumerate(content["ranking"], start=1):
+    for i, c in enumerate(shown, start=1):
         ax.text(i, values[i], f"R={_fmt(c['heldout_shrink'], 2)}", ha="center", va="bottom", fontsize=8)
     if not untested:
         ax.axhline(1.0, color="k", lw=0.8, ls="--")
         ax.text(len(values) - 0.5, 1.02, "rms z of pure noise ≈ 1", ha="right", va="bottom", fontsize=8)
-    ax.set_xticks(range(len(values)), names, rotation=20, ha="right")
+    ax.set_xticks(range(len(values)), names, rotation=30, ha="right", fontsize=7)
     ax.set_ylabel(("rms relative gap (untested)" if untested else "rms z") + f", {judged_rows(content)}")
     ax.set_title("Gap waterfall: how far each recalibrated candidate closes the gap"
                  + (" (not testable: relative gaps)" if untested else ""))
@@ -164,7 +170,7 @@ def figure_lines(content: dict) -> list[str]:
     """The waterfall figure and its caption."""
     return ["", "![gap waterfall](waterfall.png)", "",
             f"*Figure (waterfall.png): rms z over the {judged_rows(content)} — grey, the unmodified model; then "
-            "one bar per candidate effect at its recalibrated value, green where it lowers the rms z, red where "
+            f"one bar per candidate (the first {WATERFALL_BARS} of the ranking) at its recalibrated value, green where it lowers the rms z, red where "
             "it raises it; above each bar its R. Dashed: rms z = 1, what noise alone gives (decisions use the "
             "rows' p-values, not this line).*", ""]
 
@@ -411,6 +417,20 @@ def measurement_lines(content: dict) -> list[str]:
     return lines + [""]
 
 
+def predicted_separation_lines(content: dict) -> list[str]:
+    """What the members of each group predict differently where the data measure nothing (their own runs)."""
+    out = []
+    for entry in content.get("predicted_separation") or []:
+        if not entry["results"]:
+            continue
+        parts = [f"`{r['observable']}` at condition {r['condition'] + 1}: "
+                 + ", ".join(f"{n} {_fmt(v, 3)}" for n, v in r["predictions"].items()) + f" {r.get('unit', '')}"
+                 for r in entry["results"]]
+        out += [f"The runs of {', '.join(entry['group'])} at their recalibrated values predict differently (not "
+                "measured): " + "; ".join(parts) + ".", ""]
+    return out
+
+
 def producers_lines(content: dict) -> list[str]:
     """Which set-up values, re-fits and effects can produce most of the gap (R ≥ min shrink, interval above 0),
     in alias groups, with the measurement that tells them apart; the set-up quantities not tried."""
@@ -476,6 +496,8 @@ def settings_lines(settings: dict | None, conditions: list[dict] | None = None, 
         lines.append("")
     held = settings.get("heldout") or []
     params = settings.get("parameters") or []
+    if settings.get("device"):
+        lines += [f"Device: `{settings['device']}`.", ""]
     lines.append(f"Seeds per condition: {settings.get('seeds')} (the same seeds for every candidate); coarse prior "
                  f"grid points per one-parameter candidate: {settings.get('grid')}; candidate effects: "
                  f"{', '.join(settings.get('effects', [])) or 'none'}; parameter re-fits: "
@@ -551,6 +573,7 @@ def markdown(content: dict, scene: str, preset: str, source: str) -> str:
     for g, sep in zip(groups, content.get("alias_separation") or []):
         if sep:
             lines += [f"To tell {' and '.join(g)} apart, measure: " + "; ".join(sep) + ".", ""]
+    lines += predicted_separation_lines(content)
     lines += producers_lines(content)
     p = content.get("prediction")
     if p:

@@ -120,7 +120,8 @@ CASES = {
         heldout=[2], effects=["cohesion", "air_drag", "particle_shape"],
         hidden_parameters=["pair.fertilizer.PA.rolling_friction", "pair.fertilizer.PA.restitution"],
         hidden_setup=["setup.release_height_mm", "setup.incline_deg", "setup.release_reading"],
-        pairs=[("cohesion", "air_drag")], dt=1e-5, redraws=3,
+        # lattice 0.2: the six hypotheses' fine-stage points are shared between more redraws
+        pairs=[("cohesion", "air_drag")], dt=1e-5, redraws=3, lattice=0.2,
         observables=("rolling_distance_mm", "stop_time_s", "foot_speed_m_per_s")),
     "repose": SelftestConfig(
         scene="repose",

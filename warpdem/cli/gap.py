@@ -337,6 +337,7 @@ def _diagnose(args) -> int:
     content["settings"] = {**run_settings(scene, args.preset, overrides), "seeds": args.seeds, "grid": args.grid,
                            "effects": effects, "parameters": [n for n in raw["catalogue"] if n not in effects],
                            "heldout": [h + 1 for h in heldout], "measurement_cv": args.measurement_cv,
+                           "device": str(args.device or "default"),
                            "worlds_simulated": raw["runner"].runs,
                            "worlds_read_from_store": raw["runner"].loaded,
                            "wall_time_s": time.perf_counter() - t0}

@@ -406,8 +406,12 @@ def measurement_lines(content: dict) -> list[str]:
                          "spread covers the gap).")
     if sens:
         lo, hi = sens["holds"]
-        span = (f"from {at(lo)}" if lo is not None else "at any CV") + (f" up to {at(hi)}" if hi is not None else
-                                                                          " and above")
+        tried = sens["grid"][0]["factor"], sens["grid"][-1]["factor"]
+        if lo is None and hi is None:
+            span = f"at every CV tried ({at(tried[0])} to {at(tried[1])})"
+        else:
+            span = (f"from {at(lo)}" if lo is not None else f"from {at(tried[0])} or less") + (
+                f" up to {at(hi)}" if hi is not None else f" to {at(tried[1])} and more")
         lines.append(f"The verdict *{sens['verdict_at_1']}* (re-diagnosed from the runs made, "
                      f"{sens['bootstrap']} bootstrap resamples) holds {span}"
                      + (f"; below, it would be *{sens['below']}*" if sens.get("below") else "")

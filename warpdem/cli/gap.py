@@ -16,6 +16,7 @@ interval over seeds) at that condition with the best effect, e.g. the study's op
 from __future__ import annotations
 
 import json
+import math
 import shlex
 import sys
 import time
@@ -89,6 +90,11 @@ def register(parser) -> None:
     d.add_argument("--parameters", default=None, metavar="KEY[,KEY...]",
                    help="calibrated parameters to try as re-fits (default: all the scene offers at the data's "
                         "conditions, e.g. pair.fertilizer.PA.restitution; 'none': effects only)")
+    d.add_argument("--measurement-cv", default=None, metavar="PCT|none",
+                   help="measurement CV [%%] of the rows without a spread of their own (default: the data's own "
+                        "replicates of that observable, else the stated CV per observable, "
+                        "warpdem.calibration.gap.ledger.MEASUREMENT_CV); 'none': no CV, such a row is not "
+                        "testable against an exact simulation")
     d.add_argument("--grid", type=int, default=4,
                    help="prior grid points per one-parameter effect (two-parameter: at least 7; default: %(default)s)")
     d.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -265,6 +271,7 @@ RATES = {
     "top1_rate": "hidden effect named first",
     "group_rate": "hidden effect in the chosen alias group",
     "parameter_rate": "parameter error found by a re-fit",
+    "setup_rate": "set-up error found as a set-up value",
     "two_effects_one_named_rate": "two hidden effects: one of them named",
     "mean_shrink": "mean held-out shrink R",
 }
@@ -304,7 +311,8 @@ def command_line(args) -> str:
     words += [w for path in args.real for w in ("--real", path)]
     for flag, value in (("--scene", args.scene), ("--preset", args.preset), ("--seeds", args.seeds),
                         ("--heldout", args.heldout), ("--effects", args.effects),
-                        ("--parameters", args.parameters), ("--grid", args.grid),
+                        ("--parameters", args.parameters), ("--measurement-cv", args.measurement_cv),
+                        ("--grid", args.grid),
                         ("--device", args.device), ("--store", args.store),
                         ("--chunk-worlds", args.chunk_worlds),
                         ("--workers", None if args.workers == 1 else args.workers)):
@@ -314,6 +322,19 @@ def command_line(args) -> str:
     words += ["--predict", *args.predict] if args.predict is not None else []
     words += ["--out", args.out] + (["--no-plot"] if args.no_plot else [])
     return shlex.join(words)
+
+
+def parse_measurement_cv(text):
+    """``--measurement-cv``: None (the default rule), "none", or a CV in per cent → a fraction."""
+    if text is None or text.strip().lower() == "none":
+        return None if text is None else "none"
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0.0 < value < 100.0:
+        raise ParameterError("--measurement-cv", text, "a CV in per cent in (0, 100), or 'none'")
+    return value / 100.0
 
 
 def parse_heldout(text: str, count: int) -> list[int]:
@@ -342,6 +363,7 @@ def _diagnose(args) -> int:
     from warpdem.scenes.base import get_scene
 
     _check_chunk(args)
+    cv = parse_measurement_cv(args.measurement_cv)
     if args.seeds < 5:
         raise ParameterError("--seeds", args.seeds, "an integer >= 5 (the ledger needs a seed spread)")
     if not args.real and not args.study:
@@ -401,7 +423,7 @@ def _diagnose(args) -> int:
                     "conditions, seeds and settings); delete it to simulate afresh")
             diag, raw = run_diagnosis(scene, args.preset, conditions, real, heldout, effects,
                                       list(range(args.seeds)), args.grid, args.device, overrides,
-                                      parameters=parameters, runner=runner)
+                                      parameters=parameters, runner=runner, cv=cv)
     except KeyboardInterrupt:
         kept = (runner.runs + runner.loaded) if runner is not None else 0
         lost = "" if args.chunk_worlds else (" (the stage that was running starts again: --chunk-worlds N keeps a "
@@ -419,7 +441,9 @@ def _diagnose(args) -> int:
                                    overrides)
     content["settings"] = {**run_settings(scene, args.preset, overrides), "seeds": args.seeds, "grid": args.grid,
                            "effects": effects, "parameters": [n for n in raw["catalogue"] if n not in effects],
-                           "heldout": [h + 1 for h in heldout], "worlds_simulated": raw["runner"].runs,
+                           "heldout": [h + 1 for h in heldout], "measurement_cv": args.measurement_cv,
+                           "device": str(args.device or "default"),
+                           "worlds_simulated": raw["runner"].runs,
                            "worlds_read_from_store": raw["runner"].loaded,
                            "wall_time_s": time.perf_counter() - t0}
     path = write_report(content, args.out, scene_name, args.preset, real.source, plot=not args.no_plot)

@@ -1,8 +1,22 @@
 """Particle–mesh contacts: spheres against triangle meshes of kinematic bodies, per world.
 
-Each particle is moved into the frame of every body of its world (the BVH is built once, in the body frame),
-the triangles within its radius are found with ``wp.mesh_query_aabb`` and their closest points computed.
-Two rules turn the triangles touched into contacts with surfaces:
+Each particle is moved into the frame of every body of its world (the BVH is built once, in the body frame).
+Three kernels share a step:
+
+- :func:`find_mesh_work` checks every particle's list of the triangles whose closest point lay within R + skin
+  of it, body by body (a Verlet list for triangles): the list is stale once the particle has moved more than its
+  allowance in the frame of any body of its world since the list was built (a turning body moves a particle at
+  rest in the world through the body's frame). The allowance is the clearance c of the triangles left out
+  (none comes nearer than R + c, c ≥ skin) less half the skin: where the body was searched
+  (``wp.mesh_query_aabb`` over a box reaching R farther than the list, so c is between skin and R + skin),
+  and where the particle lay farther than R + skin outside the body's bounding sphere (not searched; c is that
+  distance less R). A triangle within R of the particle now was nearer than R + c − skin/2 when the list was
+  built, so it is listed: a list that is not stale holds every triangle the particle can touch, with half the
+  skin to spare for rounding. A particle far from every wall moves up to R between rebuilds, not skin / 2.
+  Stale lists go to a work list of rebuilds, particles with a list to a work list of contacts.
+- :func:`rebuild_mesh_candidates` rebuilds the stale lists, one thread per listed particle.
+- :func:`particle_mesh_contacts` tests only the listed triangles of the particles with a list (closest point,
+  Ericson §5.1.5) and turns the touched ones (closest point within R) into contacts with surfaces by two rules:
 
 1. Domination (topology free): triangle c is redundant when its closest point P_c lies on another touched
    triangle g. g's own closest point is then at least as near, so c only sees g's surface through a shared
@@ -11,9 +25,25 @@ Two rules turn the triangles touched into contacts with surfaces:
 2. Smooth concave facets: of survivors whose normals differ by less than the merge angle (a tessellated drum
    seen from inside), only the deepest is kept; wider angles (a 90° corner) are separate walls.
 
+Each body's part of a list is sorted by face index, so the contacts found, their order and hence every float
+sum depend only on the touched triangles, never on when a list was rebuilt (the skin, a restart).
+
 History slots are per particle, keyed by body and by the contact normal in the body frame (matched within the
 merge angle and updated every step), so the tangential spring survives a contact moving across triangles of
-one surface. Springs are stored in the body frame, so they turn with a rotating body.
+one surface. Springs are stored in the body frame, so they turn with a rotating body. A particle whose lists are
+empty holds no mesh slot (the rebuild that empties them frees its slots), so it skips the contact kernel.
+
+Inactive particles do no work and write nothing; one seen inactive while it still holds lists has its lists
+and mesh slots cleared once, so a slot activated again starts clean. The work lists are compacted (an atomic
+counter per list) so that on CUDA the rebuilds and the contacts, a few particles each step, run in full warps
+instead of one busy thread among idle ones; a particle's results do not depend on its place in a list (on the
+CPU, one thread, the lists are in particle order).
+
+CUDA lessons: one BVH traversal at a time per thread (a second traversal nested in the first corrupted the
+first on CUDA); the SAH tree is built on the host for every device (:class:`warpdem.engine.bodies.MeshBodiesStage`);
+per-thread local arrays stay small — candidates live in the list in global memory, a survivor is kept as its
+face and distance, and closest points and normals are recomputed where needed (the former 32 × 3 candidate
+and 8 × 3 survivor matrices put 1088 bytes per thread on the stack on sm_90).
 """
 
 import warp as wp
@@ -39,17 +69,12 @@ from warpdem.kernels.contact_slots import (
 wp.set_module_options({"enable_backward": False})
 
 SURVIVOR_CAPACITY = 8
-# triangles within one sphere's radius of its centre (candidates of rule 1); more is an overflow (host error)
-CANDIDATE_CAPACITY = 32
-# a query box of one sphere's size meets a few dozen triangles of a sane mesh; a traversal that returns more is
-# stopped and counted as an overflow (an error on the host), so a broken tree cannot hang the device
+# a query box of one sphere's size (plus the skin) meets a few dozen triangles of a sane mesh; a traversal that
+# returns more is stopped and counted as an overflow (an error on the host), so a broken tree cannot hang the
+# device
 MAX_QUERY_TRIANGLES = 4096
-mat_survivor3 = wp.types.matrix(shape=(SURVIVOR_CAPACITY, 3), dtype=float)
 vec_survivor = wp.types.vector(SURVIVOR_CAPACITY, dtype=float)
 vec_survivor_i = wp.types.vector(SURVIVOR_CAPACITY, dtype=wp.int32)
-mat_candidate3 = wp.types.matrix(shape=(CANDIDATE_CAPACITY, 3), dtype=float)
-vec_candidate = wp.types.vector(CANDIDATE_CAPACITY, dtype=float)
-vec_candidate_i = wp.types.vector(CANDIDATE_CAPACITY, dtype=wp.int32)
 
 
 @wp.func
@@ -142,20 +167,82 @@ class MeshBodyState:
     """Angular velocity [rad/s]."""
 
 
+@wp.struct
+class MeshCandidates:
+    """The triangle lists of the particles. Particle i owns entries i·capacity … (i+1)·capacity − 1 of ``face``
+    and, for the k-th body of its world, entry i·body_stride + k of ``end`` and ``reference``."""
+
+    capacity: int
+    """Triangles a particle's list holds (all bodies of its world together)."""
+    body_stride: int
+    """The most bodies any world has."""
+    skin: float
+    """A list holds the triangles within R + skin [m]."""
+    face: wp.array(dtype=wp.int32)
+    """Face index of each entry, shape [particle_count · capacity]; the k-th body's entries end at end[k] (its
+    first is end[k−1], or 0), sorted by face."""
+    end: wp.array(dtype=wp.int32)
+    """End of the k-th body's entries in the particle's list, shape [particle_count · body_stride]."""
+    reference: wp.array(dtype=wp.vec4)
+    """Per particle and body: its position in the body frame at the last rebuild [m] (x, y, z) and the distance
+    it may move in that frame before the next [m] (w; < 0: no list yet), shape [particle_count · body_stride]."""
+
+
+@wp.struct
+class MeshWork:
+    """The work lists of one step: the particles whose triangle list is rebuilt, and those with a list (their
+    contacts are computed); counters zeroed before every step."""
+
+    count: wp.array(dtype=wp.int32)
+    """Entries of each list this step: [rebuilds, contacts], shape [2]."""
+    rebuild: wp.array(dtype=wp.int32)
+    """Particle index of each rebuild, shape [particle_count]."""
+    contact: wp.array(dtype=wp.int32)
+    """Particle index of each particle with a list, shape [particle_count]."""
+    tally: wp.array(dtype=wp.int64)
+    """The counts summed over all steps since the start, shape [2] (for benchmarks)."""
+
+
 @wp.func
-def touched_surfaces(mesh: wp.uint64, x: wp.vec3, radius: float, overflow: wp.array(dtype=wp.int32)):
-    """The surfaces a sphere of ``radius`` at x (body frame) touches, after rule 1: (closest points, normals from
-    the sphere to the surface, distances, count)."""
-    lower = x - wp.vec3(radius)
-    upper = x + wp.vec3(radius)
-    tol = 2.0e-6 * (wp.length(x) + radius)
-    # the triangles touched (closest point within the radius), in query order; one BVH traversal per
-    # particle and body: a second, nested traversal (the first version) corrupted the first one on CUDA
-    cand_face = vec_candidate_i()
-    cand_point = mat_candidate3()
-    cand_dist = vec_candidate()
-    candidates = int(0)
-    query = wp.mesh_query_aabb(mesh, lower, upper)
+def append_work(count: wp.array(dtype=wp.int32), which: int, entries: wp.array(dtype=wp.int32), particle: int):
+    """Append ``particle`` to a work list (``count[which]`` its length; a list holds each particle at most once
+    a step, so it never outgrows its particle_count entries once the counters are zeroed; the bound guards
+    against a launch that skipped the zeroing)."""
+    k = wp.atomic_add(count, which, 1)
+    if k < entries.shape[0]:
+        entries[k] = particle
+
+
+@wp.func
+def body_frame_position(body_state: MeshBodyState, body: int, x: wp.vec3):
+    """World point x [m] in the frame of ``body``."""
+    return wp.transform_point(wp.transform_inverse(body_state.transform[body]), x)
+
+
+@wp.func
+def forget_candidates(candidates: MeshCandidates, slots: ContactSlots, particle: int):
+    """Clear the lists and the mesh slots of ``particle`` (it left, or was never given lists)."""
+    base = particle * candidates.body_stride
+    for k in range(candidates.body_stride):
+        candidates.reference[base + k] = wp.vec4(0.0, 0.0, 0.0, -1.0)
+        candidates.end[base + k] = 0
+    release_untouched_slots(slots, particle, 0)
+
+
+@wp.func
+def list_body_triangles(mesh: wp.uint64, x: wp.vec3, radius: float, skin: float, candidates: MeshCandidates,
+                        first: int, count: int, overflow: wp.array(dtype=wp.int32)):
+    """Append the faces of ``mesh`` whose closest point to x (body frame) is nearer than ``radius`` + ``skin``
+    [m] to the list from entry ``first`` + ``count`` on, kept sorted by face (insertion). The search box reaches
+    ``radius`` farther, so the nearest triangle left out is known up to there. Returns (the new count, the
+    distance every triangle left out keeps from x less the radius [m], between skin and radius + skin). One BVH
+    traversal (see the module docstring)."""
+    limit = candidates.capacity
+    start = count
+    listed = radius + skin
+    search = listed + radius
+    nearest_left_out = search
+    query = wp.mesh_query_aabb(mesh, x - wp.vec3(search), x + wp.vec3(search))
     face = int(0)
     seen = int(0)
     while wp.mesh_query_aabb_next(query, face):
@@ -163,57 +250,167 @@ def touched_surfaces(mesh: wp.uint64, x: wp.vec3, radius: float, overflow: wp.ar
         if seen > MAX_QUERY_TRIANGLES:
             wp.atomic_add(overflow, 0, 1)
             break
+        d = wp.length(x - triangle_closest(mesh, face, x))
+        if d >= listed:
+            nearest_left_out = wp.min(nearest_left_out, d)
+            continue
+        if count == limit:
+            wp.atomic_add(overflow, 0, 1)
+            continue
+        k = count
+        while k > start and candidates.face[first + k - 1] > face:
+            candidates.face[first + k] = candidates.face[first + k - 1]
+            k -= 1
+        candidates.face[first + k] = face
+        count += 1
+    return count, nearest_left_out - radius
+
+
+@wp.kernel
+def find_mesh_work(
+    # Model:
+    particles: ParticleModel,
+    bodies: MeshBodyModel,
+    # State in:
+    particle_state_in: ParticleState,
+    body_state_in: MeshBodyState,
+    # Contacts in/out (the lists; the mesh slots of a particle that left):
+    candidates: MeshCandidates,
+    slots: ContactSlots,
+    # State out:
+    work_out: MeshWork,
+):
+    """Put particle i on the rebuild list if it moved more than its allowance in any body's frame (or has no
+    list yet), else on the contact list if its list is not empty; an inactive particle that still holds lists
+    has them and its mesh slots cleared."""
+    i = wp.tid()
+    base = i * candidates.body_stride
+    if particle_state_in.active[i] == 0:
+        if candidates.reference[base][3] >= 0.0:
+            forget_candidates(candidates, slots, i)
+        return
+    world = particles.world[i]
+    first_body = bodies.world_body_start[world]
+    last_body = bodies.world_body_start[world + 1]
+    if last_body == first_body:
+        return
+    x_i = particle_state_in.q[i]
+    for b in range(first_body, last_body):
+        ref = candidates.reference[base + b - first_body]
+        d = body_frame_position(body_state_in, b, x_i) - wp.vec3(ref[0], ref[1], ref[2])
+        if ref[3] < 0.0 or wp.dot(d, d) > ref[3] * ref[3]:
+            append_work(work_out.count, 0, work_out.rebuild, i)
+            return
+    if candidates.end[base + last_body - first_body - 1] > 0:
+        append_work(work_out.count, 1, work_out.contact, i)
+
+
+@wp.kernel
+def rebuild_mesh_candidates(
+    # Model:
+    particles: ParticleModel,
+    bodies: MeshBodyModel,
+    # State in:
+    particle_state_in: ParticleState,
+    body_state_in: MeshBodyState,
+    # Contacts in/out (the lists; the mesh slots, freed where a list becomes empty):
+    candidates: MeshCandidates,
+    slots: ContactSlots,
+    # State out (the contact list gains the rebuilt lists that are not empty):
+    work_out: MeshWork,
+    overflow_out: wp.array(dtype=wp.int32),
+):
+    """Rebuild the triangle list of the k-th particle of the rebuild list: per body of its world, the triangles
+    within R + skin, or none where it lies farther than R + skin outside the body's bounding sphere."""
+    k = wp.tid()
+    if k == 0:
+        work_out.tally[0] = work_out.tally[0] + wp.int64(work_out.count[0])
+    if k >= wp.min(work_out.count[0], work_out.rebuild.shape[0]):
+        return
+    i = work_out.rebuild[k]
+    base = i * candidates.body_stride
+    world = particles.world[i]
+    first_body = bodies.world_body_start[world]
+    x_i = particle_state_in.q[i]
+    r_i = particles.radius[i]
+    skin = candidates.skin
+    first = i * candidates.capacity
+    count = int(0)
+    for b in range(first_body, bodies.world_body_start[world + 1]):
+        x = body_frame_position(body_state_in, b, x_i)
+        # every point of the mesh is within bound_radius of bound_center: the clearance bounds the distance
+        # to every triangle less the radius
+        clearance = wp.length(x - bodies.bound_center[b]) - bodies.bound_radius[b] - r_i
+        if clearance < skin:
+            count, clearance = list_body_triangles(bodies.mesh[b], x, r_i, skin, candidates, first, count,
+                                                   overflow_out)
+        # no triangle left out comes nearer than r + clearance (≥ r + skin): half the skin kept for rounding
+        allowance = clearance - 0.5 * skin
+        candidates.reference[base + b - first_body] = wp.vec4(x[0], x[1], x[2], allowance)
+        candidates.end[base + b - first_body] = count
+    if count > 0:
+        append_work(work_out.count, 1, work_out.contact, i)
+    else:
+        release_untouched_slots(slots, i, 0)  # no triangle in reach: no mesh contact can go on
+
+
+@wp.func
+def surface_contact(mesh: wp.uint64, face: int, x: wp.vec3, dist: float, tol: float):
+    """(closest point [m], unit normal from the sphere centre x to the surface) of a touched triangle ``face``
+    at distance ``dist`` [m] from x (body frame); a centre on the surface is pushed out along the face normal.
+    Recomputed where needed rather than stored: the same inputs give the same bits."""
+    p = triangle_closest(mesh, face, x)
+    if dist > tol:
+        return p, (p - x) / dist
+    return p, -triangle_normal(mesh, face)
+
+
+@wp.func
+def touched_surfaces(mesh: wp.uint64, faces: wp.array(dtype=wp.int32), start: int, stop: int, x: wp.vec3,
+                     radius: float, tol: float, overflow: wp.array(dtype=wp.int32)):
+    """The triangles a sphere of ``radius`` at x (body frame) touches among the listed faces[start:stop] that
+    survive rule 1: (their faces, their distances from x [m], count), in face order."""
+    survivor_face = vec_survivor_i()
+    survivor_dist = vec_survivor()
+    survivors = int(0)
+    for c in range(start, stop):
+        face = faces[c]
         p = triangle_closest(mesh, face, x)
         d = wp.length(x - p)
         if d >= radius:
             continue
-        if candidates == CANDIDATE_CAPACITY:
-            wp.atomic_add(overflow, 0, 1)
-            continue
-        cand_face[candidates] = face
-        cand_point[candidates] = p
-        cand_dist[candidates] = d
-        candidates += 1
-    # rule 1: a candidate whose closest point lies on another touched triangle g is dominated, unless g's
-    # own closest point coincides and g has the higher index (g touches too: it is no farther than P_c)
-    points = mat_survivor3()
-    normals = mat_survivor3()
-    dists = vec_survivor()
-    survivors = int(0)
-    for ci in range(candidates):
-        face = cand_face[ci]
-        p = cand_point[ci]
-        d = cand_dist[ci]
+        # rule 1: c is dominated when its closest point lies on another touched triangle g, unless g's own
+        # closest point coincides and g has the higher index (g touches too: it is no farther than P_c)
         dominated = bool(False)
-        for g in range(candidates):
-            if g != ci:
-                if wp.length(triangle_closest(mesh, cand_face[g], p) - p) <= tol:
-                    if cand_face[g] < face or wp.length(cand_point[g] - p) > tol:
-                        dominated = True
+        for g in range(start, stop):
+            other = faces[g]
+            if g != c and wp.length(triangle_closest(mesh, other, p) - p) <= tol:
+                p_g = triangle_closest(mesh, other, x)
+                if wp.length(x - p_g) < radius and (other < face or wp.length(p_g - p) > tol):
+                    dominated = True
         if dominated:
             continue
         if survivors == SURVIVOR_CAPACITY:
             wp.atomic_add(overflow, 0, 1)
             continue
-        n_body = wp.vec3(0.0)
-        if d > tol:
-            n_body = (p - x) / d
-        else:  # centre on the surface: push out along the face normal
-            n_body = -triangle_normal(mesh, face)
-        points[survivors] = p
-        normals[survivors] = n_body
-        dists[survivors] = d
+        survivor_face[survivors] = face
+        survivor_dist[survivors] = d
         survivors += 1
-    return points, normals, dists, survivors
+    return survivor_face, survivor_dist, survivors
 
 
 @wp.func
-def merged_away(normals: mat_survivor3, dists: vec_survivor, survivors: int, s: int, merge_cos: float):
-    """Rule 2: survivor s is dropped when another survivor within the merge angle is deeper (ties: lower index)."""
+def merged_away(mesh: wp.uint64, x: wp.vec3, tol: float, survivor_face: vec_survivor_i, survivor_dist: vec_survivor,
+                survivors: int, s: int, normal: wp.vec3, merge_cos: float):
+    """Rule 2: survivor s (of unit ``normal``) is dropped when another survivor within the merge angle is deeper
+    (ties: lower index)."""
     for u in range(survivors):
-        if u != s and wp.dot(normals[s], normals[u]) > merge_cos:
-            if dists[u] < dists[s] or (dists[u] == dists[s] and u < s):
-                return True
+        if u != s:
+            d_u = survivor_dist[u]
+            if d_u < survivor_dist[s] or (d_u == survivor_dist[s] and u < s):
+                p_u, n_u = surface_contact(mesh, survivor_face[u], x, d_u, tol)
+                if wp.dot(normal, n_u) > merge_cos:
+                    return True
     return False
 
 
@@ -249,7 +446,10 @@ def particle_mesh_contacts(
     # State in:
     particle_state_in: ParticleState,
     body_state_in: MeshBodyState,
-    # Contacts in/out (keyed by body; normal and springs in the body frame):
+    # Contacts in/out (the triangle lists and the particles that have one; slots keyed by body, normal and
+    # springs in the body frame):
+    candidates: MeshCandidates,
+    work: MeshWork,
     slots: ContactSlots,
     slot_normal: wp.array(dtype=wp.vec3),
     # State out (added to the particles' result; the bodies' reaction, per step and integrated over time):
@@ -265,63 +465,80 @@ def particle_mesh_contacts(
     """Adds the force and torque of every mesh contact of particle i (one thread per particle, no atomics on
     particles) and the reaction on each body (atomics per particle and body). The normal passed to
     ``contact_response`` points from the particle to the wall; the wall's velocity at the contact point
-    v + ω × (p − c) enters the relative velocity; EPSD rolling sees ω_i − ω_body."""
-    i = wp.tid()
+    v + ω × (p − c) enters the relative velocity; EPSD rolling sees ω_i − ω_body. Thread k takes the k-th
+    particle of the contact list and tests only the triangles of its list (:func:`find_mesh_work` and
+    :func:`rebuild_mesh_candidates` ran before in the step); a particle with no list holds no mesh slot."""
+    k = wp.tid()
+    if k == 0:
+        work.tally[1] = work.tally[1] + wp.int64(work.count[1])
+    if k >= wp.min(work.count[1], work.contact.shape[0]):
+        return
+    i = work.contact[k]
+    world = particles.world[i]
+    first_body = bodies.world_body_start[world]
+    last_body = bodies.world_body_start[world + 1]
+    base = i * candidates.body_stride
+    sphere = read_sphere(particles, particle_state_in, i)
+    x_i = sphere.position
+    r_i = sphere.radius
+    force = wp.vec3(0.0)
+    torque = wp.vec3(0.0)
+    count = int(0)
     touched = int(0)
-    if particle_state_in.active[i] != 0:
-        sphere = read_sphere(particles, particle_state_in, i)
-        x_i = sphere.position
-        r_i = sphere.radius
-        force = wp.vec3(0.0)
-        torque = wp.vec3(0.0)
-        count = int(0)
-        dt = contact.laws.dt
-        for b in range(bodies.world_body_start[sphere.world], bodies.world_body_start[sphere.world + 1]):
-            pose = body_state_in.transform[b]
-            x = wp.transform_point(wp.transform_inverse(pose), x_i)
-            if wp.length(x - bodies.bound_center[b]) > bodies.bound_radius[b] + r_i:
+    dt = contact.laws.dt
+    first = i * candidates.capacity
+    start = first
+    for b in range(first_body, last_body):
+        stop = first + candidates.end[base + b - first_body]
+        if stop == start:
+            continue
+        pose = body_state_in.transform[b]
+        x = wp.transform_point(wp.transform_inverse(pose), x_i)
+        mesh = bodies.mesh[b]
+        tol = 2.0e-6 * (wp.length(x) + r_i)
+        survivor_face, survivor_dist, survivors = touched_surfaces(mesh, candidates.face, start, stop, x, r_i, tol,
+                                                                   overflow_out)
+        start = stop
+        body_f = wp.vec3(0.0)
+        body_t = wp.vec3(0.0)
+        ref = wp.transform_point(pose, bodies.reference_point[b])
+        params = pair_parameters(contact, sphere.world, sphere.material, bodies.material[b])
+        rotation = wp.transform_get_rotation(pose)
+        for s in range(survivors):
+            dist = survivor_dist[s]
+            point, n_s = surface_contact(mesh, survivor_face[s], x, dist, tol)
+            if merged_away(mesh, x, tol, survivor_face, survivor_dist, survivors, s, n_s, bodies.merge_cos):
                 continue
-            points, normals, dists, survivors = touched_surfaces(bodies.mesh[b], x, r_i, overflow_out)
-            body_f = wp.vec3(0.0)
-            body_t = wp.vec3(0.0)
-            ref = wp.transform_point(pose, bodies.reference_point[b])
-            params = pair_parameters(contact, sphere.world, sphere.material, bodies.material[b])
-            rotation = wp.transform_get_rotation(pose)
-            for s in range(survivors):
-                n_s = normals[s]
-                if merged_away(normals, dists, survivors, s, bodies.merge_cos):
-                    continue
-                slot, free = find_surface_slot(slots, slot_normal, i, b, n_s, bodies.merge_cos, touched)
-                slot = acquire_slot(slots, i, slot, free, b, overflow_out)
-                if slot < 0:
-                    continue
-                touched = touched | (1 << slot)
-                address = slot_address(slots, i, slot)
-                slot_normal[address] = n_s
-                count += 1
-                n = wp.transform_vector(pose, n_s)
-                p_world = wp.transform_point(pose, points[s])
-                w_body = body_state_in.angular_velocity[b]
-                v_wall = body_state_in.linear_velocity[b] + wp.cross(w_body, p_world - body_state_in.center[b])
-                v_rel = sphere.velocity + wp.cross(sphere.angular_velocity, n * r_i) - v_wall
-                geometry = wall_geometry(n, r_i - dists[s], v_rel, sphere, w_body)
-                history = read_history(slots, address)  # springs stored in the body frame
-                history.tangential_spring = wp.transform_vector(pose, history.tangential_spring)
-                history.rolling_spring = wp.transform_vector(pose, history.rolling_spring)
-                f, t, history = contact_response(geometry, params, history)
-                slots.tangential_spring[address] = wp.quat_rotate_inv(rotation, history.tangential_spring)
-                slots.rolling_spring[address] = wp.quat_rotate_inv(rotation, history.rolling_spring)
-                force = force + f
-                torque = torque + t
-                # reaction: −f at the particle's contact point and −(rolling couple); about ref that is
-                # −[(x − ref) × f + t] with t the torque on the particle about its centre
-                body_f = body_f - f
-                body_t = body_t - (wp.cross(x_i - ref, f) + t)
-            if wp.length_sq(body_f) + wp.length_sq(body_t) > 0.0:
-                wp.atomic_add(body_force_out, b, body_f)
-                wp.atomic_add(body_torque_out, b, body_t)
-                wp.atomic_add(body_impulse_out, b, wp.vec3d(body_f) * wp.float64(dt))
-                wp.atomic_add(body_angular_impulse_out, b, wp.vec3d(body_t) * wp.float64(dt))
-        add_particle_result(particle_force_out, particle_torque_out, particle_contact_count_out, i, force, torque,
-                            count)
+            slot, free = find_surface_slot(slots, slot_normal, i, b, n_s, bodies.merge_cos, touched)
+            slot = acquire_slot(slots, i, slot, free, b, overflow_out)
+            if slot < 0:
+                continue
+            touched = touched | (1 << slot)
+            address = slot_address(slots, i, slot)
+            slot_normal[address] = n_s
+            count += 1
+            n = wp.transform_vector(pose, n_s)
+            p_world = wp.transform_point(pose, point)
+            w_body = body_state_in.angular_velocity[b]
+            v_wall = body_state_in.linear_velocity[b] + wp.cross(w_body, p_world - body_state_in.center[b])
+            v_rel = sphere.velocity + wp.cross(sphere.angular_velocity, n * r_i) - v_wall
+            geometry = wall_geometry(n, r_i - dist, v_rel, sphere, w_body)
+            history = read_history(slots, address)  # springs stored in the body frame
+            history.tangential_spring = wp.transform_vector(pose, history.tangential_spring)
+            history.rolling_spring = wp.transform_vector(pose, history.rolling_spring)
+            f, t, history = contact_response(geometry, params, history)
+            slots.tangential_spring[address] = wp.quat_rotate_inv(rotation, history.tangential_spring)
+            slots.rolling_spring[address] = wp.quat_rotate_inv(rotation, history.rolling_spring)
+            force = force + f
+            torque = torque + t
+            # reaction: −f at the particle's contact point and −(rolling couple); about ref that is
+            # −[(x − ref) × f + t] with t the torque on the particle about its centre
+            body_f = body_f - f
+            body_t = body_t - (wp.cross(x_i - ref, f) + t)
+        if wp.length_sq(body_f) + wp.length_sq(body_t) > 0.0:
+            wp.atomic_add(body_force_out, b, body_f)
+            wp.atomic_add(body_torque_out, b, body_t)
+            wp.atomic_add(body_impulse_out, b, wp.vec3d(body_f) * wp.float64(dt))
+            wp.atomic_add(body_angular_impulse_out, b, wp.vec3d(body_t) * wp.float64(dt))
+    add_particle_result(particle_force_out, particle_torque_out, particle_contact_count_out, i, force, torque, count)
     release_untouched_slots(slots, i, touched)

@@ -61,34 +61,36 @@ def particle_plane_contacts(
     last: int,
 ):
     """Adds the force and torque of every plane of its world that particle i overlaps (:func:`contact_response`
-    with the normal from the particle into the wall and the plane's surface velocity)."""
+    with the normal from the particle into the wall and the plane's surface velocity). An inactive particle does
+    no work and writes nothing: activating a slot frees its wall slots
+    (:func:`warpdem.kernels.insertion.write_sphere_slot`), so what it held before is never read again."""
     i = first + wp.tid()
+    if particle_state_in.active[i] == 0:
+        return
     touched = int(0)
-    if particle_state_in.active[i] != 0:
-        sphere = read_sphere(particles, particle_state_in, i)
-        force = wp.vec3(0.0)
-        torque = wp.vec3(0.0)
-        count = int(0)
-        for p in range(planes.world_plane_start[sphere.world], planes.world_plane_start[sphere.world + 1]):
-            wall_n = planes.normal[p]
-            overlap = sphere.radius - wp.dot(sphere.position - planes.point[p], wall_n)
-            if overlap <= 0.0:
-                continue
-            slot, free = find_slot(slots, i, p)
-            slot = acquire_slot(slots, i, slot, free, p, overflow_out)
-            if slot < 0:
-                continue
-            touched = touched | (1 << slot)
-            count += 1
-            n = -wall_n
-            v_rel = sphere.velocity + wp.cross(sphere.angular_velocity, n * sphere.radius) - planes.velocity[p]
-            geometry = wall_geometry(n, overlap, v_rel, sphere, wp.vec3(0.0))
-            params = pair_parameters(contact, sphere.world, sphere.material, planes.material[p])
-            address = slot_address(slots, i, slot)
-            f, t, history = contact_response(geometry, params, read_history(slots, address))
-            write_history(slots, address, history)
-            force = force + f
-            torque = torque + t
-        add_particle_result(particle_force_out, particle_torque_out, particle_contact_count_out, i, force, torque,
-                            count)
+    sphere = read_sphere(particles, particle_state_in, i)
+    force = wp.vec3(0.0)
+    torque = wp.vec3(0.0)
+    count = int(0)
+    for p in range(planes.world_plane_start[sphere.world], planes.world_plane_start[sphere.world + 1]):
+        wall_n = planes.normal[p]
+        overlap = sphere.radius - wp.dot(sphere.position - planes.point[p], wall_n)
+        if overlap <= 0.0:
+            continue
+        slot, free = find_slot(slots, i, p)
+        slot = acquire_slot(slots, i, slot, free, p, overflow_out)
+        if slot < 0:
+            continue
+        touched = touched | (1 << slot)
+        count += 1
+        n = -wall_n
+        v_rel = sphere.velocity + wp.cross(sphere.angular_velocity, n * sphere.radius) - planes.velocity[p]
+        geometry = wall_geometry(n, overlap, v_rel, sphere, wp.vec3(0.0))
+        params = pair_parameters(contact, sphere.world, sphere.material, planes.material[p])
+        address = slot_address(slots, i, slot)
+        f, t, history = contact_response(geometry, params, read_history(slots, address))
+        write_history(slots, address, history)
+        force = force + f
+        torque = torque + t
+    add_particle_result(particle_force_out, particle_torque_out, particle_contact_count_out, i, force, torque, count)
     release_untouched_slots(slots, i, touched)

@@ -31,7 +31,8 @@ from warpdem.geometry.mesh_io import warp_mesh_arrays
 from warpdem.geometry.primitives import unit_vector, vector3
 from warpdem.kernels.kinematics import advance_step_counter, update_body_poses
 from warpdem.kernels.contact_slots import ContactSlots
-from warpdem.kernels.mesh_contacts import MeshBodyModel, MeshBodyState, particle_mesh_contacts
+from warpdem.kernels.mesh_contacts import (MeshBodyModel, MeshBodyState, MeshCandidates, MeshWork, find_mesh_work,
+                                           particle_mesh_contacts, rebuild_mesh_candidates)
 from warpdem.engine.solver import Stage, warp_struct
 
 ZERO3 = (0.0, 0.0, 0.0)
@@ -231,14 +232,24 @@ class MeshBodies:
     ``merge_angle_deg``: survivors of one body whose normals differ by less than this are one contact (a
     tessellated smooth concave wall); more is a crease or corner with a contact per wall.
     ``slot_count``: history slots per particle for mesh contacts (all bodies together).
+    ``candidate_capacity``: triangles each particle's list may hold (all bodies of its world together): the
+    triangles within R + skin of it (:mod:`warpdem.kernels.mesh_contacts`); more is an error naming this option.
+    ``skin`` [m]: that margin; a particle's list is rebuilt once it has moved skin / 2 in a body's frame. Default
+    (None): the solver's neighbour skin. The contacts found do not depend on it.
     After ``builder.finalize`` the stage is ``bodies.stage`` (a :class:`MeshBodiesStage`).
     """
 
-    def __init__(self, merge_angle_deg: float = 15.0, slot_count: int = 8):
+    def __init__(self, merge_angle_deg: float = 15.0, slot_count: int = 8, candidate_capacity: int = 64,
+                 skin: float | None = None):
         self.merge_angle_deg = check_range("merge_angle_deg", merge_angle_deg, 0.0, 90.0, lo_open=True, hi_open=True)
         if isinstance(slot_count, bool) or not isinstance(slot_count, int) or not 1 <= slot_count <= 32:
             raise ParameterError("slot_count", slot_count, "an integer in [1, 32]")
+        if isinstance(candidate_capacity, bool) or not isinstance(candidate_capacity, int) \
+                or not 1 <= candidate_capacity <= 4096:
+            raise ParameterError("candidate_capacity", candidate_capacity, "an integer in [1, 4096]")
         self.slot_count = slot_count
+        self.candidate_capacity = candidate_capacity
+        self.skin = None if skin is None else check_range("skin", skin, 0.0, 1.0)
         self.bodies: list[MeshBody] = []
         self.stage: MeshBodiesStage | None = None
 
@@ -260,7 +271,8 @@ class MeshBodies:
         return name
 
     def finalize(self, model, state) -> "MeshBodiesStage":
-        self.stage = MeshBodiesStage(model, state, self.bodies, self.merge_angle_deg, self.slot_count)
+        self.stage = MeshBodiesStage(model, state, self.bodies, self.merge_angle_deg, self.slot_count,
+                                     self.candidate_capacity, self.skin)
         return self.stage
 
 
@@ -268,7 +280,7 @@ def add_mesh_body(builder, mesh, material: str, world: int | None = None, kinema
                   name: str | None = None, reference_point=None, **stage_options) -> MeshBodies:
     """Add a mesh body to ``builder`` (a :class:`warpdem.engine.builder.ModelBuilder`), registering a
     :class:`MeshBodies` stage on first use; returns that stage builder (its ``stage`` after finalize).
-    ``stage_options`` (merge_angle_deg, slot_count) apply when the stage is created."""
+    ``stage_options`` (merge_angle_deg, slot_count, candidate_capacity, skin) apply when the stage is created."""
     bodies = next((s for s in builder.stages if isinstance(s, MeshBodies)), None)
     if bodies is None:
         bodies = MeshBodies(**stage_options)
@@ -290,7 +302,8 @@ class MeshBodiesStage(Stage):
     their time integrals since the start [N s], [N m s], vec3d, for means over any interval (:meth:`record`).
     """
 
-    def __init__(self, model, state, specs: list[MeshBody], merge_angle_deg: float, slot_count: int):
+    def __init__(self, model, state, specs: list[MeshBody], merge_angle_deg: float, slot_count: int,
+                 candidate_capacity: int = 64, skin: float | None = None):
         W = model.world_count
         device = model.device
         particle_world = model.particle_world.numpy()
@@ -314,6 +327,9 @@ class MeshBodiesStage(Stage):
         self.kinematics = [specs[e[1]].kinematics for e in entries]
         self.merge_cos = math.cos(math.radians(merge_angle_deg))
         self.slot_count = slot_count
+        self.candidate_capacity = int(candidate_capacity)
+        self.skin = skin
+        """Margin of the triangle lists [m] (None: the solver's skin, read at the first step)."""
 
         # one wp.Mesh per distinct geometry, shared by every body and world that uses it
         self.meshes: dict[str, wp.Mesh] = {}
@@ -385,7 +401,21 @@ class MeshBodiesStage(Stage):
         self.slot_tangential_spring = wp.zeros(n * slot_count, dtype=wp.vec3, device=device)
         self.slot_rolling_spring = wp.zeros(n * slot_count, dtype=wp.vec3, device=device)
         self.overflow = wp.zeros(1, dtype=wp.int32, device=device)
-        self._contact_args = None  # (solver, launch inputs), built at the first step of a solver
+        # the triangle list of each particle (kernels.mesh_contacts.MeshCandidates): faces, each body's end, and
+        # the body-frame reference position and allowance per particle and body of its world (w < 0: none yet)
+        self.body_stride = max(int(counts.max()) if len(counts) else 0, 1)
+        self.candidate_face = wp.zeros(n * self.candidate_capacity, dtype=wp.int32, device=device)
+        self.candidate_end = wp.zeros(n * self.body_stride, dtype=wp.int32, device=device)
+        self.candidate_reference = wp.full(n * self.body_stride, wp.vec4(0.0, 0.0, 0.0, -1.0), dtype=wp.vec4,
+                                           device=device)
+        self.candidate_overflow = wp.zeros(1, dtype=wp.int32, device=device)
+        # the step's work lists (kernels.mesh_contacts.MeshWork): rebuilds, particles with a list
+        self.work_count = wp.zeros(2, dtype=wp.int32, device=device)
+        self.work_rebuild = wp.zeros(n, dtype=wp.int32, device=device)
+        self.work_contact = wp.zeros(n, dtype=wp.int32, device=device)
+        self.work_tally = wp.zeros(2, dtype=wp.int64, device=device)
+        """Rebuilt lists and particle-steps with a list, summed since the start, shape [2] (:meth:`work_done`)."""
+        self._launch_args = None  # (solver, the kernels' structs), built at the first step of a solver
         self.step_counter = wp.array([int(state.step_count)], dtype=wp.int32, device=device)
         self.step_count = int(state.step_count)
         """Host mirror of the device step counter."""
@@ -393,27 +423,14 @@ class MeshBodiesStage(Stage):
         self._sample_origin = (float(state.time), np.zeros((B, 3)), np.zeros((B, 3)))
 
     # -- stage protocol -------------------------------------------------------------------------------------------
-    def before_contacts(self, solver) -> None:
-        self._dt = solver.dt
-        if self.body_count == 0:
-            return
-        wp.launch(
-            update_body_poses,
-            self.body_count,
-            inputs=[wp.float64(solver.dt), self.body_axis_point, self.body_axis_direction, self.body_angular_speed,
-                    self.body_ramp_time, self.body_velocity, self.body_oscillation_amplitude,
-                    self.body_oscillation_frequency, self.body_oscillation_phase, self.body_table_start,
-                    self.table_time, self.table_velocity, self.table_displacement, self.step_counter],
-            outputs=[self.body_transform, self.body_center, self.body_linear_velocity, self.body_angular_velocity,
-                     self.body_force, self.body_torque],
-            device=self.device,
-        )
-
-    def contacts(self, solver) -> None:
-        if self.body_count == 0:
-            return
-        m, s = self.model, solver.state
-        if self._contact_args is None or self._contact_args[0] is not solver:
+    def _structs(self, solver):
+        """(label, body model, body state, slots, candidates, work) of the launches, built once per solver; the label
+        prefixes this stage's launches in the solver's profile ("mesh_contacts"; a second mesh stage of the
+        model: "mesh2_contacts")."""
+        if self._launch_args is None or self._launch_args[0] is not solver:
+            same = [e for e in solver.model.extensions if isinstance(e, MeshBodiesStage)]
+            k = next((j for j, e in enumerate(same) if e is self), len(same))
+            label = "mesh" + (str(k + 1) if k else "")
             bodies = warp_struct(MeshBodyModel, world_body_start=self.world_body_start, mesh=self.body_mesh,
                                  material=self.body_material, bound_center=self.body_bound_center,
                                  bound_radius=self.body_bound_radius, reference_point=self.body_reference_point,
@@ -424,24 +441,74 @@ class MeshBodiesStage(Stage):
             slots = warp_struct(ContactSlots, count=self.slot_count, particle_stride=self.slot_count, slot_stride=1,
                                 key=self.slot_body, tangential_spring=self.slot_tangential_spring,
                                 rolling_spring=self.slot_rolling_spring)
-            self._contact_args = (solver, [solver.particle_model, solver.contact_tables, bodies,
-                                           solver.particle_state, body_state, slots, self.slot_normal])
-        wp.launch(
+            skin = solver.skin if self.skin is None else self.skin
+            candidates = warp_struct(MeshCandidates, capacity=self.candidate_capacity, body_stride=self.body_stride,
+                                     skin=float(skin), face=self.candidate_face, end=self.candidate_end,
+                                     reference=self.candidate_reference)
+            work = warp_struct(MeshWork, count=self.work_count, rebuild=self.work_rebuild, contact=self.work_contact,
+                               tally=self.work_tally)
+            self._launch_args = (solver, label, bodies, body_state, slots, candidates, work)
+        return self._launch_args[1:]
+
+    def before_contacts(self, solver) -> None:
+        self._dt = solver.dt
+        if self.body_count == 0:
+            return
+        label = self._structs(solver)[0]
+        solver.launch(
+            f"{label}_poses",
+            update_body_poses,
+            self.body_count,
+            inputs=[wp.float64(solver.dt), self.body_axis_point, self.body_axis_direction, self.body_angular_speed,
+                    self.body_ramp_time, self.body_velocity, self.body_oscillation_amplitude,
+                    self.body_oscillation_frequency, self.body_oscillation_phase, self.body_table_start,
+                    self.table_time, self.table_velocity, self.table_displacement, self.step_counter],
+            outputs=[self.body_transform, self.body_center, self.body_linear_velocity, self.body_angular_velocity,
+                     self.body_force, self.body_torque],
+        )
+
+    def contacts(self, solver) -> None:
+        """The work of the step (stale lists, particles with a list), the rebuilds, then the contacts; here
+        rather than in ``before_contacts`` so the lists see the poses as every stage left them (a gap effect may
+        turn a body after the poses)."""
+        if self.body_count == 0:
+            return
+        m, s = self.model, solver.state
+        label, bodies, body_state, slots, candidates, work = self._structs(solver)
+        n = m.particle_count
+        solver.run_stage(f"{label}_work", self.work_count.zero_)
+        solver.launch(f"{label}_work", find_mesh_work, n,
+                      inputs=[solver.particle_model, bodies, solver.particle_state, body_state, candidates, slots],
+                      outputs=[work])
+        solver.launch(f"{label}_rebuild", rebuild_mesh_candidates, n,
+                      inputs=[solver.particle_model, bodies, solver.particle_state, body_state, candidates, slots],
+                      outputs=[work, self.candidate_overflow])
+        solver.launch(
+            f"{label}_contacts",
             particle_mesh_contacts,
-            m.particle_count,
-            inputs=self._contact_args[1],
+            n,
+            inputs=[solver.particle_model, solver.contact_tables, bodies, solver.particle_state, body_state,
+                    candidates, work, slots, self.slot_normal],
             outputs=[s.particle_force, s.particle_torque, s.particle_contact_count, self.body_force, self.body_torque,
                      self.body_impulse, self.body_angular_impulse, self.overflow],
-            device=self.device,
         )
 
     def after_integrate(self, solver) -> None:
-        wp.launch(advance_step_counter, 1, inputs=[self.step_counter], device=self.device)
+        solver.launch(f"{self._structs(solver)[0]}_clock", advance_step_counter, 1, inputs=[self.step_counter])
 
     def advance_clock(self, solver, steps: int) -> None:
         self.step_count += steps
 
     def check(self, solver) -> None:
+        listed = int(self.candidate_overflow.numpy()[0])
+        if listed:
+            raise CapacityError(
+                f"particle-mesh triangle lists overflowed {listed} times by t = {solver.state.time:.6g} s: a "
+                f"particle had more than candidate_capacity = {self.candidate_capacity} triangles within its radius "
+                f"+ skin ({self._structs(solver)[4].skin:.3g} m) on the bodies of its world; raise "
+                f"MeshBodies(candidate_capacity=...) (add_mesh_body(..., candidate_capacity=...)) or lower its "
+                f"skin, or check the mesh (a broken tree: more than 4096 triangles met by one query)"
+            )
         overflow = int(self.overflow.numpy()[0])
         if overflow:
             raise CapacityError(
@@ -449,6 +516,12 @@ class MeshBodiesStage(Stage):
                 f"touched more than {self.slot_count} mesh surfaces (slot_count) or more than 8 distinct surfaces "
                 f"of one body; raise MeshBodies(slot_count=...), or check for particles pushed through a wall"
             )
+
+    def work_done(self) -> tuple[int, int]:
+        """(triangle lists rebuilt, particle-steps with a list) since the start: per particle and step, the
+        rebuild rate and the share of particles whose mesh contacts are computed."""
+        rebuilt, listed = self.work_tally.numpy()
+        return int(rebuilt), int(listed)
 
     def wall_materials(self, model) -> set[tuple[int, int]]:
         """(world, material) of every body, for the time-step advice (``ContactModel.advise``)."""

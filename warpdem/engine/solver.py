@@ -160,17 +160,19 @@ class Solver:
                                normal=model.plane_normal, velocity=model.plane_velocity, material=model.plane_material)
         self._graphs = {}
         self._profile = None
+        self._profile_inner: list[float] = []  # time of the stages timed inside each open one [s]
         self._commands = {}
         self._warm = False
         self._since_check = 0
 
     # -- one step, as a sequence of stages ------------------------------------------------------------------------
-    def _launch(self, key: str, kernel, dim, inputs, outputs=(), split: bool = False):
-        """Launch a stage kernel. Its arguments never change between steps (arrays are fixed, dt is fixed), so
-        the launch is recorded once and replayed: this removes Python's per-launch cost, which dominates small
-        CPU runs (tests, single-particle rigs). ``split``: a per-particle kernel whose last two parameters are
-        its particle range [first, last); with ``threads`` > 1 each CPU thread runs one range (Warp releases
-        the GIL while a CPU kernel runs)."""
+    def launch(self, key: str, kernel, dim, inputs, outputs=(), split: bool = False):
+        """Launch a kernel of the step under the name ``key`` (unique per solver; extra stages launch through
+        this too). Its arguments never change between steps (arrays are fixed, dt is fixed), so the launch is
+        recorded once and replayed: this removes Python's per-launch cost, which dominates small CPU runs
+        (tests, single-particle rigs). ``split``: a per-particle kernel whose last two parameters are its
+        particle range [first, last); with ``threads`` > 1 each CPU thread runs one range (Warp releases the
+        GIL while a CPU kernel runs). While :meth:`profile_steps` runs, each key is timed as a stage."""
         cmds = self._commands.get(key)
         if cmds is None:
             args = list(inputs) + list(outputs)
@@ -190,23 +192,38 @@ class Solver:
         for f in futures:
             f.result()
 
+    def run_stage(self, key: str, fn) -> None:
+        """Run ``fn`` (host calls of the step that are not kernels, e.g. an ``array.zero_``) as the stage ``key``
+        of the profile."""
+        self._run(key, fn)
+
     def _run(self, key: str, fn) -> None:
-        """Run one stage; while :meth:`profile_steps` runs, time it (device synchronised before and after)."""
+        """Run one stage; while :meth:`profile_steps` runs, time it (device synchronised before and after). A
+        stage timed inside another (a stage's launches inside its phase) is charged to itself only: every
+        entry is exclusive, so the entries add up to the step."""
         if self._profile is None:
             fn()
             return
         wp.synchronize_device(self.device)
+        self._profile_inner.append(0.0)
         t0 = time.perf_counter()
-        fn()
-        wp.synchronize_device(self.device)
-        acc = self._profile.setdefault(key, [0.0, 0])
-        acc[0] += time.perf_counter() - t0
+        try:
+            fn()
+            wp.synchronize_device(self.device)
+        finally:
+            elapsed = time.perf_counter() - t0
+            inner = self._profile_inner.pop()
+            if self._profile_inner:
+                self._profile_inner[-1] += elapsed
+        acc = self._profile.setdefault(key, [0.0, 0, []])
+        acc[0] += elapsed - inner
         acc[1] += 1
+        acc[2].append(elapsed - inner)
 
     def _broad_phase(self):
         m, s = self.model, self.state
         n = m.particle_count
-        self._launch(
+        self.launch(
             "cell_keys",
             compute_cell_keys,
             n,
@@ -215,7 +232,7 @@ class Solver:
             outputs=[self.keys, self.values],
         )
         self._run("sort", lambda: wp.utils.radix_sort_pairs(self.keys, self.values, n, 0, self._sort_bits))
-        self._launch("cell_starts", find_cell_starts, n, inputs=[n, self.table_size, self.keys],
+        self.launch("cell_starts", find_cell_starts, n, inputs=[n, self.table_size, self.keys],
                      outputs=[self.cell_start])
 
     def _flag_neighbor_search(self):
@@ -226,7 +243,7 @@ class Solver:
         s = self.state
         self.search_flag.zero_()
         self.world_search_flag.zero_()
-        self._launch("neighbor_flag", flag_neighbor_search, self.model.particle_count,
+        self.launch("neighbor_flag", flag_neighbor_search, self.model.particle_count,
                      inputs=[0.5 * self.skin, self.model.particle_world, s.particle_q, s.particle_active,
                              s.neighbor_reference_q],
                      outputs=[self.search_flag, self.world_search_flag])
@@ -238,7 +255,7 @@ class Solver:
     def _contact_search(self):
         m, s = self.model, self.state
         n = m.particle_count
-        self._launch(
+        self.launch(
             "contact_slots",
             update_contact_slots,
             n,
@@ -255,7 +272,7 @@ class Solver:
             s.particle_force.zero_()
             s.particle_torque.zero_()
             s.particle_contact_count.zero_()
-        self._launch(
+        self.launch(
             "particle_forces",
             particle_particle_forces,
             self.model.particle_count,
@@ -269,7 +286,7 @@ class Solver:
         m, s = self.model, self.state
         if m.plane_count == 0:
             return
-        self._launch(
+        self.launch(
             "plane_contacts",
             particle_plane_contacts,
             m.particle_count,
@@ -280,7 +297,7 @@ class Solver:
 
     def _integrate(self):
         m, s = self.model, self.state
-        self._launch(
+        self.launch(
             "integrate",
             integrate_spheres,
             m.particle_count,
@@ -335,8 +352,11 @@ class Solver:
 
     def profile_steps(self, steps: int) -> dict:
         """Advance ``steps`` steps one by one (no graph) and time every stage with the device synchronised around
-        it (``warpdem bench … --profile``). Returns {stage: {"ms_per_step", "launches"}}, stages in launch order;
-        "search" counts the steps whose neighbour search ran. The synchronisation adds each launch's latency, so
+        it (``warpdem bench … --profile``). Returns {stage: {"ms_per_step", "launches", "share",
+        "median_ms_per_launch"}} (share: of the profiled time; the median resists a shared CPU's preemptions,
+        which land in one stage's mean), stages in launch order, each exclusive of the stages timed inside it (a stage's
+        phase, e.g. "MeshBodiesStage.contacts", keeps only its host time beside the launches it makes through
+        :meth:`launch`, e.g. "mesh_contacts"); "search" counts the steps whose neighbour search ran. The synchronisation adds each launch's latency, so
         the sum exceeds the graph-replayed step time; the shares show where the time goes."""
         self._profile = {}
         searches = 0
@@ -349,7 +369,10 @@ class Solver:
                 searches += self._profile.get("contact_slots", [0.0, 0])[1] > before
         finally:
             profile, self._profile = self._profile, None
-        out = {key: {"ms_per_step": 1e3 * t / steps, "launches": count} for key, (t, count) in profile.items()}
+        total = sum(t for t, _, _ in profile.values())
+        out = {key: {"ms_per_step": 1e3 * t / steps, "launches": count, "share": t / total if total > 0 else 0.0,
+                     "median_ms_per_launch": 1e3 * float(np.median(times))}
+               for key, (t, count, times) in profile.items()}
         out["search"] = {"steps_with_search": searches, "steps": int(steps)}
         return out
 

@@ -218,21 +218,42 @@ def _frame_write_ms(sim) -> float:
         return 1e3 * (time.perf_counter() - t0)
 
 
-def mesh_contact_fields(sim) -> dict:
-    """Mesh-contact figures of a scene's mesh-body stage: bodies, triangles, and the mesh contacts per active
-    particle now (occupied wall slots of the mesh stage)."""
-    stages = [ext for ext in sim.model.extensions if hasattr(ext, "slot_body") and hasattr(ext, "meshes")]
-    if not stages:
-        return {"mesh_bodies": 0, "mesh_triangles": 0, "mesh_contacts_per_particle": 0.0}
+def _mesh_stages(sim) -> list:
+    from warpdem.engine.bodies import MeshBodiesStage
+
+    return [ext for ext in sim.model.extensions if isinstance(ext, MeshBodiesStage)]
+
+
+def mesh_work_done(sim) -> np.ndarray:
+    """(triangle lists rebuilt, particle-steps with a list) since the start, over the scene's mesh stages."""
+    return np.sum([stage.work_done() for stage in _mesh_stages(sim)] or [(0, 0)], axis=0)
+
+
+def mesh_contact_fields(sim, work=None, sphere_steps: float = 0.0) -> dict:
+    """Mesh-contact figures of a scene's mesh-body stages: bodies, triangles, the mesh contacts per active
+    particle now (occupied wall slots), the triangles listed per active particle (mean and most) and, given the
+    ``work`` done over ``sphere_steps`` (:func:`mesh_work_done` differences), the lists rebuilt per particle and
+    step and the share of particle-steps with a list (whose contacts were computed)."""
+    stages = _mesh_stages(sim)
     active = sim.state.particle_active.numpy().astype(bool)
-    bodies = triangles = contacts = 0
+    bodies = triangles = contacts = listed = most = 0
+    n = sim.model.particle_count
     for stage in stages:
         bodies += int(stage.body_count)
         triangles += sum(int(m.indices.shape[0]) // 3 for m in stage.meshes.values())
-        slots = stage.slot_body.numpy().reshape(sim.model.particle_count, -1)
+        slots = stage.slot_body.numpy().reshape(n, -1)
         contacts += int(np.count_nonzero(slots[active] >= 0))
-    return {"mesh_bodies": bodies, "mesh_triangles": triangles,
-            "mesh_contacts_per_particle": contacts / max(1, int(active.sum()))}
+        lengths = stage.candidate_end.numpy().reshape(n, -1)[active].max(axis=1, initial=0)
+        listed += int(lengths.sum())
+        most = max(most, int(lengths.max(initial=0)))
+    active_count = max(1, int(active.sum()))
+    out = {"mesh_bodies": bodies, "mesh_triangles": triangles, "mesh_contacts_per_particle": contacts / active_count,
+           "mesh_candidates_per_particle": listed / active_count, "mesh_candidates_max": most,
+           "mesh_rebuilds_per_particle_step": None, "mesh_listed_share": None}
+    if work is not None and sphere_steps > 0:
+        out["mesh_rebuilds_per_particle_step"] = float(work[0]) / sphere_steps
+        out["mesh_listed_share"] = float(work[1]) / sphere_steps
+    return out
 
 
 def _timed_scene(benchmark: str, worlds, seeds, device, settle_time: float, sim_time: float,
@@ -259,6 +280,7 @@ def _timed_scene(benchmark: str, worlds, seeds, device, settle_time: float, sim_
     counter = ActiveCounter(sim.model.device)
     sim.hooks.append(counter)
     wp.synchronize_device(sim.model.device)
+    work = mesh_work_done(sim)
     t0 = time.perf_counter()
     advance(sim, sim_time)
     wp.synchronize_device(sim.model.device)
@@ -268,7 +290,8 @@ def _timed_scene(benchmark: str, worlds, seeds, device, settle_time: float, sim_
     out = _result(benchmark, sim.model, sim.state, sim.solver, round(sphere_steps / max(1, steps)), steps, wall,
                   sphere_steps)
     out.update(worlds=len(worlds), build_wall_s=build_wall, settle_wall_s=settle_wall, settle_time_s=settle_time,
-               sim_time_s=sim_time, active_particles_end=counter.active_end, **mesh_contact_fields(sim))
+               sim_time_s=sim_time, active_particles_end=counter.active_end,
+               **mesh_contact_fields(sim, mesh_work_done(sim) - work, sphere_steps))
     out["profile"] = None
     if hooks is not None:
         host = hooks.report()

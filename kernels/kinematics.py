@@ -116,9 +116,3 @@ def update_body_poses(
     body_angular_velocity_out[b] = axis * rate
     body_force_out[b] = wp.vec3(0.0)
     body_torque_out[b] = wp.vec3(0.0)
-
-
-@wp.kernel
-def advance_step_counter(step_counter: wp.array(dtype=wp.int32)):
-    """step ← step + 1 (the device clock of the kinematic bodies; one thread)."""
-    step_counter[0] = step_counter[0] + 1

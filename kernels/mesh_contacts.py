@@ -191,7 +191,7 @@ class MeshCandidates:
 @wp.struct
 class MeshWork:
     """The work lists of one step: the particles whose triangle list is rebuilt, and those with a list (their
-    contacts are computed); counters zeroed before every step."""
+    contacts are computed); the counters are zero when a step starts (:func:`finish_mesh_step`)."""
 
     count: wp.array(dtype=wp.int32)
     """Entries of each list this step: [rebuilds, contacts], shape [2]."""
@@ -542,3 +542,16 @@ def particle_mesh_contacts(
             wp.atomic_add(body_angular_impulse_out, b, wp.vec3d(body_t) * wp.float64(dt))
     add_particle_result(particle_force_out, particle_torque_out, particle_contact_count_out, i, force, torque, count)
     release_untouched_slots(slots, i, touched)
+
+
+@wp.kernel
+def finish_mesh_step(
+    # State in/out (the bodies' clock; the work lists, emptied for the next step):
+    step_counter: wp.array(dtype=wp.int32),
+    work: MeshWork,
+):
+    """End of a step, one thread: step ← step + 1 (the device clock of the kinematic bodies,
+    :func:`warpdem.kernels.kinematics.update_body_poses`) and both work lists emptied (one launch for both)."""
+    step_counter[0] = step_counter[0] + 1
+    work.count[0] = 0
+    work.count[1] = 0

@@ -29,10 +29,10 @@ import warp as wp
 from warpdem.errors import CapacityError, ParameterError, check_range
 from warpdem.geometry.mesh_io import warp_mesh_arrays
 from warpdem.geometry.primitives import unit_vector, vector3
-from warpdem.kernels.kinematics import advance_step_counter, update_body_poses
+from warpdem.kernels.kinematics import update_body_poses
 from warpdem.kernels.contact_slots import ContactSlots
 from warpdem.kernels.mesh_contacts import (MeshBodyModel, MeshBodyState, MeshCandidates, MeshWork, find_mesh_work,
-                                           particle_mesh_contacts, rebuild_mesh_candidates)
+                                           finish_mesh_step, particle_mesh_contacts, rebuild_mesh_candidates)
 from warpdem.engine.solver import Stage, warp_struct
 
 ZERO3 = (0.0, 0.0, 0.0)
@@ -476,7 +476,6 @@ class MeshBodiesStage(Stage):
         m, s = self.model, solver.state
         label, bodies, body_state, slots, candidates, work = self._structs(solver)
         n = m.particle_count
-        solver.run_stage(f"{label}_work", self.work_count.zero_)
         solver.launch(f"{label}_work", find_mesh_work, n,
                       inputs=[solver.particle_model, bodies, solver.particle_state, body_state, candidates, slots],
                       outputs=[work])
@@ -494,7 +493,8 @@ class MeshBodiesStage(Stage):
         )
 
     def after_integrate(self, solver) -> None:
-        solver.launch(f"{self._structs(solver)[0]}_clock", advance_step_counter, 1, inputs=[self.step_counter])
+        label, *_, work = self._structs(solver)
+        solver.launch(f"{label}_finish", finish_mesh_step, 1, inputs=[self.step_counter, work])
 
     def advance_clock(self, solver, steps: int) -> None:
         self.step_count += steps

@@ -192,11 +192,6 @@ class Solver:
         for f in futures:
             f.result()
 
-    def run_stage(self, key: str, fn) -> None:
-        """Run ``fn`` (host calls of the step that are not kernels, e.g. an ``array.zero_``) as the stage ``key``
-        of the profile."""
-        self._run(key, fn)
-
     def _run(self, key: str, fn) -> None:
         """Run one stage; while :meth:`profile_steps` runs, time it (device synchronised before and after). A
         stage timed inside another (a stage's launches inside its phase) is charged to itself only: every

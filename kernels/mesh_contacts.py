@@ -170,22 +170,24 @@ class MeshBodyState:
 @wp.struct
 class MeshCandidates:
     """The triangle lists of the particles. Particle i owns entries i·capacity … (i+1)·capacity − 1 of ``face``
-    and, for the k-th body of its world, entry i·body_stride + k of ``end`` and ``reference``."""
+    and, for the k-th body of its world, entry k·particle_count + i of ``end`` and ``reference`` (body-major:
+    neighbouring threads read neighbouring entries)."""
 
     capacity: int
     """Triangles a particle's list holds (all bodies of its world together)."""
     body_stride: int
     """The most bodies any world has."""
+    particle_count: int
     skin: float
     """A list holds the triangles within R + skin [m]."""
     face: wp.array(dtype=wp.int32)
     """Face index of each entry, shape [particle_count · capacity]; the k-th body's entries end at end[k] (its
     first is end[k−1], or 0), sorted by face."""
     end: wp.array(dtype=wp.int32)
-    """End of the k-th body's entries in the particle's list, shape [particle_count · body_stride]."""
+    """End of the k-th body's entries in the particle's list, shape [body_stride · particle_count]."""
     reference: wp.array(dtype=wp.vec4)
     """Per particle and body: its position in the body frame at the last rebuild [m] (x, y, z) and the distance
-    it may move in that frame before the next [m] (w; < 0: no list yet), shape [particle_count · body_stride]."""
+    it may move in that frame before the next [m] (w; < 0: no list yet), shape [body_stride · particle_count]."""
 
 
 @wp.struct
@@ -222,10 +224,9 @@ def body_frame_position(body_state: MeshBodyState, body: int, x: wp.vec3):
 @wp.func
 def forget_candidates(candidates: MeshCandidates, slots: ContactSlots, particle: int):
     """Clear the lists and the mesh slots of ``particle`` (it left, or was never given lists)."""
-    base = particle * candidates.body_stride
     for k in range(candidates.body_stride):
-        candidates.reference[base + k] = wp.vec4(0.0, 0.0, 0.0, -1.0)
-        candidates.end[base + k] = 0
+        candidates.reference[k * candidates.particle_count + particle] = wp.vec4(0.0, 0.0, 0.0, -1.0)
+        candidates.end[k * candidates.particle_count + particle] = 0
     release_untouched_slots(slots, particle, 0)
 
 
@@ -284,9 +285,9 @@ def find_mesh_work(
     list yet), else on the contact list if its list is not empty; an inactive particle that still holds lists
     has them and its mesh slots cleared."""
     i = wp.tid()
-    base = i * candidates.body_stride
+    n = candidates.particle_count
     if particle_state_in.active[i] == 0:
-        if candidates.reference[base][3] >= 0.0:
+        if candidates.reference[i][3] >= 0.0:
             forget_candidates(candidates, slots, i)
         return
     world = particles.world[i]
@@ -296,12 +297,12 @@ def find_mesh_work(
         return
     x_i = particle_state_in.q[i]
     for b in range(first_body, last_body):
-        ref = candidates.reference[base + b - first_body]
+        ref = candidates.reference[(b - first_body) * n + i]
         d = body_frame_position(body_state_in, b, x_i) - wp.vec3(ref[0], ref[1], ref[2])
         if ref[3] < 0.0 or wp.dot(d, d) > ref[3] * ref[3]:
             append_work(work_out.count, 0, work_out.rebuild, i)
             return
-    if candidates.end[base + last_body - first_body - 1] > 0:
+    if candidates.end[(last_body - first_body - 1) * n + i] > 0:
         append_work(work_out.count, 1, work_out.contact, i)
 
 
@@ -328,7 +329,7 @@ def rebuild_mesh_candidates(
     if k >= wp.min(work_out.count[0], work_out.rebuild.shape[0]):
         return
     i = work_out.rebuild[k]
-    base = i * candidates.body_stride
+    n = candidates.particle_count
     world = particles.world[i]
     first_body = bodies.world_body_start[world]
     x_i = particle_state_in.q[i]
@@ -346,8 +347,8 @@ def rebuild_mesh_candidates(
                                                    overflow_out)
         # no triangle left out comes nearer than r + clearance (≥ r + skin): half the skin kept for rounding
         allowance = clearance - 0.5 * skin
-        candidates.reference[base + b - first_body] = wp.vec4(x[0], x[1], x[2], allowance)
-        candidates.end[base + b - first_body] = count
+        candidates.reference[(b - first_body) * n + i] = wp.vec4(x[0], x[1], x[2], allowance)
+        candidates.end[(b - first_body) * n + i] = count
     if count > 0:
         append_work(work_out.count, 1, work_out.contact, i)
     else:
@@ -477,7 +478,7 @@ def particle_mesh_contacts(
     world = particles.world[i]
     first_body = bodies.world_body_start[world]
     last_body = bodies.world_body_start[world + 1]
-    base = i * candidates.body_stride
+    particle_count = candidates.particle_count
     sphere = read_sphere(particles, particle_state_in, i)
     x_i = sphere.position
     r_i = sphere.radius
@@ -489,7 +490,7 @@ def particle_mesh_contacts(
     first = i * candidates.capacity
     start = first
     for b in range(first_body, last_body):
-        stop = first + candidates.end[base + b - first_body]
+        stop = first + candidates.end[(b - first_body) * particle_count + i]
         if stop == start:
             continue
         pose = body_state_in.transform[b]

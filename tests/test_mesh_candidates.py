@@ -79,9 +79,9 @@ def test_triangle_lists_equal_testing_every_triangle_bitwise():
         solver.step(15)
         solver_all.step(15)
         now = stage.candidate_reference.numpy()
-        rebuilt |= np.any((now != references).reshape(model.particle_count, -1), axis=1)
+        rebuilt |= np.any((now != references).reshape(stage.body_stride, model.particle_count, 4), axis=(0, 2))
         references = now.copy()
-        listed.append(stage.candidate_end.numpy().reshape(model.particle_count, -1)[:, -1].mean())
+        listed.append(stage.listed_triangles().mean())
         contacts += int(np.count_nonzero(stage.slot_body.numpy() >= 0))
         for a, b in zip(_snapshot(state, stage), _snapshot(state_all, stage_all)):
             assert np.array_equal(a, b)
@@ -92,7 +92,7 @@ def test_triangle_lists_equal_testing_every_triangle_bitwise():
     assert contacts > 200  # the spheres touched the drum and the shaker throughout
     assert rebuilt.mean() > 0.5  # lists were rebuilt as the spheres moved through the bodies' frames
     assert np.mean(listed) < 0.05 * triangles  # and held a few triangles, not all of them
-    assert np.all(stage_all.candidate_end.numpy().reshape(model.particle_count, -1)[:, -1] == triangles)
+    assert np.all(stage_all.listed_triangles() == triangles)
 
 
 # -- NumPy brute force of rules 1 and 2 --------------------------------------------------------------------------

@@ -402,7 +402,7 @@ class MeshBodiesStage(Stage):
         self.slot_rolling_spring = wp.zeros(n * slot_count, dtype=wp.vec3, device=device)
         self.overflow = wp.zeros(1, dtype=wp.int32, device=device)
         # the triangle list of each particle (kernels.mesh_contacts.MeshCandidates): faces, each body's end, and
-        # the body-frame reference position and allowance per particle and body of its world (w < 0: none yet)
+        # the body-frame reference position and allowance per body of its world and particle (w < 0: none yet)
         self.body_stride = max(int(counts.max()) if len(counts) else 0, 1)
         self.candidate_face = wp.zeros(n * self.candidate_capacity, dtype=wp.int32, device=device)
         self.candidate_end = wp.zeros(n * self.body_stride, dtype=wp.int32, device=device)
@@ -443,7 +443,8 @@ class MeshBodiesStage(Stage):
                                 rolling_spring=self.slot_rolling_spring)
             skin = solver.skin if self.skin is None else self.skin
             candidates = warp_struct(MeshCandidates, capacity=self.candidate_capacity, body_stride=self.body_stride,
-                                     skin=float(skin), face=self.candidate_face, end=self.candidate_end,
+                                     particle_count=self.model.particle_count, skin=float(skin),
+                                     face=self.candidate_face, end=self.candidate_end,
                                      reference=self.candidate_reference)
             work = warp_struct(MeshWork, count=self.work_count, rebuild=self.work_rebuild, contact=self.work_contact,
                                tally=self.work_tally)
@@ -516,6 +517,11 @@ class MeshBodiesStage(Stage):
                 f"touched more than {self.slot_count} mesh surfaces (slot_count) or more than 8 distinct surfaces "
                 f"of one body; raise MeshBodies(slot_count=...), or check for particles pushed through a wall"
             )
+
+    def listed_triangles(self) -> np.ndarray:
+        """Triangles in each particle's list now (all bodies of its world), shape [particle_count]."""
+        ends = self.candidate_end.numpy().reshape(self.body_stride, self.model.particle_count)
+        return ends.max(axis=0)  # each body's end is where the next one starts: the largest is the total
 
     def work_done(self) -> tuple[int, int]:
         """(triangle lists rebuilt, particle-steps with a list) since the start: per particle and step, the

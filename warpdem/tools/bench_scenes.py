@@ -243,7 +243,7 @@ def mesh_contact_fields(sim, work=None, sphere_steps: float = 0.0) -> dict:
         triangles += sum(int(m.indices.shape[0]) // 3 for m in stage.meshes.values())
         slots = stage.slot_body.numpy().reshape(n, -1)
         contacts += int(np.count_nonzero(slots[active] >= 0))
-        lengths = stage.candidate_end.numpy().reshape(n, -1)[active].max(axis=1, initial=0)
+        lengths = stage.listed_triangles()[active]
         listed += int(lengths.sum())
         most = max(most, int(lengths.max(initial=0)))
     active_count = max(1, int(active.sum()))

@@ -13,7 +13,10 @@ Example (a fluted wheel turning at n = 30 r/min about the y axis, in every world
 
 The pose of every body is computed on the device from a device step counter each step (no host work inside
 a step, so the step stays CUDA-graph capturable); the BVH of each mesh is built once in the body frame and
-particles are moved into it. Meshes used by several bodies or worlds are uploaded once.
+particles are moved into it. Meshes used by several bodies or worlds are uploaded once. Each particle keeps a
+list of the triangles within its radius + skin (:mod:`warpdem.kernels.mesh_contacts`), rebuilt only when it has
+moved far enough in some body's frame, so a step tests a few listed triangles per particle near a wall and
+none elsewhere; the contacts found are those of a test of every triangle.
 """
 
 from __future__ import annotations
@@ -234,8 +237,10 @@ class MeshBodies:
     ``slot_count``: history slots per particle for mesh contacts (all bodies together).
     ``candidate_capacity``: triangles each particle's list may hold (all bodies of its world together): the
     triangles within R + skin of it (:mod:`warpdem.kernels.mesh_contacts`); more is an error naming this option.
-    ``skin`` [m]: that margin; a particle's list is rebuilt once it has moved skin / 2 in a body's frame. Default
-    (None): the solver's neighbour skin. The contacts found do not depend on it.
+    The default 64 leaves room over the metering scene's worst case (up to ~30 listed near the blocking wheel's
+    fine facets at ``tiny``). ``skin`` [m]: that margin; a particle's list is rebuilt once it has moved skin / 2 in
+    a body's frame (up to R + skin / 2 where no triangle is near). Default (None): the solver's neighbour skin.
+    The contacts found and the particles' motion do not depend on it (the bodies' reaction sums, to rounding).
     After ``builder.finalize`` the stage is ``bodies.stage`` (a :class:`MeshBodiesStage`).
     """
 

@@ -447,8 +447,7 @@ def particle_mesh_contacts(
     # State in:
     particle_state_in: ParticleState,
     body_state_in: MeshBodyState,
-    # Contacts in/out (the triangle lists and the particles that have one; slots keyed by body, normal and
-    # springs in the body frame):
+    # Contacts in/out (triangle lists, the particles with one; slots keyed by body, springs in its frame):
     candidates: MeshCandidates,
     work: MeshWork,
     slots: ContactSlots,

@@ -25,8 +25,9 @@ Three kernels share a step:
 2. Smooth concave facets: of survivors whose normals differ by less than the merge angle (a tessellated drum
    seen from inside), only the deepest is kept; wider angles (a 90° corner) are separate walls.
 
-Each body's part of a list is sorted by face index, so the contacts found, their order and hence every float
-sum depend only on the touched triangles, never on when a list was rebuilt (the skin, a restart).
+Each body's part of a list is sorted by face index, so the contacts found, their order and hence a particle's
+forces, torques and springs depend only on the touched triangles, never on when a list was rebuilt (the skin, a
+restart); the bodies' reaction sums follow the order of the contact list, to rounding.
 
 History slots are per particle, keyed by body and by the contact normal in the body frame (matched within the
 merge angle and updated every step), so the tangential spring survives a contact moving across triangles of
@@ -69,9 +70,9 @@ from warpdem.kernels.contact_slots import (
 wp.set_module_options({"enable_backward": False})
 
 SURVIVOR_CAPACITY = 8
-# a query box of one sphere's size (plus the skin) meets a few dozen triangles of a sane mesh; a traversal that
-# returns more is stopped and counted as an overflow (an error on the host), so a broken tree cannot hang the
-# device
+# a query box of twice a sphere's size (plus the skin) meets a few dozen triangles of a sane mesh; a traversal
+# that returns more is stopped and counted as an overflow (an error on the host), so a broken tree cannot hang
+# the device
 MAX_QUERY_TRIANGLES = 4096
 vec_survivor = wp.types.vector(SURVIVOR_CAPACITY, dtype=float)
 vec_survivor_i = wp.types.vector(SURVIVOR_CAPACITY, dtype=wp.int32)

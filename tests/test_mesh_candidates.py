@@ -3,9 +3,9 @@ contacts a test of every triangle finds, on moving and rotating bodies, and inac
 
 - Against brute force in the kernel: the same scene with a skin so large that every triangle of every body is in
   every list (each step tests all of them) gives bitwise the same particle forces, torques and slots at every
-  step as the default skin (the bodies' reactions to rounding: their sums run in work-list order), whose lists hold a few triangles and are rebuilt as particles move through
-  the turning and shaking bodies' frames (each body's list is sorted by face, so only the touched triangles
-  decide the arithmetic).
+  step as the default skin, whose lists hold a few triangles and are rebuilt as the particles move through the
+  turning and shaking bodies' frames (each body's list is sorted by face, so only the touched triangles decide
+  the arithmetic; the bodies' reactions agree to rounding, their sums running in work-list order).
 - Against brute force in NumPy: on random spheres pressed into faceted concave walls, the surviving contacts of
   rules 1 and 2 (:mod:`warpdem.kernels.mesh_contacts`) computed from all triangles in float64 equal the slots the
   kernels fill: the same count and the same normals per particle.
@@ -109,7 +109,8 @@ def _closest_points(p, a, b, c):
         denom = 1.0 / (va + vb + vc)
         out = a + ab * (vb * denom)[..., None] + ac * (vc * denom)[..., None]
         regions = [  # in the kernel's order of tests, the last one written wins: write them in reverse
-            ((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0), b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)))[..., None]),
+            ((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0),
+             b + (c - b) * ((d4 - d3) / ((d4 - d3) + (d5 - d6)))[..., None]),
             ((vb <= 0) & (d2 >= 0) & (d6 <= 0), a + ac * (d2 / (d2 - d6))[..., None]),
             ((d6 >= 0) & (d5 <= d6), np.broadcast_to(c, out.shape)),
             ((vc <= 0) & (d1 >= 0) & (d3 <= 0), a + ab * (d1 / (d1 - d3))[..., None]),

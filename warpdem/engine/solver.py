@@ -228,7 +228,7 @@ class Solver:
         )
         self._run("sort", lambda: wp.utils.radix_sort_pairs(self.keys, self.values, n, 0, self._sort_bits))
         self.launch("cell_starts", find_cell_starts, n, inputs=[n, self.table_size, self.keys],
-                     outputs=[self.cell_start])
+                    outputs=[self.cell_start])
 
     def _flag_neighbor_search(self):
         """With a skin: flag each world in which a particle moved more than skin / 2 since its last search, and
@@ -239,9 +239,9 @@ class Solver:
         self.search_flag.zero_()
         self.world_search_flag.zero_()
         self.launch("neighbor_flag", flag_neighbor_search, self.model.particle_count,
-                     inputs=[0.5 * self.skin, self.model.particle_world, s.particle_q, s.particle_active,
-                             s.neighbor_reference_q],
-                     outputs=[self.search_flag, self.world_search_flag])
+                    inputs=[0.5 * self.skin, self.model.particle_world, s.particle_q, s.particle_active,
+                            s.neighbor_reference_q],
+                    outputs=[self.search_flag, self.world_search_flag])
 
     def _search(self):
         self._broad_phase()
@@ -349,10 +349,11 @@ class Solver:
         """Advance ``steps`` steps one by one (no graph) and time every stage with the device synchronised around
         it (``warpdem bench … --profile``). Returns {stage: {"ms_per_step", "launches", "share",
         "median_ms_per_launch"}} (share: of the profiled time; the median resists a shared CPU's preemptions,
-        which land in one stage's mean), stages in launch order, each exclusive of the stages timed inside it (a stage's
-        phase, e.g. "MeshBodiesStage.contacts", keeps only its host time beside the launches it makes through
-        :meth:`launch`, e.g. "mesh_contacts"); "search" counts the steps whose neighbour search ran. The synchronisation adds each launch's latency, so
-        the sum exceeds the graph-replayed step time; the shares show where the time goes."""
+        which land in one stage's mean), stages in launch order, each exclusive of the stages timed inside it
+        (a stage's phase, e.g. "MeshBodiesStage.contacts", keeps only its host time beside the launches it makes
+        through :meth:`launch`, e.g. "mesh_contacts"); "search" counts the steps whose neighbour search ran. The
+        synchronisation adds each launch's latency, so the sum exceeds the graph-replayed step time; the shares
+        show where the time goes."""
         self._profile = {}
         searches = 0
         try:

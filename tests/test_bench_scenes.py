@@ -110,7 +110,14 @@ def test_metering_reports_mesh_contacts_and_a_profile(tmp_path):
     assert prof["frame_write_ms"] > 0.0 and prof["frame_interval_s"] > 0.0
     stages = prof["stages"]
     assert stages["search"]["steps"] == 3 and stages["integrate"]["launches"] == 3
-    assert stages["MeshBodiesStage.contacts"]["launches"] == 3, sorted(stages)  # the mesh contacts, timed too
+    for name in ("mesh_poses", "mesh_work", "mesh_rebuild", "mesh_contacts", "mesh_finish"):  # timed too
+        assert stages[name]["launches"] == 3, sorted(stages)
+    timed = [v for k, v in stages.items() if k != "search"]
+    assert sum(v["share"] for v in timed) == pytest.approx(1.0)  # exclusive entries: the shares add up
+    assert all(v["median_ms_per_launch"] >= 0.0 for v in timed)
+    # the triangle lists: a few per particle near the walls, rebuilt for a few particles a step
+    assert 0.0 < r["mesh_candidates_per_particle"] <= r["mesh_candidates_max"] <= 64
+    assert 0.0 < r["mesh_rebuilds_per_particle_step"] < 1.0 and 0.0 < r["mesh_listed_share"] <= 1.0
 
 
 def test_active_counter_sums_active_particles_over_steps_on_the_device():

@@ -218,8 +218,10 @@ def append_work(count: wp.array(dtype=wp.int32), which: int, entries: wp.array(d
 
 @wp.func
 def body_frame_position(body_state: MeshBodyState, body: int, x: wp.vec3):
-    """World point x [m] in the frame of ``body``."""
-    return wp.transform_point(wp.transform_inverse(body_state.transform[body]), x)
+    """World point x [m] in the frame of ``body``, R⁻¹ (x − t) (one rotation; the lists' checks and rebuilds use
+    this, the contacts their own transform: the half skin covers the rounding between the two)."""
+    pose = body_state.transform[body]
+    return wp.quat_rotate_inv(wp.transform_get_rotation(pose), x - wp.transform_get_translation(pose))
 
 
 @wp.func

@@ -1,16 +1,25 @@
-"""The contact model on the device: law selectors, per-pair parameters, and the one composed contact response.
+"""The contact model on the device: the law registry, per-pair parameters, and the one composed contact response.
 
 Particle–particle, particle–plane and particle–mesh kernels all call :func:`contact_response` with the same
 three arguments — the contact's :class:`ContactGeometry`, the :class:`PairParameters` read by
 :func:`pair_parameters` from the model's per-world tables, and the contact's :class:`ContactHistory` — so every
-contact kind obeys exactly the same physics. The laws compose as LIGGGHTS' sub-models do: a normal law, a
-tangential law, a rolling law and cohesion, each a pure ``@wp.func`` in its own file.
+contact kind obeys exactly the same physics. The laws compose as LIGGGHTS' sub-models do: a normal law, cohesion,
+a tangential law and a rolling law, each a pure ``@wp.func`` in its own file (jax-md's way: the physics takes
+physical scalars; how it reads a contact is a short adapter here).
 
-Adding a law: write it in a new file, add its value to the enum below and a branch here, and give
-:class:`warpdem.engine.contact_model.ContactModel` its damping mapping and contact time.
+The registry: each kind of law is an enum (:class:`NormalLaw`, :class:`TangentialLaw`, :class:`RollingLaw`,
+:class:`CohesionLaw`) and a table from its members to their adapters (:data:`LAWS`); the dispatch in
+:func:`contact_response` and :func:`reaction_torque` is generated from those tables (:func:`law_selector`), the
+host parses law names from the enums (:mod:`warpdem.engine.contact_model`), and the tests run over them.
+
+Adding a law: its ``@wp.func`` in ``kernels/<kind>_<name>.py``; here one enum value, one adapter and its table
+entry (a rolling law also its :class:`RollingReaction`); a normal law its damping and contact time in
+:data:`warpdem.engine.contact_model.NORMAL_LAW_HOST`; its closed-form case in :data:`warpdem.tools.verify.LAW_CASES`.
+A member without a table entry stops the import, naming it (:func:`check_registry`).
 """
 
 import enum
+from typing import Any
 
 import warp as wp
 
@@ -52,6 +61,25 @@ class RollingLaw(enum.IntEnum):
     """Elastic–plastic spring–dashpot, type C (:func:`rolling_epsd`)."""
 
 
+class CohesionLaw(enum.IntEnum):
+    """Cohesion law (a pair whose cohesion energy density is 0 has none)."""
+
+    SJKR = 0
+    """Simplified JKR, cohesion energy density × contact area (:func:`sjkr_cohesion`)."""
+
+
+class RollingReaction(enum.Enum):
+    """How the partner's rolling torque follows from a rolling law (the CPU's newton3 path computes a pair once,
+    :func:`reaction_torque`)."""
+
+    OPPOSITE = "opposite"
+    """The torque acts between the two bodies (a spring–dashpot): the partner's is minus the body's (found as
+    the body's torque less the tangential force's moment, so within float rounding of it)."""
+    OWN = "own"
+    """Each body's torque follows from its own motion: the law is applied again to the contact as the partner
+    sees it (:func:`partner_geometry`). Only for a law without history (the pair keeps one slot)."""
+
+
 @wp.struct
 class ContactLaws:
     """The laws of a model (one for every world) and the time step."""
@@ -62,6 +90,8 @@ class ContactLaws:
     """:class:`TangentialLaw`."""
     rolling: int
     """:class:`RollingLaw`."""
+    cohesion: int
+    """:class:`CohesionLaw`."""
     rolling_damping: float
     """Viscous damping ratio η_r of the EPSD rolling law [-]."""
     normal_stiffness: float
@@ -279,50 +309,216 @@ def add_particle_result(force_out: wp.array(dtype=wp.vec3), torque_out: wp.array
     count_out[i] = count_out[i] + count
 
 
+# -- the laws as a contact sees them ----------------------------------------------------------------------------
+# Every adapter of every kind takes the same five arguments: the contact, the pair, the normal force and normal
+# tangent stiffness the laws before it gave (0 for the normal law itself) and its own history spring (zero for a
+# law without one). Normal laws return (F_n [N], S_n [N/m]); cohesion laws the attraction F_c [N] (subtracted
+# from F_n); tangential laws (F_t on i [N], updated ξ [m]); rolling laws (torque on i [N m], updated M_k [N m]).
+
+
+@wp.func
+def approach_speed(geometry: ContactGeometry):
+    """v_n [m/s], positive when the bodies approach."""
+    return wp.dot(geometry.relative_velocity, geometry.normal)
+
+
+@wp.func
+def tangential_velocity(geometry: ContactGeometry):
+    """v_t [m/s]: the relative velocity of the contact points in the tangent plane."""
+    return geometry.relative_velocity - approach_speed(geometry) * geometry.normal
+
+
+@wp.func
+def _hertz(geometry: ContactGeometry, params: PairParameters, normal_force: float, normal_stiffness: float,
+           spring: wp.vec3):
+    return hertz_normal(geometry.overlap, approach_speed(geometry), params.youngs, geometry.radius_eff,
+                        geometry.mass_eff, params.damping)
+
+
+@wp.func
+def _linear_normal(geometry: ContactGeometry, params: PairParameters, normal_force: float, normal_stiffness: float,
+                   spring: wp.vec3):
+    return linear_normal(geometry.overlap, approach_speed(geometry), params.laws.normal_stiffness, geometry.mass_eff,
+                         params.damping)
+
+
+@wp.func
+def _sjkr(geometry: ContactGeometry, params: PairParameters, normal_force: float, normal_stiffness: float,
+          spring: wp.vec3):
+    return sjkr_cohesion(geometry.overlap, geometry.radius, geometry.partner_radius, params.cohesion)
+
+
+@wp.func
+def _mindlin(geometry: ContactGeometry, params: PairParameters, normal_force: float, normal_stiffness: float,
+             spring: wp.vec3):
+    return mindlin_tangential(spring, tangential_velocity(geometry), geometry.normal, geometry.overlap, normal_force,
+                              params.shear, geometry.radius_eff, geometry.mass_eff, params.damping,
+                              params.sliding_friction, params.laws.dt)
+
+
+@wp.func
+def _linear_tangential(geometry: ContactGeometry, params: PairParameters, normal_force: float,
+                       normal_stiffness: float, spring: wp.vec3):
+    # k_t = (4 G*/E*) k_n: the ratio S_t / S_n of Hertz–Mindlin (see linear_tangential)
+    return linear_tangential(spring, tangential_velocity(geometry), geometry.normal, normal_force,
+                             4.0 * params.shear / params.youngs * normal_stiffness, geometry.mass_eff, params.damping,
+                             params.sliding_friction, params.laws.dt)
+
+
+@wp.func
+def _no_rolling(geometry: ContactGeometry, params: PairParameters, normal_force: float, normal_stiffness: float,
+                spring: wp.vec3):
+    return wp.vec3(0.0), spring
+
+
+@wp.func
+def _rolling_standard(geometry: ContactGeometry, params: PairParameters, normal_force: float,
+                      normal_stiffness: float, spring: wp.vec3):
+    torque = rolling_standard(geometry.angular_velocity, normal_force, geometry.radius, params.rolling_friction,
+                              geometry.inv_inertia, params.laws.dt)
+    return torque, spring
+
+
+@wp.func
+def _rolling_epsd(geometry: ContactGeometry, params: PairParameters, normal_force: float, normal_stiffness: float,
+                  spring: wp.vec3):
+    return rolling_epsd(spring, geometry.relative_angular_velocity, geometry.normal, normal_force, normal_stiffness,
+                        geometry.radius_eff, geometry.rolling_inertia, params.rolling_friction,
+                        params.laws.rolling_damping, params.laws.dt)
+
+
+NORMAL_LAWS = {NormalLaw.HERTZ: _hertz, NormalLaw.LINEAR: _linear_normal}
+COHESION_LAWS = {CohesionLaw.SJKR: _sjkr}
+TANGENTIAL_LAWS = {TangentialLaw.MINDLIN: _mindlin, TangentialLaw.LINEAR: _linear_tangential}
+ROLLING_LAWS = {RollingLaw.NONE: _no_rolling, RollingLaw.STANDARD: _rolling_standard, RollingLaw.EPSD: _rolling_epsd}
+ROLLING_REACTIONS = {RollingLaw.NONE: RollingReaction.OWN, RollingLaw.STANDARD: RollingReaction.OWN,
+                     RollingLaw.EPSD: RollingReaction.OPPOSITE}
+LAWS = {NormalLaw: NORMAL_LAWS, CohesionLaw: COHESION_LAWS, TangentialLaw: TANGENTIAL_LAWS, RollingLaw: ROLLING_LAWS}
+"""Every law: its kind's enum → {member: adapter}. The one registry the dispatch, the host and the tests read."""
+
+
+def check_registry(kind: type[enum.IntEnum], table: dict, what: str) -> None:
+    """Refuse a ``table`` that does not hold exactly one entry per member of ``kind``, naming the members."""
+    missing = [m.name for m in kind if m not in table]
+    extra = [str(k) for k in table if not isinstance(k, kind) or k.name not in kind.__members__]
+    if missing or extra:
+        raise TypeError(f"{what} of {kind.__name__}: " + "; ".join(
+            p for p in (missing and f"no entry for {', '.join(missing)}", extra and f"not a member: {', '.join(extra)}")
+            if p))
+
+
+for _kind, _table in LAWS.items():
+    check_registry(_kind, _table, "the law adapters")
+check_registry(RollingLaw, ROLLING_REACTIONS, "the rolling reactions (ROLLING_REACTIONS)")
+
+
+# -- dispatch generated from the registry ---------------------------------------------------------------------
+def _fall_through(name: str, law):
+    @wp.func(name=name)
+    def select(selector: int, a: Any, b: Any, c: Any, d: Any, e: Any):
+        return law(a, b, c, d, e)
+
+    return select
+
+
+def _branch(name: str, value: int, law, otherwise):
+    @wp.func(name=name)
+    def select(selector: int, a: Any, b: Any, c: Any, d: Any, e: Any):
+        if selector == value:
+            return law(a, b, c, d, e)
+        return otherwise(selector, a, b, c, d, e)
+
+    return select
+
+
+def law_selector(name: str, table: dict):
+    """A ``@wp.func`` ``select(selector, a, b, c, d, e)`` returning ``table[selector](a, b, c, d, e)`` (every
+    entry of a table takes the same five arguments): one comparison per member, the lowest member the
+    fall-through (the host admits only members). Generated, so that a law added to a table is dispatched."""
+    members = sorted(table)
+    select = _fall_through(f"{name}_{members[0].name.lower()}", table[members[0]])
+    for member in members[1:]:
+        select = _branch(f"{name}_{member.name.lower()}", int(member), table[member], select)
+    return select
+
+
+normal_law = law_selector("normal_law", NORMAL_LAWS)
+cohesion_law = law_selector("cohesion_law", COHESION_LAWS)
+tangential_law = law_selector("tangential_law", TANGENTIAL_LAWS)
+rolling_law = law_selector("rolling_law", ROLLING_LAWS)
+
+
 @wp.func
 def contact_response(geometry: ContactGeometry, params: PairParameters, history: ContactHistory):
     """Force and torque on body i from one contact, and the updated history.
 
-    normal (Hertz or linear) − cohesion → tangential (Mindlin or linear, Coulomb-limited) → rolling (none,
-    standard or EPSD). Returns (force on i [N], torque on i about its centre [N m], updated history).
+    normal − cohesion → tangential (Coulomb-limited by that normal force) → rolling, each the law the pair's
+    :class:`ContactLaws` selects. Returns (force on i [N], torque on i about its centre [N m], updated history).
     """
-    n = geometry.normal
-    v_n = wp.dot(geometry.relative_velocity, n)
-    v_t = geometry.relative_velocity - v_n * n
     laws = params.laws
-    f_n = float(0.0)
-    s_n = float(0.0)
-    if laws.normal == NormalLaw.LINEAR:
-        f_n, s_n = linear_normal(geometry.overlap, v_n, laws.normal_stiffness, geometry.mass_eff, params.damping)
-    else:
-        f_n, s_n = hertz_normal(geometry.overlap, v_n, params.youngs, geometry.radius_eff, geometry.mass_eff,
-                                params.damping)
-    f_n = f_n - sjkr_cohesion(geometry.overlap, geometry.radius, geometry.partner_radius, params.cohesion)
-    f_t = wp.vec3(0.0)
-    t_spring = wp.vec3(0.0)
-    if laws.tangential == TangentialLaw.LINEAR:
-        f_t, t_spring = linear_tangential(history.tangential_spring, v_t, n, f_n,
-                                          4.0 * params.shear / params.youngs * s_n, geometry.mass_eff,
-                                          params.damping, params.sliding_friction, laws.dt)
-    else:
-        f_t, t_spring = mindlin_tangential(history.tangential_spring, v_t, n, geometry.overlap, f_n, params.shear,
-                                           geometry.radius_eff, geometry.mass_eff, params.damping,
-                                           params.sliding_friction, laws.dt)
+    no_spring = wp.vec3(0.0)
+    f_n, s_n = normal_law(laws.normal, geometry, params, 0.0, 0.0, no_spring)
+    f_n = f_n - cohesion_law(laws.cohesion, geometry, params, f_n, s_n, no_spring)
+    f_t, t_spring = tangential_law(laws.tangential, geometry, params, f_n, s_n, history.tangential_spring)
+    t_roll, r_spring = rolling_law(laws.rolling, geometry, params, f_n, s_n, history.rolling_spring)
     out = ContactHistory()
     out.tangential_spring = t_spring
-    out.rolling_spring = history.rolling_spring
+    out.rolling_spring = r_spring
+    n = geometry.normal
     force = f_t - f_n * n
-    torque = wp.cross(n * geometry.radius, f_t)
-    if laws.rolling == RollingLaw.STANDARD:
-        torque = torque + rolling_standard(geometry.angular_velocity, f_n, geometry.radius,
-                                           params.rolling_friction, geometry.inv_inertia, laws.dt)
-    elif laws.rolling == RollingLaw.EPSD:
-        t_roll, r_spring = rolling_epsd(history.rolling_spring, geometry.relative_angular_velocity, n, f_n, s_n,
-                                        geometry.radius_eff, geometry.rolling_inertia, params.rolling_friction,
-                                        laws.rolling_damping, laws.dt)
-        torque = torque + t_roll
-        out.rolling_spring = r_spring
+    torque = wp.cross(n * geometry.radius, f_t) + t_roll
     return force, torque, out
+
+
+# -- the partner's torque of a pair computed once (newton3) ------------------------------------------------------
+@wp.func
+def partner_geometry(geometry: ContactGeometry, partner: Sphere):
+    """The contact as the partner sphere j sees it: normal and relative motion reversed, j's own spin, radius
+    and inertia (the pair quantities R*, m*, I_r are symmetric)."""
+    g = ContactGeometry()
+    g.normal = -geometry.normal
+    g.overlap = geometry.overlap
+    g.relative_velocity = -geometry.relative_velocity
+    g.relative_angular_velocity = -geometry.relative_angular_velocity
+    g.angular_velocity = partner.angular_velocity
+    g.radius = geometry.partner_radius
+    g.partner_radius = geometry.radius
+    g.radius_eff = geometry.radius_eff
+    g.mass_eff = geometry.mass_eff
+    g.inv_inertia = partner.inv_inertia
+    g.rolling_inertia = geometry.rolling_inertia
+    return g
+
+
+@wp.func
+def _opposite_reaction(geometry: ContactGeometry, params: PairParameters, force: wp.vec3, torque: wp.vec3,
+                       partner: Sphere):
+    # minus i's rolling torque, which is i's torque less the tangential force's moment (R_i n) × F_t
+    n = geometry.normal
+    f_t = force - wp.dot(force, n) * n
+    return wp.cross(n * geometry.radius, f_t) - torque
+
+
+def _own_reaction(name: str, law):
+    @wp.func(name=name)
+    def reaction(geometry: ContactGeometry, params: PairParameters, force: wp.vec3, torque: wp.vec3,
+                 partner: Sphere):
+        # the law on j's side of the contact, with the contact's normal force (from i's output) and stiffness
+        view = partner_geometry(geometry, partner)
+        f_n, s_n = normal_law(params.laws.normal, view, params, 0.0, 0.0, wp.vec3(0.0))
+        t_roll, spring = law(view, params, -wp.dot(force, geometry.normal), s_n, wp.vec3(0.0))
+        return t_roll
+
+    return reaction
+
+
+ROLLING_REACTION_LAWS = {
+    law: _opposite_reaction if ROLLING_REACTIONS[law] == RollingReaction.OPPOSITE
+    else _own_reaction(f"rolling_reaction_{law.name.lower()}", ROLLING_LAWS[law])
+    for law in RollingLaw
+}
+"""{rolling law: the partner's rolling torque (geometry, params, force on i, torque on i, partner sphere)}."""
+rolling_reaction = law_selector("rolling_reaction", ROLLING_REACTION_LAWS)
 
 
 @wp.func
@@ -335,14 +531,8 @@ def reaction_torque(
 ):
     """Torque on the partner sphere j of a contact whose force and torque on i are ``force``, ``torque``
     (:func:`contact_response`): the tangential force acts at j's contact point, (R_j n) × F_t; the rolling torque
-    is what j's own law gives — the opposite of i's for EPSD (a spring between the two), j's own spin for the
-    standard law."""
+    is what the law's :class:`RollingReaction` says (minus i's, or the law on j's side)."""
     n = geometry.normal
     f_t = force - wp.dot(force, n) * n
-    roll_j = wp.vec3(0.0)
-    if params.laws.rolling == RollingLaw.STANDARD:
-        roll_j = rolling_standard(partner.angular_velocity, -wp.dot(force, n), partner.radius,
-                                  params.rolling_friction, partner.inv_inertia, params.laws.dt)
-    elif params.laws.rolling == RollingLaw.EPSD:
-        roll_j = wp.cross(n * geometry.radius, f_t) - torque
+    roll_j = rolling_reaction(params.laws.rolling, geometry, params, force, torque, partner)
     return wp.cross(n * geometry.partner_radius, f_t) + roll_j

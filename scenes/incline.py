@@ -70,6 +70,7 @@ from importlib import resources
 import numpy as np
 
 from warpdem.engine.builder import ModelBuilder
+from warpdem.engine.contact_model import ROLLING_MODELS
 from warpdem.errors import ParameterError
 from warpdem.scenes.params import ParamSet, ParamSpec, contact_specs, register_params, time_step_spec
 from warpdem.scenes.base import Measurement, Scene, SceneOutputs, Simulation, world_granules
@@ -79,7 +80,6 @@ from warpdem.scenes.measure import rolling_distance
 from warpdem.engine.solver import Solver
 
 G = 9.81
-ROLLING_CHOICES = ("standard", "epsd", "none")
 RELEASE_READINGS = ("lowest_point", "centre", "along_incline")
 """Readings of the study's "released from a position 100 mm above the horizontal plate" (see the module docstring)."""
 
@@ -93,7 +93,7 @@ PARAMS = register_params(ParamSet("incline", (
               help="how release_height_mm is read: height of the particle's lowest point (or of its centre) above "
                    "the horizontal plate, or distance from the foot to the contact point along the incline"),
     ParamSpec("particle_diameter_mm", EQUIVALENT_DIAMETER * 1e3, "mm", lo=0.1, hi=100.0, help="particle diameter"),
-    ParamSpec("rolling_model", "standard", "", kind="choice", choices=ROLLING_CHOICES,
+    ParamSpec("rolling_model", "standard", "", kind="choice", choices=ROLLING_MODELS,
               help="rolling resistance law (EDEM standard = the study's default)"),
     ParamSpec("stop_speed_mm_per_s", 5.0, "mm/s", lo=0.0, lo_open=True,
               help="the particle has stopped once its speed stays below this"),

@@ -97,6 +97,7 @@ import numpy as np
 
 from warpdem.engine.bodies import Kinematics, add_mesh_body
 from warpdem.engine.builder import ModelBuilder
+from warpdem.engine.contact_model import ROLLING_MODELS
 from warpdem.errors import ParameterError
 from warpdem.geometry import tube
 from warpdem.engine.insertion import FactoryFeeder, slot_capacity
@@ -134,7 +135,7 @@ PARAMS = register_params(ParamSet("repose", (
     ParamSpec("settle_speed_mm_per_s", 5.0, "mm/s", lo=0.0, lo_open=True,
               help="the pile has settled when the RMS particle speed is below this"),
     ParamSpec("settle_max_s", 2.0, "s", lo=0.0, hi=100.0, help="longest extra settling before measuring"),
-    ParamSpec("rolling_model", "epsd", "", kind="choice", choices=("epsd", "standard", "none"),
+    ParamSpec("rolling_model", "epsd", "", kind="choice", choices=ROLLING_MODELS,
               help="rolling resistance law (EPSD for piles at rest)"),
     ParamSpec("stiffness_scale", 1.0, "-", lo=1e-4, hi=1.0,
               help="factor on the fertilizer's Young's modulus (1 = Table 13; < 1 runs faster, softer)"),

@@ -6,6 +6,7 @@ import pytest
 
 from warpdem.engine.builder import ModelBuilder
 from warpdem.engine.solver import Solver
+from warpdem.kernels.contact_law import RollingLaw
 
 
 def _cloud(seed, n, worlds):
@@ -89,18 +90,24 @@ def test_skin_keeps_near_pairs_and_gives_the_same_motion():
     np.testing.assert_allclose(finals[1], finals[0], atol=2e-6)
 
 
-def test_pairs_computed_once_equal_pairs_gathered_twice():
+@pytest.mark.parametrize("rolling", list(RollingLaw))
+def test_pairs_computed_once_equal_pairs_gathered_twice(rolling):
     """newton3 (each pair once, reaction added to the partner; the CPU default) gives the motion of the gather
-    form (each particle computes its own contacts) to float rounding, for standard and EPSD rolling."""
+    form (each particle computes its own contacts) to float rounding, for every rolling law (the reaction's
+    rolling torque follows the law's RollingReaction)."""
     from warpdem.tools.bench import build_settle
 
-    for rolling in ("standard", "epsd"):
-        finals = []
-        for newton3 in (False, True):
-            model, state = build_settle(300, "cpu", jitter=0.05)
-            model.rolling_model = rolling
-            solver = Solver(model, state, dt=1e-5, impact_speed=2.0, newton3=newton3)
-            solver.step(3000)
-            finals.append((state.particle_q.numpy().copy(), state.particle_omega.numpy().copy()))
-        np.testing.assert_allclose(finals[1][0], finals[0][0], atol=2e-6)
-        np.testing.assert_allclose(finals[1][1], finals[0][1], atol=0.05 * np.abs(finals[0][1]).max() + 1e-3)
+    finals = []
+    for newton3 in (False, True):
+        model, state = build_settle(300, "cpu", jitter=0.05)
+        model.rolling_model = rolling.name.lower()
+        solver = Solver(model, state, dt=1e-5, impact_speed=2.0, newton3=newton3)
+        solver.step(3000)
+        finals.append((state.particle_q.numpy().copy(), state.particle_omega.numpy().copy()))
+    np.testing.assert_allclose(finals[1][0], finals[0][0], atol=2e-6)
+    np.testing.assert_allclose(finals[1][1], finals[0][1], atol=0.05 * np.abs(finals[0][1]).max() + 1e-3)
+
+
+def test_the_newton3_test_runs_every_rolling_law():
+    (mark,) = [m for m in test_pairs_computed_once_equal_pairs_gathered_twice.pytestmark if m.name == "parametrize"]
+    assert list(mark.args[1]) == list(RollingLaw)

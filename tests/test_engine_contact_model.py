@@ -2,6 +2,7 @@
 pair tables as the kernels read them, the layout rules of the contact kernels, and CUDA code generation."""
 
 import ast
+import enum
 import math
 from pathlib import Path
 
@@ -10,9 +11,10 @@ import pytest
 import warp as wp
 
 from warpdem.engine.builder import ModelBuilder
-from warpdem.engine.contact_model import ContactModel, hertz_damping_ratio
+from warpdem.engine.contact_model import NORMAL_LAW_HOST, ROLLING_MODELS, ContactModel, hertz_damping_ratio, law_names
 from warpdem.errors import ParameterError
-from warpdem.kernels.contact_law import NormalLaw, RollingLaw, TangentialLaw
+from warpdem.kernels.contact_law import (LAWS, ROLLING_REACTIONS, CohesionLaw, NormalLaw, RollingLaw, TangentialLaw,
+                                        check_registry)
 from warpdem.engine.materials import Material
 from warpdem.engine.solver import Solver
 
@@ -127,6 +129,84 @@ def test_selectors_are_defined_once_with_their_defaults():
     assert model.contact.rolling == RollingLaw.STANDARD and model.rolling_model == "standard"
 
 
+def _law_model(normal=NormalLaw.HERTZ, **kwargs) -> ContactModel:
+    """A contact model with ``normal``, given the stiffness k_n = 2e5 N/m when that law takes one."""
+    k = 2e5 if NORMAL_LAW_HOST[normal].takes_stiffness else None
+    return ContactModel(normal=normal, normal_stiffness=k, rolling="none", **kwargs)
+
+
+def _plane_impact(contact_model, restitution, velocity=(0.0, 0.0, -1.0), radius=0.01):
+    """One glass sphere–plane impact at dt = t_c / 400 of the law's own contact time: (duration [s], velocity and
+    spin after it, t_c)."""
+    from warpdem.tools.verify import _impact, _sphere_on_plane
+
+    model, state = _sphere_on_plane(GLASS, GLASS, radius, velocity, (0, 0, 0), restitution, 0.3, device="cpu",
+                                    contact_model=contact_model)
+    m = float(model.particle_mass.numpy()[0])
+    e_star = ContactModel.effective_youngs_modulus(GLASS, GLASS)
+    t_c = contact_model.contact_time(radius, m, e_star, abs(velocity[2]))
+    solver = Solver(model, state, dt=t_c / 400, force_dt=True)
+    _, _, duration = _impact(solver, lambda: radius - float(state.particle_q.numpy()[0, 2]), 40000)
+    return duration, state.particle_qd.numpy()[0], state.particle_omega.numpy()[0], t_c
+
+
+@pytest.mark.parametrize("law", list(NormalLaw))
+def test_every_normal_law_keeps_its_contact_time_and_restitution(law):
+    """Under each normal law an elastic impact lasts the law's ``contact_time`` (the time-step advice rests on
+    it), and with the damping its ``NORMAL_LAW_HOST`` entry maps e = 0.5 to, the sphere rebounds at 0.5 v."""
+    duration, _, _, t_c = _plane_impact(_law_model(law), 1.0)
+    assert duration == pytest.approx(t_c, rel=0.01)
+    _, v, _, _ = _plane_impact(_law_model(law), 0.5)
+    assert v[2] == pytest.approx(0.5, rel=0.01)
+
+
+@pytest.mark.parametrize("law", list(TangentialLaw))
+def test_every_tangential_law_slides_at_the_coulomb_limit(law):
+    """An oblique impact that slides throughout (v_t / v_n = 3 > 7/2 μ (1 + e)) gets the Coulomb impulse
+    μ (1 + e) m v_n whatever the tangential spring: rebound spin 5 μ (1 + e) v_n / (2 R), tangential speed
+    v_t − μ (1 + e) v_n (Chung & Ooi 2011, test 4)."""
+    r, v_n, e, mu = 0.01, 1.0, 0.5, 0.3
+    _, v, w, _ = _plane_impact(_law_model(tangential=law), e, (3.0 * v_n, 0.0, -v_n), r)
+    assert w[1] == pytest.approx(5 * mu * (1 + e) * v_n / (2 * r), rel=0.02)
+    assert v[0] == pytest.approx(3.0 * v_n - mu * (1 + e) * v_n, rel=0.02)
+
+
+def test_law_tests_run_over_the_enums():
+    """The law tests above take their cases from the enums, not from lists of names."""
+    for test, kind in ((test_every_normal_law_keeps_its_contact_time_and_restitution, NormalLaw),
+                       (test_every_tangential_law_slides_at_the_coulomb_limit, TangentialLaw)):
+        (mark,) = [m for m in test.pytestmark if m.name == "parametrize"]
+        assert list(mark.args[1]) == list(kind), test.__name__
+
+
+def test_law_registry_enums_host_and_choices_agree():
+    """One registry: every member of every law enum has its device adapter (LAWS), a rolling law its reaction,
+    a normal law its host side; the names users give are the enum's, and the scenes offer exactly those."""
+    from warpdem.scenes.base import get_scene
+
+    assert set(LAWS) == {NormalLaw, TangentialLaw, RollingLaw, CohesionLaw}
+    for kind, table in LAWS.items():
+        assert list(table) == list(kind), kind.__name__
+    assert list(ROLLING_REACTIONS) == list(RollingLaw) and list(NORMAL_LAW_HOST) == list(NormalLaw)
+    assert ROLLING_MODELS == law_names(RollingLaw) == ("none", "standard", "epsd")
+    for scene in ("repose", "incline"):
+        assert get_scene(scene).params.specs["rolling_model"].choices == ROLLING_MODELS
+    for name in ROLLING_MODELS:
+        assert ContactModel(rolling=name).rolling.name.lower() == name
+
+
+def test_a_law_without_its_entries_stops_the_import():
+    """A new enum member without an adapter (or reaction, host side, closed-form case) is refused by name, as
+    the modules do on import for every table of the registry."""
+    extended = enum.IntEnum("RollingLaw", {**{m.name: int(m) for m in RollingLaw}, "SPRING": len(RollingLaw)})
+    table = {extended[m.name]: LAWS[RollingLaw][m] for m in RollingLaw}
+    with pytest.raises(TypeError, match="no entry for SPRING"):
+        check_registry(extended, table, "the law adapters")
+    with pytest.raises(TypeError, match="not a member"):
+        check_registry(RollingLaw, {**LAWS[RollingLaw], "spring": None}, "the law adapters")
+    check_registry(RollingLaw, LAWS[RollingLaw], "the law adapters")
+
+
 def _kernel_defs():
     for name in CONTACT_KERNELS + ("contact_law.py", "contact_slots.py"):
         tree = ast.parse((KERNELS / name).read_text())
@@ -163,3 +243,20 @@ def test_contact_kernels_generate_cuda_code(tmp_path):
     for module in (particle_contacts, plane_contacts, mesh_contacts):
         paths = wp.compile_aot_module(module, arch=90, use_ptx=True, module_dir=tmp_path)
         assert paths and all(Path(p).stat().st_size > 0 for p in paths)
+
+
+def test_a_contact_law_costs_the_files_the_readme_names():
+    """The README's Architecture row for a contact law names the files a new law touches, and no other module
+    names a law member (a branch on a law elsewhere would be a file the row does not count)."""
+    import re
+
+    root = KERNELS.parent
+    row = next(line for line in (root / "README.md").read_text().splitlines() if line.startswith("| a contact law"))
+    named = set(re.findall(r"`((?:kernels|warpdem)/[\w/<>.]+\.py)`", row))
+    touched = {"kernels/contact_law.py", "warpdem/engine/contact_model.py", "warpdem/tools/verify.py"}
+    assert named == touched | {"kernels/<kind>_<name>.py"}
+    assert all((root / path).is_file() for path in touched)
+    member = re.compile(r"\b(?:NormalLaw|TangentialLaw|RollingLaw|CohesionLaw)\.[A-Z]")
+    naming = {str(path.relative_to(root)) for folder in ("warpdem", "kernels", "scenes", "calibration")
+              for path in (root / folder).rglob("*.py") if member.search(path.read_text())}
+    assert naming <= touched, naming - touched

@@ -4,7 +4,9 @@ One :class:`ContactModel` per :class:`warpdem.engine.types.Model` (``model.conta
 material pair, the mapping from a pair's restitution to the damping of its normal law, the contact time of an
 impact and the time-step advice that follows, and builds the Warp struct every contact kernel reads
 (:class:`warpdem.kernels.contact_law.ContactTables`). The laws themselves live in ``warpdem.kernels`` (one file
-each) and are composed in :func:`warpdem.kernels.contact_law.contact_response`.
+each), are registered by enum in :data:`warpdem.kernels.contact_law.LAWS` and composed in
+:func:`warpdem.kernels.contact_law.contact_response`; what the host needs of a normal law (its damping mapping,
+its contact time) is its entry of :data:`NORMAL_LAW_HOST`.
 
 Example (a linear spring–dashpot model instead of the default Hertz–Mindlin)::
 
@@ -13,32 +15,42 @@ Example (a linear spring–dashpot model instead of the default Hertz–Mindlin)
 
 from __future__ import annotations
 
+import enum
 import functools
 import math
 from dataclasses import dataclass
-from typing import Iterable
+from typing import Callable, Iterable
 
 import numpy as np
 
 from warpdem.errors import ParameterError, check_range
-from warpdem.kernels.contact_law import ContactLaws, ContactTables, NormalLaw, RollingLaw, TangentialLaw
+from warpdem.kernels.contact_law import (CohesionLaw, ContactLaws, ContactTables, NormalLaw, RollingLaw,
+                                        TangentialLaw, check_registry)
 from warpdem.engine.materials import Material
 from warpdem.engine.timestep import DEFAULT_IMPACT_SPEED, TimeStepAdvice, rayleigh_time
 
-# the tangential law that goes with each normal law unless one is named
-TANGENTIAL_OF_NORMAL = {NormalLaw.HERTZ: TangentialLaw.MINDLIN, NormalLaw.LINEAR: TangentialLaw.LINEAR}
 # the Model arrays the kernels read through ContactTables, shape [world_count · material_count²] each
 PAIR_TABLES = ("pair_youngs", "pair_shear", "pair_damping", "pair_sliding", "pair_rolling", "pair_cohesion")
 HERTZ_TIME_FACTOR = 2.868  # t_c = 2.868 (m*² / (R* E*² v))^(1/5) (Johnson 1985, §11.4)
 
 
-def _law(enum_type, value, field: str):
-    """``value`` as a member of ``enum_type``: the member itself or its lower-case name."""
-    if isinstance(value, enum_type):
+def law_names(kind: type[enum.IntEnum]) -> tuple[str, ...]:
+    """The names a user gives the laws of ``kind`` (the lower-case member names, in enum order): the choices of
+    every parameter that selects one (``rolling_model`` of the scenes…)."""
+    return tuple(m.name.lower() for m in kind)
+
+
+ROLLING_MODELS = law_names(RollingLaw)
+"""The accepted ``rolling_model`` values."""
+
+
+def _law(kind: type[enum.IntEnum], value, field: str):
+    """``value`` as a member of ``kind``: the member itself or its lower-case name."""
+    if isinstance(value, kind):
         return value
-    if isinstance(value, str) and value.upper() in enum_type.__members__:
-        return enum_type[value.upper()]
-    names = ", ".join(repr(m.name.lower()) for m in enum_type)
+    if isinstance(value, str) and value.upper() in kind.__members__:
+        return kind[value.upper()]
+    names = ", ".join(repr(name) for name in law_names(kind))
     raise ParameterError(field, value, f"one of {names}")
 
 
@@ -87,14 +99,62 @@ def hertz_damping_ratio(restitution: float) -> float:
     return float(brentq(lambda b: rebound(b) - e, 0.0, hi, xtol=1e-10))
 
 
+def linear_damping_ratio(restitution: float) -> float:
+    """Damping ratio ζ of the linear spring–dashpot that gives ``restitution`` e: ζ = −ln e / sqrt(π² + ln² e),
+    exact because the linear law is not clamped (e = exp(−ζπ / sqrt(1 − ζ²)))."""
+    e = float(restitution)
+    if e >= 1.0:
+        return 0.0
+    ln_e = math.log(e)
+    return -ln_e / math.sqrt(math.pi * math.pi + ln_e * ln_e)
+
+
+def hertz_contact_time(radius_eff: float, mass_eff: float, youngs_eff: float, impact_speed: float,
+                       normal_stiffness: float | None) -> float:
+    """t_c = 2.868 (m*² / (R* E*² v))^(1/5) [s] (Johnson 1985, §11.4)."""
+    return HERTZ_TIME_FACTOR * (mass_eff**2 / (radius_eff * youngs_eff**2 * impact_speed)) ** 0.2
+
+
+def linear_contact_time(radius_eff: float, mass_eff: float, youngs_eff: float, impact_speed: float,
+                        normal_stiffness: float | None) -> float:
+    """t_c = π sqrt(m*/k_n) [s], whatever the speed (half a period of the undamped oscillator)."""
+    return math.pi * math.sqrt(mass_eff / normal_stiffness)
+
+
+@dataclass(frozen=True)
+class NormalLawHost:
+    """What the host needs of a normal law."""
+
+    damping: Callable[[float], float]
+    """The damping of the law (stored in ``pair_damping``) that makes a normal impact rebound with restitution e."""
+    contact_time: Callable[..., float]
+    """Duration of an elastic impact [s] from (R* [m], m* [kg], E* [Pa], impact speed [m/s], k_n [N/m] or None)."""
+    tangential: TangentialLaw
+    """The tangential law that goes with it unless one is named."""
+    takes_stiffness: bool
+    """True when its stiffness k_n is a parameter (``normal_stiffness``, required), False when it follows from E*
+    and R* (``normal_stiffness`` refused)."""
+
+
+NORMAL_LAW_HOST = {
+    NormalLaw.HERTZ: NormalLawHost(hertz_damping_ratio, hertz_contact_time, TangentialLaw.MINDLIN, False),
+    NormalLaw.LINEAR: NormalLawHost(linear_damping_ratio, linear_contact_time, TangentialLaw.LINEAR, True),
+}
+"""{normal law: its host side}; every :class:`NormalLaw` has one (checked on import)."""
+check_registry(NormalLaw, NORMAL_LAW_HOST, "the host side of the normal laws (NORMAL_LAW_HOST)")
+
+
 @dataclass
 class ContactModel:
     """The contact laws of a model (one for every world of a batch; the pair parameters vary per world).
 
-    ``normal``: 'hertz' (EDEM's Hertz–Mindlin no-slip, the default) or 'linear' (spring–dashpot of stiffness
-    ``normal_stiffness`` k_n [N/m], required for it and refused otherwise). ``tangential``: 'mindlin' or 'linear';
-    by default the one that goes with the normal law. ``rolling``: 'none', 'standard' or 'epsd';
-    ``rolling_damping``: the viscous damping ratio η_r of EPSD [-].
+    Each law is a member of its enum or its lower-case name (:func:`law_names`). ``normal``: a :class:`NormalLaw`,
+    'hertz' (EDEM's Hertz–Mindlin no-slip, the default) or 'linear' (spring–dashpot of stiffness
+    ``normal_stiffness`` k_n [N/m], required for a law that takes one and refused otherwise). ``tangential``: a
+    :class:`TangentialLaw`; by default the one that goes with the normal law. ``rolling``: a :class:`RollingLaw`
+    (:data:`ROLLING_MODELS`); ``rolling_damping``: the viscous damping ratio η_r of EPSD [-]. ``cohesion``: a
+    :class:`CohesionLaw` (a pair's cohesion energy density 0 switches it off). These defaults are the only ones:
+    ``ModelBuilder.finalize`` and ``Model.rolling_model`` pass on only what they are given.
     """
 
     normal: NormalLaw | str = NormalLaw.HERTZ
@@ -102,22 +162,26 @@ class ContactModel:
     rolling_damping: float = 0.3
     normal_stiffness: float | None = None
     tangential: TangentialLaw | str | None = None
+    cohesion: CohesionLaw | str = CohesionLaw.SJKR
 
     def __post_init__(self):
         self.normal = _law(NormalLaw, self.normal, "contact_model.normal")
         self.rolling = _law(RollingLaw, self.rolling, "rolling_model")
-        tangential = TANGENTIAL_OF_NORMAL[self.normal] if self.tangential is None else self.tangential
-        self.tangential = _law(TangentialLaw, tangential, "contact_model.tangential")
+        self.cohesion = _law(CohesionLaw, self.cohesion, "contact_model.cohesion")
+        host = NORMAL_LAW_HOST[self.normal]
+        self.tangential = _law(TangentialLaw, host.tangential if self.tangential is None else self.tangential,
+                               "contact_model.tangential")
         self.rolling_damping = check_range("rolling_damping", self.rolling_damping, 0.0, None)
-        if self.normal == NormalLaw.LINEAR:
+        name = self.normal.name.lower()
+        if host.takes_stiffness:
             if self.normal_stiffness is None:
                 raise ParameterError("contact_model.normal_stiffness", None, "a stiffness k_n > 0 [N/m]",
-                                     "the linear law needs one")
+                                     f"the {name} law needs one")
             self.normal_stiffness = check_range("contact_model.normal_stiffness", self.normal_stiffness, 0.0,
                                                 None, lo_open=True)
         elif self.normal_stiffness is not None:
             raise ParameterError("contact_model.normal_stiffness", self.normal_stiffness,
-                                 "None for the Hertz law (its stiffness follows from E* and R*)")
+                                 f"None for the {name} law (its stiffness follows from E* and R*)")
 
     # -- pair properties ------------------------------------------------------------------------------------------
     @staticmethod
@@ -134,29 +198,18 @@ class ContactModel:
         )
 
     def damping(self, restitution: float) -> float:
-        """The damping of the normal law that makes a normal impact rebound with ``restitution`` e [-].
-
-        Hertz: |β| of :func:`hertz_damping_ratio`. Linear: the damping ratio of the oscillator,
-        ζ = −ln e / sqrt(π² + ln² e), exact because the linear law is not clamped (e = exp(−ζπ / sqrt(1 − ζ²))).
-        """
-        if self.normal == NormalLaw.LINEAR:
-            e = float(restitution)
-            if e >= 1.0:
-                return 0.0
-            ln_e = math.log(e)
-            return -ln_e / math.sqrt(math.pi * math.pi + ln_e * ln_e)
-        return hertz_damping_ratio(float(restitution))
+        """The damping of the normal law that makes a normal impact rebound with ``restitution`` e [-]
+        (Hertz: |β| of :func:`hertz_damping_ratio`; linear: ζ of :func:`linear_damping_ratio`)."""
+        return NORMAL_LAW_HOST[self.normal].damping(float(restitution))
 
     # -- time ------------------------------------------------------------------------------------------------------
     def contact_time(self, radius_eff: float, mass_eff: float, youngs_eff: float, impact_speed: float) -> float:
         """Duration of an elastic normal impact [s] (damping only lengthens it, so this is the bound for dt).
 
-        Hertz: t_c = 2.868 (m*² / (R* E*² v))^(1/5) (Johnson 1985, §11.4). Linear: t_c = π sqrt(m*/k_n), whatever
-        the speed.
+        Hertz: :func:`hertz_contact_time`; linear: :func:`linear_contact_time`.
         """
-        if self.normal == NormalLaw.LINEAR:
-            return math.pi * math.sqrt(mass_eff / self.normal_stiffness)
-        return HERTZ_TIME_FACTOR * (mass_eff**2 / (radius_eff * youngs_eff**2 * impact_speed)) ** 0.2
+        return NORMAL_LAW_HOST[self.normal].contact_time(radius_eff, mass_eff, youngs_eff, impact_speed,
+                                                         self.normal_stiffness)
 
     def sample_advice(self, samples: Iterable[tuple], impact_speed: float = DEFAULT_IMPACT_SPEED) -> TimeStepAdvice:
         """Time-step advice for particles described as (radius [m], mass [kg], Material, E* [Pa] of each particle
@@ -208,6 +261,7 @@ class ContactModel:
         laws.normal = int(self.normal)
         laws.tangential = int(self.tangential)
         laws.rolling = int(self.rolling)
+        laws.cohesion = int(self.cohesion)
         laws.rolling_damping = float(self.rolling_damping)
         laws.normal_stiffness = float(self.normal_stiffness or 0.0)
         laws.dt = float(dt)

@@ -15,12 +15,18 @@ Cases (Chung & Ooi 2011, Granular Matter 13, 643, "Benchmark tests for verifying
   speed gained μ (1 + e) v_n.
 - ``oblique_sphere_sphere``: test 7, two identical spheres in an oblique sliding impact.
 - ``rolling_standard``: a sphere rolling on a plane with the EDEM standard model decelerates at (5/7) μ_r g.
+- ``rolling_none``: without a rolling law the same sphere keeps its speed (μ_r given, no deceleration).
 - ``rolling_epsd_slope``: with EPSD a sphere on a slope with tan α < μ_r stays at rest (drift < 1e-6 m in 1 s);
   with tan α > μ_r it rolls away.
 - ``momentum_energy``: a two-particle oblique impact conserves linear momentum; mechanical energy (kinetic +
   Hertz elastic) never grows.
 - ``linear_spring_dashpot``: normal impacts (sphere–plane, sphere–sphere) under the linear spring–dashpot law:
   contact duration π / sqrt(k/m* − (c/2m*)²) and restitution exp(−ζπ / sqrt(1 − ζ²)) (a damped oscillator).
+- ``cohesion_sjkr``: a sphere at rest on a plane with simplified-JKR cohesion sinks to the overlap where the
+  Hertz force balances weight plus cohesion, 4/3 E* sqrt(R) δ^1.5 = m g + k π (2 R δ − δ²).
+
+:data:`LAW_CASES` names the cases of every law of the registry (:data:`warpdem.kernels.contact_law.LAWS`); a
+law without one stops the import.
 """
 
 from __future__ import annotations
@@ -34,6 +40,8 @@ from warpdem.engine.builder import ModelBuilder
 from warpdem.engine.contact_model import ContactModel
 from warpdem.engine.materials import Material
 from warpdem.engine.solver import Solver
+from warpdem.kernels.contact_law import LAWS, CohesionLaw, NormalLaw, RollingLaw, TangentialLaw, check_registry
+from warpdem.scenes.materials import FERTILIZER as FERTILIZER_NAME, MATERIALS, PAIRS
 
 E_STAR = ContactModel.effective_youngs_modulus
 
@@ -83,7 +91,8 @@ def _above(case, quantity, simulated, bound) -> CaseResult:
 GLASS = Material("glass", poisson_ratio=0.2, density=2800.0, youngs_modulus=4.8e10)
 ALUMINA = Material("alumina", poisson_ratio=0.23, density=4000.0, youngs_modulus=3.8e11)
 AL_ALLOY = Material("al_alloy", poisson_ratio=0.33, density=2700.0, youngs_modulus=7.0e10)
-FERTILIZER = Material("fertilizer", poisson_ratio=0.314, density=1580.0, youngs_modulus=9.8e7)
+FERTILIZER = MATERIALS[FERTILIZER_NAME]  # Table 13
+TABLE13_FERTILIZER_PAIR = PAIRS[(FERTILIZER_NAME, FERTILIZER_NAME)]  # (restitution, μ_s, μ_r)
 
 
 def _builder(materials, gravity=(0.0, 0.0, 0.0), world_count=1) -> ModelBuilder:
@@ -327,22 +336,35 @@ def _resting_overlap(material_a, material_b, r, g):
     return (m * g / (4 / 3 * E_STAR(material_a, material_b) * math.sqrt(r))) ** (2 / 3)
 
 
-def rolling_standard(device=None) -> list[CaseResult]:
-    r, g, mu_r, v0 = 2.145e-3, 9.81, 0.1, 0.5
+def _rolling_deceleration(rolling: str, mu_r: float, device) -> float:
+    """Deceleration [m/s²] of a fertilizer sphere rolling (no slip) on a plane at 0.5 m/s under ``rolling``."""
+    r, g, v0 = 2.145e-3, 9.81, 0.5
     b = _builder([FERTILIZER], gravity=(0, 0, -g))
-    b.set_pair("fertilizer", "fertilizer", restitution=0.421, sliding_friction=0.5, rolling_friction=mu_r)
+    b.set_pair("fertilizer", "fertilizer", restitution=TABLE13_FERTILIZER_PAIR[0], sliding_friction=0.5,
+               rolling_friction=mu_r)
     b.add_plane((0, 0, 0), (0, 0, 1), "fertilizer")
     z = r - _resting_overlap(FERTILIZER, FERTILIZER, r, g)
     b.add_particle((0, 0, z), r, "fertilizer", velocity=(v0, 0, 0), angular_velocity=(0, v0 / r, 0))
-    model, state = b.finalize(device, rolling_model="standard")
+    model, state = b.finalize(device, rolling_model=rolling)
     solver = Solver(model, state)
     times, speeds = [], []
     for _ in range(30):
         solver.run(0.01)
         times.append(state.time)
         speeds.append(float(state.particle_qd.numpy()[0, 0]))
-    slope = np.polyfit(times[2:], speeds[2:], 1)[0]
-    return [_result("rolling_standard", "deceleration_m_s2", -slope, 5 / 7 * mu_r * g, 0.01)]
+    return -float(np.polyfit(times[2:], speeds[2:], 1)[0])
+
+
+def rolling_standard(device=None) -> list[CaseResult]:
+    mu_r, g = 0.1, 9.81
+    return [_result("rolling_standard", "deceleration_m_s2", _rolling_deceleration("standard", mu_r, device),
+                    5 / 7 * mu_r * g, 0.01)]
+
+
+def rolling_none(device=None) -> list[CaseResult]:
+    # the standard law would decelerate this sphere at 5/7 μ_r g = 0.70 m/s²
+    return [_result("rolling_none", "deceleration_m_s2", _rolling_deceleration("none", 0.1, device), 0.0, 1e-3,
+                    absolute=True)]
 
 
 def _slope_drift(tan_alpha, mu_r, device, settle=0.2, hold=1.0):
@@ -350,7 +372,8 @@ def _slope_drift(tan_alpha, mu_r, device, settle=0.2, hold=1.0):
     alpha = math.atan(tan_alpha)
     normal = np.array([math.sin(alpha), 0.0, math.cos(alpha)])
     b = _builder([FERTILIZER], gravity=(0, 0, -g))
-    b.set_pair("fertilizer", "fertilizer", restitution=0.421, sliding_friction=0.413, rolling_friction=mu_r)
+    e, mu_s, _ = TABLE13_FERTILIZER_PAIR
+    b.set_pair("fertilizer", "fertilizer", restitution=e, sliding_friction=mu_s, rolling_friction=mu_r)
     b.add_plane((0, 0, 0), normal, "fertilizer")
     d = _resting_overlap(FERTILIZER, FERTILIZER, r, g * math.cos(alpha))
     b.add_particle(normal * (r - d), r, "fertilizer")
@@ -363,11 +386,40 @@ def _slope_drift(tan_alpha, mu_r, device, settle=0.2, hold=1.0):
 
 
 def rolling_epsd_slope(device=None) -> list[CaseResult]:
-    mu_r = 0.181
+    mu_r = TABLE13_FERTILIZER_PAIR[2]
     held = _slope_drift(0.5 * mu_r, mu_r, device)
     rolls = _slope_drift(2.0 * mu_r, mu_r, device, settle=0.05, hold=0.1)
     return [_result("rolling_epsd_slope", "drift_m_tan_below_mu_r", held, 0.0, 1e-6, absolute=True),
             _above("rolling_epsd_slope", "drift_m_tan_above_mu_r", rolls, 1e-3)]
+
+
+def cohesion_sjkr(device=None) -> list[CaseResult]:
+    """A fertilizer sphere at rest on a fertilizer plane with cohesion energy density k: the simplified JKR law
+    pulls with k times the area of the circle the undeformed sphere cuts from the plane, π (2 R δ − δ²), so the
+    sphere sinks until the Hertz force 4/3 E* sqrt(R) δ^1.5 carries its weight and that pull. Started at the
+    cohesionless rest overlap, strongly damped (e = 0.1), read after 50 ms (≈ 50 oscillation periods). The plane
+    lies at z = −R so that the centre rests near the origin, where float32 resolves the 0.5 μm overlap (at z ≈ R
+    the position moves in steps of 2e-10 m: the sphere cannot settle and a residual velocity's damping force
+    carries 1 % of the weight)."""
+    from scipy.optimize import brentq
+
+    r, g, k = 2.145e-3, 9.81, 1.0e5
+    m = FERTILIZER.density * 4 / 3 * math.pi * r**3
+    b = _builder([FERTILIZER], gravity=(0, 0, -g))
+    b.set_pair("fertilizer", "fertilizer", restitution=0.1, sliding_friction=0.5, rolling_friction=0.0,
+               cohesion_energy_density=k)
+    b.add_plane((0, 0, -r), (0, 0, 1), "fertilizer")
+    b.add_particle((0, 0, -_resting_overlap(FERTILIZER, FERTILIZER, r, g)), r, "fertilizer")
+    model, state = b.finalize(device, rolling_model="none")
+    Solver(model, state).run(0.05)
+    hertz = 4 / 3 * E_STAR(FERTILIZER, FERTILIZER) * math.sqrt(r)
+    reference = brentq(lambda d: hertz * d**1.5 - k * math.pi * (2 * r * d - d * d) - m * g, 1e-12, 0.1 * r,
+                       xtol=1e-16)
+    overlap = -float(state.particle_q.numpy()[0, 2])
+    cohesionless = _resting_overlap(FERTILIZER, FERTILIZER, r, g)
+    # the pull matters: the sphere sits 1.68 times deeper than without cohesion
+    return [_result("cohesion_sjkr", "rest_overlap_m", overlap, reference, 2e-3),
+            _above("cohesion_sjkr", "overlap_over_cohesionless", overlap / cohesionless, 1.5)]
 
 
 def momentum_energy(device=None) -> list[CaseResult]:
@@ -420,10 +472,25 @@ CASES = {
     "spin_sliding": spin_sliding,
     "oblique_sphere_sphere": oblique_sphere_sphere,
     "rolling_standard": rolling_standard,
+    "rolling_none": rolling_none,
     "rolling_epsd_slope": rolling_epsd_slope,
     "momentum_energy": momentum_energy,
     "linear_spring_dashpot": linear_spring_dashpot,
+    "cohesion_sjkr": cohesion_sjkr,
 }
+
+LAW_CASES = {
+    NormalLaw: {NormalLaw.HERTZ: ("hertz_sphere_sphere", "hertz_sphere_plane", "restitution_sweep"),
+                NormalLaw.LINEAR: ("linear_spring_dashpot",)},
+    CohesionLaw: {CohesionLaw.SJKR: ("cohesion_sjkr",)},
+    TangentialLaw: {TangentialLaw.MINDLIN: ("oblique_sliding", "spin_sliding", "oblique_sphere_sphere"),
+                    TangentialLaw.LINEAR: ("linear_spring_dashpot",)},
+    RollingLaw: {RollingLaw.NONE: ("rolling_none",), RollingLaw.STANDARD: ("rolling_standard",),
+                 RollingLaw.EPSD: ("rolling_epsd_slope",)},
+}
+"""The closed-form cases of every law: its kind's enum → {member: names in :data:`CASES`}."""
+for _kind in LAWS:
+    check_registry(_kind, LAW_CASES.get(_kind, {}), "the closed-form cases (LAW_CASES)")
 
 
 def run_cases(device=None, names=None) -> list[CaseResult]:

@@ -14,6 +14,9 @@ from warpdem.kernels.contact_law import ContactHistory
 
 wp.set_module_options({"enable_backward": False})
 
+SLOT_LIMIT = 32
+"""Most slots a particle may own: the slots a search touched are one bit each of an int32 (``touched``)."""
+
 
 @wp.struct
 class ContactSlots:

@@ -119,3 +119,63 @@ def test_effects_touch_no_builder_private():
     hits = [f"{p.name}:{k + 1}" for p in sorted(root.glob("*.py"))
             for k, line in enumerate(p.read_text().splitlines()) if private.search(line)]
     assert hits == []
+
+
+def test_finalize_hook_edits_before_the_checks_nests_and_is_scoped():
+    """A finalize_hook edit runs as finalize's first step (an edit that breaks the model is refused like the
+    scene's own), outer block first; it holds only inside its block (undone on error too) and its thread."""
+    import threading
+
+    from warpdem.engine.builder import finalize_hook
+
+    calls = []
+
+    def outer(b):
+        calls.append("outer")
+        b.add_particle((0, 0, 0.05), 1e-3, "g", world=1)
+
+    def inner(b):
+        calls.append("inner")
+
+    b = _builder()
+    b.add_particle((0, 0, 0.01), 1e-3, "g", world=0)
+    with finalize_hook(outer):
+        with finalize_hook(inner):
+            model, _ = b.finalize("cpu")
+        assert calls == ["outer", "inner"] and model.particle_count == 2
+    calls.clear()
+    seen = []
+
+    def in_thread():
+        t = _builder()
+        t.add_particle((0, 0, 0.01), 1e-3, "g")
+        seen.append(t.finalize("cpu")[0].particle_count)
+
+    with finalize_hook(outer):
+        thread = threading.Thread(target=in_thread)
+        thread.start()
+        thread.join()
+    assert seen[-1] == 1 and calls == []  # a thread started inside the block does not inherit the hook
+    with pytest.raises(ParameterError, match="particle.radius"):
+        with finalize_hook(lambda bb: bb.add_particle((0, 0, 0.1), -1.0, "g")):
+            _builder().finalize("cpu")
+    fresh = _builder()
+    fresh.add_particle((0, 0, 0.01), 1e-3, "g")
+    assert fresh.finalize("cpu")[0].particle_count == 1 and calls == []  # no block, no edit (undone on error)
+    bad = _builder()
+    bad.add_particle((0, 0, 0.01), 1e-3, "g")
+    with pytest.raises(ParameterError, match="contact_slots"):
+        with finalize_hook(lambda bb: setattr(bb, "min_contact_slots", 99)):
+            bad.finalize("cpu")  # an edit is checked like the scene's own
+
+
+def test_builder_and_contact_model_functions_are_short():
+    """No function of the builder or the contact model over 80 lines: finalize reads as its steps."""
+    import ast
+
+    root = Path(__file__).resolve().parents[1] / "warpdem" / "engine"
+    for name in ("builder.py", "contact_model.py"):
+        for node in ast.walk(ast.parse((root / name).read_text())):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                length = node.end_lineno - node.lineno + 1
+                assert length <= 80, f"{name}:{node.name} is {length} lines"

@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from warpdem.engine.types import CONTACT_SLOTS, WALL_SLOTS
 from warpdem.errors import ParameterError, check_range
 from warpdem.tools.bench import SETTLE_TIME, bench_scaling, bench_settle, compare
 from warpdem.scenes.drum import DEFAULT_RPM, MAX_RPM
@@ -49,8 +50,8 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="random lattice offset in radii (0: the literal lattice, which settles into columns; "
                              "0.05 gives a dense random bed); the same as the peers' --jitter")
     settle.add_argument("--skin", type=float, default=None, help="neighbour skin [m] (default: the solver's)")
-    settle.add_argument("--contact-slots", type=int, default=16, help="contact slots per sphere (settle)")
-    settle.add_argument("--wall-slots", type=int, default=8, help="wall contact slots per sphere (settle)")
+    settle.add_argument("--contact-slots", type=int, default=CONTACT_SLOTS, help="contact slots per sphere (settle)")
+    settle.add_argument("--wall-slots", type=int, default=WALL_SLOTS, help="wall contact slots per sphere (settle)")
     settle.add_argument("--contact-layout", choices=["particle-major", "slot-major"], default=None,
                         help="contact slot layout (settle; default: slot-major on CUDA, particle-major on the CPU)")
     settle.add_argument("--threads", type=int, default=1,

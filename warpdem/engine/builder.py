@@ -14,17 +14,27 @@ from warpdem.errors import CapacityError, ParameterError, check_range
 from warpdem.engine.contact_model import ContactModel
 from warpdem.engine.materials import Material, MaterialTable, PairProperties
 from warpdem.engine.warp_logging import init_warp
-from warpdem.engine.types import Model, State
+from warpdem.engine.types import CONTACT_SLOTS, WALL_SLOTS, Model, State
+from warpdem.kernels.contact_slots import SLOT_LIMIT
 
 
 _FINALIZE_HOOKS: contextvars.ContextVar = contextvars.ContextVar("warpdem_finalize_hooks", default=())
+"""The edits of the enclosing :func:`finalize_hook` blocks, outermost first."""
 
 
 @contextmanager
 def finalize_hook(fn):
     """Inside the block, every :meth:`ModelBuilder.finalize` first calls ``fn(builder)``: how an effect (gap
-    diagnosis) edits a scene as it is built — add a stage, a material, change kinematics — without editing the
-    scene. Hooks nest and are undone on exit."""
+    diagnosis, :func:`warpdem.calibration.gap.effects.build_with_effects`) edits a scene as it is built — add a
+    stage, a material, change kinematics — through the builder's public editing API, without editing the scene.
+
+    Why a scoped hook and not an argument: a scene's ``build(worlds, seeds, device)`` makes its own builder, so
+    the caller never holds it; passing the edit in would change the Scene protocol and every scene's ``build``.
+    The hook is explicit where it acts (the first step of ``finalize``, before any check, so the edits are
+    checked like the scene's own) and bounded: a context variable, not a module global, so it holds only inside
+    the ``with`` block, in that thread or asyncio task (a thread started inside does not inherit it), and is
+    undone on exit, also on error. Blocks nest; the outer block's edit runs first. Tested in
+    tests/test_builder_editing.py."""
     token = _FINALIZE_HOOKS.set(_FINALIZE_HOOKS.get() + (fn,))
     try:
         yield
@@ -355,58 +365,109 @@ class ModelBuilder:
         device=None,
         rolling_model: str | None = None,
         rolling_damping: float | None = None,
-        contact_slots: int = 16,
-        wall_slots: int = 8,
+        contact_slots: int = CONTACT_SLOTS,
+        wall_slots: int = WALL_SLOTS,
         cell_size: float | None = None,
         contact_layout: str | None = None,
         contact_model: ContactModel | None = None,
     ) -> tuple[Model, State]:
-        """Build the device arrays. ``contact_model``: the contact laws (default Hertz–Mindlin with EPSD
-        rolling); ``rolling_model`` ('none', 'standard' or 'epsd') and ``rolling_damping`` are the short form for
-        Hertz–Mindlin with that rolling law. ``contact_layout``: 'particle-major' or 'slot-major' contact slots
-        (default: slot-major on CUDA, particle-major on the CPU; see :attr:`Model.contact_slot_major`; results
-        are the same either way)."""
+        """Build the device arrays. ``contact_model``: the contact laws (default :class:`ContactModel`'s,
+        Hertz–Mindlin with EPSD rolling); ``rolling_model`` (a name of
+        :data:`warpdem.engine.contact_model.ROLLING_MODELS`) and ``rolling_damping`` are the short form for the
+        default contact model with that rolling law. ``contact_layout``: 'particle-major' or 'slot-major' contact
+        slots (default: slot-major on CUDA, particle-major on the CPU; see :attr:`Model.contact_slot_major`;
+        results are the same either way).
+
+        The steps: the edits of the enclosing :func:`finalize_hook` blocks, the options checked, then the particle
+        arrays, the per-world pair tables, the planes and the domain, the Model and State, and last the stages
+        (:meth:`add_stage`), each finding the ones before it in ``model.extensions``."""
         for hook in _FINALIZE_HOOKS.get():
             hook(self)
         device = resolve_device(device)
-        if contact_model is None:
-            contact_model = ContactModel(rolling=rolling_model or "epsd",
-                                         rolling_damping=0.3 if rolling_damping is None else rolling_damping)
-        elif rolling_model is not None or rolling_damping is not None:
-            raise ParameterError("rolling_model", rolling_model, "None when contact_model is given",
-                                 "set the rolling law in the ContactModel")
+        contact_model = _contact_model(contact_model, rolling_model, rolling_damping)
+        contact_slots = self._check_options(contact_slots, wall_slots, contact_layout)
+        particles = self._particle_arrays()
+        cell_size = _cell_size(cell_size, float(particles["radius"].max()))
+        pairs = self._pair_tables(contact_model, particles)
+        planes, world_plane_start = self._planes_by_world()
+        lower, upper = self._domain(particles["q"])
+        arrays = _DeviceArrays(device)
+        model = Model(
+            device=device,
+            particle_count=self.particle_count,
+            world_count=self.world_count,
+            material_count=len(self.materials.materials),
+            materials=self.materials,
+            contact=contact_model,
+            particle_radius=arrays.f32(particles["radius"]),
+            particle_mass=arrays.f32(particles["mass"]),
+            particle_inv_mass=arrays.f32(1.0 / particles["mass"]),
+            particle_inv_inertia=arrays.f32(1.0 / particles["inertia"]),
+            particle_material=arrays.i32(particles["material"]),
+            particle_world=arrays.i32(particles["world"]),
+            particle_body=arrays.i32(np.concatenate(self._body)),
+            pair_youngs=arrays.f32(pairs["youngs"]),
+            pair_shear=arrays.f32(pairs["shear"]),
+            pair_damping=arrays.f32(pairs["damping"]),
+            pair_sliding=arrays.f32(pairs["sliding"]),
+            pair_rolling=arrays.f32(pairs["rolling"]),
+            pair_cohesion=arrays.f32(pairs["cohesion"]),
+            world_plane_start=arrays.i32(world_plane_start),
+            plane_point=arrays.vec3([p["point"] for p in planes]),
+            plane_normal=arrays.vec3([p["normal"] for p in planes]),
+            plane_velocity=arrays.vec3([p["velocity"] for p in planes]),
+            plane_material=arrays.i32([p["material"] for p in planes]),
+            plane_world=np.array([p["world"] for p in planes], np.int32),
+            gravity=tuple(float(g) for g in self.gravity),
+            domain_lower=lower,
+            domain_upper=upper,
+            cell_size=float(cell_size),
+            contact_slot_count=contact_slots,
+            wall_slot_count=wall_slots,
+            contact_slot_major=(device.is_cuda if contact_layout is None else contact_layout == "slot-major"),
+        )
+        state = self._state(arrays, particles["q"], contact_slots, wall_slots)
+        for stage_builder in self.stages:
+            model.extensions.append(stage_builder.finalize(model, state))
+        return model, state
+
+    def _check_options(self, contact_slots, wall_slots, contact_layout) -> int:
+        """Refuse bad slot counts and layouts and an empty model (naming the field). Returns the contact slots
+        raised to :attr:`min_contact_slots`."""
         if contact_layout not in (None, "particle-major", "slot-major"):
             raise ParameterError("contact_layout", contact_layout, "'particle-major', 'slot-major' or None")
-        for name, value, hi in (("contact_slots", contact_slots, 32), ("wall_slots", wall_slots, 32),
-                                ("min_contact_slots", self.min_contact_slots, 32)):
-            if not isinstance(value, int) or not 1 <= value <= hi:
-                raise ParameterError(name, value, f"an integer in [1, {hi}]")
-        contact_slots = max(contact_slots, self.min_contact_slots)
-        n = self.particle_count
-        if n == 0:
+        for name, value in (("contact_slots", contact_slots), ("wall_slots", wall_slots),
+                            ("min_contact_slots", self.min_contact_slots)):
+            if not isinstance(value, int) or not 1 <= value <= SLOT_LIMIT:
+                raise ParameterError(name, value, f"an integer in [1, {SLOT_LIMIT}]")
+        if self.particle_count == 0:
             raise ParameterError("particles", 0, "at least one particle (or reserved slot)")
-        M = len(self.materials.materials)
-        W = self.world_count
+        return max(contact_slots, self.min_contact_slots)
 
-        q = np.concatenate(self._q)
+    def _particle_arrays(self) -> dict[str, np.ndarray]:
+        """The particles on the host, [particle_count] each ([particle_count, 3] for ``q``): position, radius,
+        material, world, and the solid sphere's mass m = ρ 4/3 π R³ [kg] and inertia 2/5 m R² [kg m²]."""
         radius = np.concatenate(self._radius)
         material = np.concatenate(self._material)
-        world = np.concatenate(self._world)
         density = np.array([m.density for m in self.materials.materials])[material]
         mass = density * (4.0 / 3.0) * math.pi * radius**3
-        inertia = 0.4 * mass * radius**2
+        return dict(q=np.concatenate(self._q), radius=radius, material=material, world=np.concatenate(self._world),
+                    mass=mass, inertia=0.4 * mass * radius**2)
 
-        # pair tables: every pair of materials that exist in a world must have properties
-        shape = (W, M, M)
-        tables = {k: np.zeros(shape) for k in ("youngs", "shear", "damping", "sliding", "rolling", "cohesion")}
+    def _pair_tables(self, contact_model: ContactModel, particles: dict) -> dict[str, np.ndarray]:
+        """The per-world pair tables [W, M, M] (the ``pair_*`` arrays of :class:`Model`): every pair of materials
+        that meet in a world (particle–particle or particle–plane) must have properties; the others stay 0."""
+        materials = self.materials.materials
+        M = len(materials)
+        tables = {k: np.zeros((self.world_count, M, M)) for k in ("youngs", "shear", "damping", "sliding", "rolling",
+                                                                  "cohesion")}
         plane_mats = {(p["world"], p["material"]) for p in self.planes}
-        used = {(int(w), int(m)) for w, m in zip(world, material)}
-        for w in range(W):
+        used = {(int(w), int(m)) for w, m in zip(particles["world"], particles["material"])}
+        for w in range(self.world_count):
             for a in range(M):
                 for b in range(M):
-                    ma, mb = self.materials.materials[a], self.materials.materials[b]
-                    tables["youngs"][w, a, b] = contact_model.effective_youngs_modulus(ma, mb)
-                    tables["shear"][w, a, b] = contact_model.effective_shear_modulus(ma, mb)
+                    tables["youngs"][w, a, b] = contact_model.effective_youngs_modulus(materials[a], materials[b])
+                    tables["shear"][w, a, b] = contact_model.effective_shear_modulus(materials[a], materials[b])
                     needed = (w, a) in used and ((w, b) in used or (w, b) in plane_mats)
                     try:
                         p = self.materials.pair(a, b, w)
@@ -418,71 +479,35 @@ class ModelBuilder:
                     tables["sliding"][w, a, b] = p.sliding_friction
                     tables["rolling"][w, a, b] = p.rolling_friction
                     tables["cohesion"][w, a, b] = p.cohesion_energy_density
+        return tables
 
-        # planes sorted by world so each world's planes are contiguous
+    def _planes_by_world(self) -> tuple[list[dict], np.ndarray]:
+        """The planes sorted by world (each world's planes contiguous) and world_plane_start [W + 1]."""
         order = sorted(range(len(self.planes)), key=lambda i: self.planes[i]["world"])
         planes = [self.planes[i] for i in order]
+        W = self.world_count
         counts = np.bincount([p["world"] for p in planes], minlength=W) if planes else np.zeros(W, int)
-        world_plane_start = np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
+        return planes, np.concatenate([[0], np.cumsum(counts)]).astype(np.int32)
 
-        def vec(rows):
-            return wp.array(np.asarray(rows, np.float32).reshape(-1, 3), dtype=wp.vec3, device=device)
+    def _domain(self, q: np.ndarray) -> tuple[tuple, tuple]:
+        """(lower, upper) of the domain [m]: :meth:`set_domain`'s, else the active particles' box grown by ten
+        times its largest side (at least 1 m) every way."""
+        if self.domain_lower is not None:
+            return self.domain_lower, self.domain_upper
+        active = np.concatenate(self._active).astype(bool)
+        pts = q[active] if active.any() else q
+        span = max(float(np.ptp(pts, axis=0).max()), 1.0)
+        return tuple((pts.min(axis=0) - 10.0 * span).tolist()), tuple((pts.max(axis=0) + 10.0 * span).tolist())
 
-        if self.domain_lower is None:
-            active = np.concatenate(self._active).astype(bool)
-            pts = q[active] if active.any() else q
-            span = max(float(np.ptp(pts, axis=0).max()), 1.0)
-            lo = tuple((pts.min(axis=0) - 10.0 * span).tolist())
-            hi = tuple((pts.max(axis=0) + 10.0 * span).tolist())
-        else:
-            lo, hi = self.domain_lower, self.domain_upper
-        f32 = lambda a: wp.array(np.asarray(a, np.float32).ravel(), dtype=float, device=device)  # noqa: E731
-        i32 = lambda a: wp.array(np.asarray(a, np.int32).ravel(), dtype=wp.int32, device=device)  # noqa: E731
-        max_radius = float(radius.max())
-        if cell_size is None:
-            cell_size = 2.0 * max_radius
-        elif cell_size < 2.0 * max_radius:
-            raise ParameterError("cell_size", cell_size, f"≥ 2 × largest radius = {2 * max_radius:g} m")
-        model = Model(
-            device=device,
-            particle_count=n,
-            world_count=W,
-            material_count=M,
-            materials=self.materials,
-            contact=contact_model,
-            particle_radius=f32(radius),
-            particle_mass=f32(mass),
-            particle_inv_mass=f32(1.0 / mass),
-            particle_inv_inertia=f32(1.0 / inertia),
-            particle_material=i32(material),
-            particle_world=i32(world),
-            particle_body=i32(np.concatenate(self._body)),
-            pair_youngs=f32(tables["youngs"]),
-            pair_shear=f32(tables["shear"]),
-            pair_damping=f32(tables["damping"]),
-            pair_sliding=f32(tables["sliding"]),
-            pair_rolling=f32(tables["rolling"]),
-            pair_cohesion=f32(tables["cohesion"]),
-            world_plane_start=i32(world_plane_start),
-            plane_point=vec([p["point"] for p in planes]),
-            plane_normal=vec([p["normal"] for p in planes]),
-            plane_velocity=vec([p["velocity"] for p in planes]),
-            plane_material=i32([p["material"] for p in planes]),
-            plane_world=np.array([p["world"] for p in planes], np.int32),
-            gravity=tuple(float(g) for g in self.gravity),
-            domain_lower=lo,
-            domain_upper=hi,
-            cell_size=float(cell_size),
-            contact_slot_count=contact_slots,
-            wall_slot_count=wall_slots,
-            contact_slot_major=(device.is_cuda if contact_layout is None else contact_layout == "slot-major"),
-        )
+    def _state(self, arrays: "_DeviceArrays", q: np.ndarray, contact_slots: int, wall_slots: int) -> State:
+        """The initial State: the particles as added, no forces, every contact slot free with zero history."""
+        n, device = self.particle_count, arrays.device
         zeros3 = lambda k: wp.zeros(k, dtype=wp.vec3, device=device)  # noqa: E731
-        state = State(
-            particle_q=vec(q),
-            particle_qd=vec(np.concatenate(self._qd)),
-            particle_omega=vec(np.concatenate(self._omega)),
-            particle_active=i32(np.concatenate(self._active)),
+        return State(
+            particle_q=arrays.vec3(q),
+            particle_qd=arrays.vec3(np.concatenate(self._qd)),
+            particle_omega=arrays.vec3(np.concatenate(self._omega)),
+            particle_active=arrays.i32(np.concatenate(self._active)),
             particle_force=zeros3(n),
             particle_torque=zeros3(n),
             particle_contact_count=wp.zeros(n, dtype=wp.int32, device=device),
@@ -492,12 +517,9 @@ class ModelBuilder:
             wall_key=wp.full(n * wall_slots, -1, dtype=wp.int32, device=device),
             wall_tangential_spring=zeros3(n * wall_slots),
             wall_rolling_spring=zeros3(n * wall_slots),
-            world_left_domain=wp.zeros(W, dtype=wp.int32, device=device),
+            world_left_domain=wp.zeros(self.world_count, dtype=wp.int32, device=device),
             neighbor_reference_q=wp.full(n, wp.vec3(np.inf, np.inf, np.inf), dtype=wp.vec3, device=device),
         )
-        for stage_builder in self.stages:
-            model.extensions.append(stage_builder.finalize(model, state))
-        return model, state
 
     def add_stage(self, stage_builder) -> None:
         """Register a stage builder (meshes, clumps, effects) to be finalized with the model, after those
@@ -507,6 +529,43 @@ class ModelBuilder:
     def find_stage(self, cls):
         """The first registered stage builder of type ``cls``, or None."""
         return next((s for s in self.stages if isinstance(s, cls)), None)
+
+
+def _contact_model(contact_model: ContactModel | None, rolling_model, rolling_damping) -> ContactModel:
+    """``contact_model``, or the default :class:`ContactModel` with the short form's rolling law and damping
+    (only those given: the defaults are ContactModel's)."""
+    if contact_model is not None:
+        if rolling_model is not None or rolling_damping is not None:
+            raise ParameterError("rolling_model", rolling_model, "None when contact_model is given",
+                                 "set the rolling law in the ContactModel")
+        return contact_model
+    short = {"rolling": rolling_model, "rolling_damping": rolling_damping}
+    return ContactModel(**{k: v for k, v in short.items() if v is not None})
+
+
+def _cell_size(cell_size: float | None, max_radius: float) -> float:
+    """The broad-phase cell edge [m]: the largest contact distance 2 R_max by default, never below it."""
+    if cell_size is None:
+        return 2.0 * max_radius
+    if cell_size < 2.0 * max_radius:
+        raise ParameterError("cell_size", cell_size, f"≥ 2 × largest radius = {2 * max_radius:g} m")
+    return cell_size
+
+
+class _DeviceArrays:
+    """Host values to float32 / int32 / vec3 Warp arrays on one device (flattened; vec3 from [n, 3])."""
+
+    def __init__(self, device):
+        self.device = device
+
+    def f32(self, values) -> wp.array:
+        return wp.array(np.asarray(values, np.float32).ravel(), dtype=float, device=self.device)
+
+    def i32(self, values) -> wp.array:
+        return wp.array(np.asarray(values, np.int32).ravel(), dtype=wp.int32, device=self.device)
+
+    def vec3(self, rows) -> wp.array:
+        return wp.array(np.asarray(rows, np.float32).reshape(-1, 3), dtype=wp.vec3, device=self.device)
 
 
 class SphereView:

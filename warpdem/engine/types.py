@@ -14,6 +14,12 @@ import warp as wp
 from warpdem.engine.contact_model import ContactModel
 from warpdem.engine.materials import MaterialTable
 
+CONTACT_SLOTS = 16
+"""Default particle–particle contact slots per particle (``ModelBuilder.finalize(contact_slots=…)``): a dense
+sphere pack has about 6–12 contacts, with the neighbour skin a few more."""
+WALL_SLOTS = 8
+"""Default particle–wall contact slots per particle (planes and mesh surfaces together)."""
+
 
 @dataclass
 class Model:
@@ -79,9 +85,9 @@ class Model:
     """Upper corner of the domain box [m]."""
     cell_size: float = 0.0
     """Broad-phase cell edge [m] (≥ the largest contact distance)."""
-    contact_slot_count: int = 16
+    contact_slot_count: int = CONTACT_SLOTS
     """Particle–particle contact slots per particle."""
-    wall_slot_count: int = 8
+    wall_slot_count: int = WALL_SLOTS
     """Particle–wall contact slots per particle."""
     contact_slot_major: bool = False
     """Layout of the particle–particle slot arrays: False, particle-major (slot s of particle i at
@@ -97,7 +103,7 @@ class Model:
 
     @property
     def rolling_model(self) -> str:
-        """'none', 'standard' (EDEM constant directional torque) or 'epsd' (type C): ``contact.rolling``.
+        """The rolling law's name (:data:`warpdem.engine.contact_model.ROLLING_MODELS`): ``contact.rolling``.
         Set it before a Solver is built (the solver reads the contact model once)."""
         return self.contact.rolling.name.lower()
 

@@ -17,13 +17,13 @@ import warp as wp
 from warpdem.engine.builder import ModelBuilder, resolve_device
 from warpdem.scenes.base import device_name
 from warpdem.engine.solver import Solver
-from warpdem.engine.types import array_bytes
+from warpdem.engine.types import CONTACT_SLOTS, WALL_SLOTS, array_bytes
 
 SETTLE_DT = 1e-5
 SETTLE_TIME = 0.3
 
 
-def build_settle(n: int, device=None, worlds: int = 1, contact_slots: int = 16, wall_slots: int = 8,
+def build_settle(n: int, device=None, worlds: int = 1, contact_slots: int = CONTACT_SLOTS, wall_slots: int = WALL_SLOTS,
                  jitter: float = 0.0, seed: int = 0, contact_layout: str | None = None):
     """The settle scene of :mod:`warpdem.tools.peers.scene` (the one definition shared with LIGGGHTS and Yade)."""
     from warpdem.tools.peers.scene import settle_scene
@@ -46,7 +46,7 @@ def build_settle(n: int, device=None, worlds: int = 1, contact_slots: int = 16, 
 
 
 def bench_settle(n: int, steps: int, device=None, settle_time: float = SETTLE_TIME, jitter: float = 0.0,
-                 skin: float | None = None, contact_slots: int = 16, wall_slots: int = 8,
+                 skin: float | None = None, contact_slots: int = CONTACT_SLOTS, wall_slots: int = WALL_SLOTS,
                  profile_steps: int = 0, contact_layout: str | None = None, threads: int = 1) -> dict:
     """Build, settle (untimed), time ``steps`` steps; with ``profile_steps`` > 0 also time each stage over that
     many un-captured steps (:meth:`Solver.profile_steps`)."""

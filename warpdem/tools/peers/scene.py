@@ -19,6 +19,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from warpdem.errors import ParameterError, check_range
+from warpdem.scenes.materials import FERTILIZER, MATERIALS, PAIRS
+
+# Table 13 (scenes/materials.py, the one place it is written): the fertilizer and its pair with itself
+_FERTILIZER = MATERIALS[FERTILIZER]
+_RESTITUTION, _SLIDING, _ROLLING = PAIRS[(FERTILIZER, FERTILIZER)]
 
 SETTLE_LAYERS = 14
 """Target number of lattice layers [-]."""
@@ -36,17 +41,17 @@ class SettleScene:
     """Timed steps S [-]."""
     radius: float = 2.145e-3
     """Sphere radius [m]."""
-    youngs_modulus: float = 9.8e7
+    youngs_modulus: float = _FERTILIZER.E
     """Young's modulus of spheres and walls [Pa]."""
-    poisson_ratio: float = 0.314
+    poisson_ratio: float = _FERTILIZER.poisson_ratio
     """Poisson ratio of spheres and walls [-]."""
-    density: float = 1580.0
+    density: float = _FERTILIZER.density
     """Particle density [kg/m^3]."""
-    restitution: float = 0.421
+    restitution: float = _RESTITUTION
     """Coefficient of restitution, sphere-sphere and sphere-wall [-]."""
-    sliding_friction: float = 0.413
+    sliding_friction: float = _SLIDING
     """Coefficient of sliding friction [-]."""
-    rolling_friction: float = 0.181
+    rolling_friction: float = _ROLLING
     """Coefficient of rolling friction (EPSD) [-]."""
     gravity: float = 9.81
     """Gravitational acceleration, pointing to -z [m/s^2]."""

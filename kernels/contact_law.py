@@ -399,12 +399,13 @@ LAWS = {NormalLaw: NORMAL_LAWS, CohesionLaw: COHESION_LAWS, TangentialLaw: TANGE
 
 def check_registry(kind: type[enum.IntEnum], table: dict, what: str) -> None:
     """Refuse a ``table`` that does not hold exactly one entry per member of ``kind``, naming the members."""
+    # members of different IntEnums with one value are equal as keys: check the key's type, not only its value
     missing = [m.name for m in kind if m not in table]
-    extra = [str(k) for k in table if not isinstance(k, kind) or k.name not in kind.__members__]
-    if missing or extra:
-        raise TypeError(f"{what} of {kind.__name__}: " + "; ".join(
-            p for p in (missing and f"no entry for {', '.join(missing)}", extra and f"not a member: {', '.join(extra)}")
-            if p))
+    extra = [str(k) for k in table if not isinstance(k, kind)]
+    problems = ([f"no entry for {', '.join(missing)}"] if missing else []) + (
+        [f"not a member: {', '.join(extra)}"] if extra else [])
+    if problems:
+        raise TypeError(f"{what} of {kind.__name__}: " + "; ".join(problems))
 
 
 for _kind, _table in LAWS.items():
@@ -413,6 +414,8 @@ check_registry(RollingLaw, ROLLING_REACTIONS, "the rolling reactions (ROLLING_RE
 
 
 # -- dispatch generated from the registry ---------------------------------------------------------------------
+# Each select is a closure over its law, so it needs its own name (Warp keys functions by name); the arguments are
+# generic (Any), so that one factory serves the laws of every kind and the rolling reactions.
 def _fall_through(name: str, law):
     @wp.func(name=name)
     def select(selector: int, a: Any, b: Any, c: Any, d: Any, e: Any):

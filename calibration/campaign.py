@@ -28,7 +28,7 @@ responses (result keys of the scene's ``measure``), seeds per row, preset, devic
     [fixed]
     dt = 2e-5
 
-Each batch is ONE :class:`~warpdem.scenes.base.Simulation` holding one world per (row, seed), built with
+Each batch is ONE :class:`~warpdem.scenes.scene.Simulation` holding one world per (row, seed), built with
 ``scene.build(worlds, seeds)``, so a 17-row Box–Behnken design costs about one run (DESIGN.md §6). The device and
 the batch size are not part of the campaign's identity (a batch equals its rows run separately, tested), so a
 campaign may be resumed on another device or with other batches; each row's provenance records where it ran.
@@ -47,6 +47,8 @@ same command resumes, the stopped batches first (as the same groups of rows, fro
 from __future__ import annotations
 
 import math
+import shutil
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -55,9 +57,15 @@ import numpy as np
 from warpdem.calibration import doe
 from warpdem.calibration.executors import BatchInterrupted, LocalExecutor, Task, batch_folder
 from warpdem.calibration.executors import run_batch  # noqa: F401  (also reached as campaign.run_batch)
+from warpdem.calibration.gap.observables import OBSERVABLES
+from warpdem.calibration.rsm import fit_surface
 from warpdem.calibration.store import DONE, PENDING, CampaignStore
+from warpdem.engine.builder import resolve_device
+from warpdem.engine.types import array_bytes
 from warpdem.errors import ParameterError, WarpDEMError
-from warpdem.scenes.params import did_you_mean
+from warpdem.scenes.params import did_you_mean, flatten_table
+from warpdem.scenes.progress import Progress
+from warpdem.scenes.scene import get_scene
 
 DESIGN_KINDS = ("pb", "bbd", "ccd", "full_factorial", "steepest_ascent", "table")
 
@@ -228,12 +236,8 @@ def campaign_from_dict(data: dict, default_name: str = "campaign") -> Campaign:
     responses = data["responses"]
     if isinstance(responses, str):
         responses = [responses]
-    from warpdem.scenes.params import flatten_table
-
     fixed = flatten_table("", data.get("fixed", {}), {})
     preset = data.get("preset", "tiny")
-    from warpdem.scenes.base import get_scene
-
     presets = get_scene(data["scene"]).presets  # the scene's own (the metering scene adds paper-soft-*)
     if preset not in presets:
         raise ParameterError("preset", preset, " | ".join(presets), did_you_mean(str(preset), presets))
@@ -255,8 +259,6 @@ def _within(where: str, err: ParameterError) -> ParameterError:
 def response_names(scene: str) -> tuple[str, ...]:
     """The scalar results of ``scene`` a campaign may name as responses (the gap ledger's one list of what each
     scene reports, :data:`warpdem.calibration.gap.observables.OBSERVABLES`, its vector results left out)."""
-    from warpdem.calibration.gap.observables import OBSERVABLES
-
     return tuple(o.name for o in OBSERVABLES.get(scene, ()) if o.count is None)
 
 
@@ -265,8 +267,6 @@ def check_campaign(campaign: Campaign) -> list:
     of the scene, every response a scalar result of it, and every design point (row) resolves within the
     parameters' accepted ranges. Errors name the factor, response or row, the value as typed and a did-you-mean.
     Returns the resolved parameters of the first task of each design row."""
-    from warpdem.scenes.base import get_scene
-
     scene = get_scene(campaign.scene)
     for i, f in enumerate(campaign.factors):
         try:
@@ -297,8 +297,6 @@ def campaign_dt(campaign: Campaign, worlds=None) -> float | None:
     alone (one-world probe builds on the CPU, nothing stepped), so that no result depends on how rows are
     grouped into batches. None when the scene has no ``dt`` parameter or the campaign varies it as a factor; a
     ``dt`` in ``fixed`` is that value."""
-    from warpdem.scenes.base import get_scene
-
     scene = get_scene(campaign.scene)
     if "dt" not in scene.params.specs or any(f.name == "dt" for f in campaign.factors):
         return None
@@ -314,10 +312,6 @@ def campaign_dt(campaign: Campaign, worlds=None) -> float | None:
 def world_bytes(campaign: Campaign, device=None) -> tuple[int, int]:
     """(particle capacity of one world, device bytes per particle) from a one-world probe build of the first row:
     the bytes of every array of its model, state and solver (contact slots included) over its capacity."""
-    from warpdem.engine.builder import resolve_device
-    from warpdem.engine.types import array_bytes
-    from warpdem.scenes.base import get_scene
-
     scene = get_scene(campaign.scene)
     task = campaign.tasks()[0]
     sim = scene.build([scene.resolve(task.params, preset=campaign.preset)], [task.seed], resolve_device(device))
@@ -335,8 +329,6 @@ def auto_batch_size(campaign: Campaign, task_count: int, device=None) -> int:
     ``CPU_BATCH_CAP``; never more than ``task_count``."""
     if campaign.batch_size is not None:
         return max(1, min(campaign.batch_size, task_count))
-    from warpdem.engine.builder import resolve_device
-
     dev = resolve_device(device)
     if not dev.is_cuda:
         return max(1, min(CPU_BATCH_CAP, task_count))
@@ -384,8 +376,6 @@ class CampaignResult:
 
     def fit(self, name: str, model: str = "quadratic", terms=None):
         """Response surface of ``name`` over every line (replicates as separate runs: they give pure error)."""
-        from warpdem.calibration.rsm import fit_surface
-
         if not self.complete:
             raise WarpDEMError(f"campaign {self.campaign.name!r} is not complete: fit after every row is done")
         return fit_surface(self.coded(), self.response(name), model, terms, self.campaign.factors, name)
@@ -478,9 +468,6 @@ def run_campaign(campaign: Campaign, store: CampaignStore | str | Path, executor
     :func:`checkpoint_root`, their groups kept in the store as ``interrupted_batches`` and rerun first, as the
     same groups, on the next call) and :class:`CampaignInterrupted` is raised once the finished ones are stored.
     """
-    import shutil
-    import sys
-
     worlds = check_campaign(campaign)
     own = not isinstance(store, CampaignStore)
     st = CampaignStore(store) if own else store
@@ -512,8 +499,6 @@ def run_campaign(campaign: Campaign, store: CampaignStore | str | Path, executor
             groups += batches(rest, size)
         stopped = []
         if groups:
-            from warpdem.scenes.base import Progress
-
             count = sum(len(g) for g in groups)
             bar = Progress(f"doe {campaign.name}: {count} worlds in {len(groups)} batch(es)", enabled=progress)
             done = len(tasks) - count

@@ -29,7 +29,14 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import warp as wp
+
+import warpdem
+from warpdem.engine.builder import resolve_device
+from warpdem.engine.checkpoint import Checkpointer, checkpoint_files, latest_checkpoint
 from warpdem.errors import ParameterError, WarpDEMError
+from warpdem.scenes.run import WallLimitReached, advance
+from warpdem.scenes.scene import get_scene, jsonable
 
 EXECUTORS = ("local", "dask")
 
@@ -91,12 +98,6 @@ def run_batch(spec: dict, tasks: list[Task], device: str | None = None, deadline
     newest valid checkpoint in its :func:`batch_folder` — bitwise where an uninterrupted run would be — and a
     passed ``deadline`` (epoch seconds) checkpoints it there and returns a :class:`BatchInterrupted`.
     """
-    import warp as wp
-
-    import warpdem
-    from warpdem.engine.builder import resolve_device
-    from warpdem.scenes.base import WallLimitReached, _jsonable, advance, get_scene
-
     wp.config.quiet = True
     scene = get_scene(spec["scene"])
     worlds = [scene.resolve(t.params, preset=spec["preset"]) for t in tasks]
@@ -106,10 +107,8 @@ def run_batch(spec: dict, tasks: list[Task], device: str | None = None, deadline
     sim = scene.build(worlds, seeds, dev)
     control = None
     if checkpoints is not None:
-        from warpdem.engine.checkpoint import Checkpointer, checkpoint_files, latest_checkpoint
-
         folder = batch_folder(checkpoints, [(t.row, t.seed) for t in tasks])
-        run = {"scene": spec["scene"], "params": [_jsonable(w.as_dict()) for w in worlds], "seeds": seeds}
+        run = {"scene": spec["scene"], "params": [jsonable(w.as_dict()) for w in worlds], "seeds": seeds}
         control = Checkpointer(folder, None, run, resume_from=latest_checkpoint(folder) if checkpoint_files(folder) else None)
     resumed_at = control.resume_from.time if control is not None and control.resume_from is not None else 0.0
     try:
@@ -148,8 +147,6 @@ class LocalExecutor:
 
 
 def _cuda_count() -> int:
-    import warp as wp
-
     wp.config.quiet = True
     return wp.get_cuda_device_count() if wp.is_cuda_available() else 0
 
@@ -230,8 +227,6 @@ def batch_cost(spec: dict, tasks: list[Task], probes: dict | None = None) -> flo
     """Estimated cost of a batch [sphere-steps]: worlds × particles × simulated time / dt, from one-world probe
     builds on the CPU (nothing stepped) cached in ``probes`` by the world's parameters: the particle capacity
     summed over the batch's worlds times the longest world's steps."""
-    from warpdem.scenes.base import get_scene
-
     scene = get_scene(spec["scene"])
     probes = {} if probes is None else probes
     capacity, steps = 0, 0.0

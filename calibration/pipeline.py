@@ -28,10 +28,17 @@ from pathlib import Path
 
 import numpy as np
 
+import warpdem
+from warpdem.calibration.audit import load_table
 from warpdem.calibration.campaign import Campaign, run_campaign
 from warpdem.calibration.doe import Factor
+from warpdem.calibration.optimize import optimize_surface, t_test_one_sample
+from warpdem.calibration.plots import campaign_plots
 from warpdem.calibration.store import CampaignStore
+from warpdem.engine.builder import resolve_device
 from warpdem.errors import ParameterError
+from warpdem.scenes.incline import invert_distances, measured_rolling_distances
+from warpdem.scenes.scene import get_scene
 
 REPOSE_TARGET_DEG = 22.57
 """Measured angle of repose on PA [deg] (mean of 5 cylinder-lift tests)."""
@@ -101,8 +108,6 @@ PLANS = {
 
 
 def _scene(name: str):
-    from warpdem.scenes.base import get_scene
-
     try:
         return get_scene(name), None
     except ParameterError as err:
@@ -139,8 +144,6 @@ class Pipeline:
         fit = result.fit(response, model)
         self.fits[key] = fit
         if self.plots_dir is not None:
-            from warpdem.calibration.plots import campaign_plots
-
             self.plots += [str(p) for p in campaign_plots(fit, self.plots_dir, prefix=key)]
         return fit
 
@@ -150,8 +153,6 @@ class Pipeline:
         scene, why = _scene("incline")
         if scene is None:
             return {"skipped": why}
-        from warpdem.scenes.incline import invert_distances, measured_rolling_distances
-
         measured = measured_rolling_distances()
         mus = sorted(self.plan.mu_r_values)
         out = {}
@@ -220,8 +221,6 @@ class Pipeline:
         bbd = self.campaign("repose-bbd", "repose", bbd_f, {"kind": "bbd", "center_points": self.plan.repose_center_points},
                             [response], {**base, **centre}, seeds)
         sfit = self._fit("repose_bbd", bbd, response, "quadratic")
-        from warpdem.calibration.optimize import optimize_surface, t_test_one_sample
-
         opt = optimize_surface(sfit, bbd_f, "target", REPOSE_TARGET_DEG)
         calibrated = {f.name: float(v) for f, v in zip(bbd_f, opt.natural)}
         ver = self.campaign("repose-verification", "repose", bbd_f, {"kind": "table", "rows": [list(opt.natural)]},
@@ -244,8 +243,6 @@ class Pipeline:
         scene, why = _scene("metering")
         if scene is None:
             return {"skipped": why}
-        from warpdem.calibration.optimize import optimize_surface
-
         response = "cvfu_pct"
         base = {**self.plan.metering_fixed, **self.contact_params()}
         seeds, cp = self.plan.metering_seeds_per_row, self.plan.metering_center_points
@@ -273,8 +270,6 @@ class Pipeline:
         return out
 
     def table20(self, base) -> dict:
-        from warpdem.calibration.audit import load_table
-
         names = list(TABLE20_CONFIG)
         factors = [Factor(n, v - 1.0, v + 1.0, integer=(n == "grooves")) for n, v in TABLE20_CONFIG.items()]
         r = self.campaign("metering-table20", "metering", factors, {"kind": "table", "rows": [[TABLE20_CONFIG[n] for n in names]]},
@@ -295,8 +290,6 @@ def run_pipeline(preset: str = "tiny", device=None, out: str | Path = "calibrati
     plots under ``out/plots``; return the results dict. Past ``deadline`` (epoch seconds) the running campaign
     checkpoints and :class:`~warpdem.calibration.campaign.CampaignInterrupted` is raised (no report yet); the
     same call resumes."""
-    import warpdem
-
     if preset not in PLANS:
         raise ParameterError("--preset", preset, " | ".join(PLANS))
     for s in stages:
@@ -313,8 +306,6 @@ def run_pipeline(preset: str = "tiny", device=None, out: str | Path = "calibrati
                     p.results[stage] = getattr(p, stage)()
                 except NoFit as err:
                     p.results[stage] = {"skipped": str(err)}
-    from warpdem.engine.builder import resolve_device
-
     results = {"preset": preset, "device": str(resolve_device(device)), "warpdem_version": warpdem.__version__,
                "wall_time_s": time.perf_counter() - t0, "stages": p.results, "plots": p.plots}
     (out / "pipeline.json").write_text(json.dumps(results, indent=2, default=float), encoding="utf-8")

@@ -99,7 +99,8 @@ DROP_MATERIALS = ("fertilizer", "PA", "PC", "PLA")
 
 def _advance(sim, label: str, log) -> None:
     """Run a rig's batch, with a progress bar on stderr (compiling kernels, then the time left) when it logs."""
-    from warpdem.scenes.base import Progress, advance
+    from warpdem.scenes.progress import Progress
+    from warpdem.scenes.run import advance
 
     bar = Progress(label, enabled=log is not None)
     try:

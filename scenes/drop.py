@@ -25,8 +25,9 @@ import numpy as np
 
 from warpdem.engine.builder import ModelBuilder
 from warpdem.scenes.params import ParamSet, ParamSpec, contact_specs, register_params, time_step_spec
-from warpdem.scenes.base import Measurement, Scene, SceneOutputs, Simulation, world_lowest_point
-from warpdem.scenes.materials import EQUIVALENT_DIAMETER, FERTILIZER, MATERIAL_NAMES, add_paper_materials, pair_defaults
+from warpdem.scenes.readings import world_lowest_point
+from warpdem.scenes.scene import Measurement, Scene, SceneOutputs, Simulation
+from warpdem.scenes.materials import EQUIVALENT_DIAMETER, FERTILIZER, MATERIAL_NAMES, add_paper_materials
 from warpdem.engine.solver import Solver
 
 G = 9.81

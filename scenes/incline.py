@@ -72,7 +72,9 @@ import numpy as np
 from warpdem.engine.builder import ModelBuilder
 from warpdem.errors import ParameterError
 from warpdem.scenes.params import ParamSet, ParamSpec, contact_specs, register_params, time_step_spec
-from warpdem.scenes.base import Measurement, Scene, SceneOutputs, Simulation, world_granules
+from warpdem.scenes.readings import world_granules
+from warpdem.scenes.run import advance
+from warpdem.scenes.scene import Measurement, Scene, SceneOutputs, Simulation
 from warpdem.scenes.materials import (EQUIVALENT_DIAMETER, FERTILIZER, MACHINE_MATERIALS, MATERIAL_NAMES,
                                       add_paper_materials, pair_defaults)
 from warpdem.scenes.measure import rolling_distance
@@ -189,7 +191,7 @@ def _main_pair(p, prop: str) -> float:
 @dataclass
 class InclineOutputs(SceneOutputs):
     """The incline test's records, one entry per hook sample: ``time`` [s], and per world the centre of its
-    granule ``position`` [W, 3] m, ``velocity`` [W, 3] m/s, ``angular_velocity`` [W, 3] rad/s (:func:`warpdem.scenes.base.world_granules`: the
+    granule ``position`` [W, 3] m, ``velocity`` [W, 3] m/s, ``angular_velocity`` [W, 3] rad/s (:func:`warpdem.scenes.readings.world_granules`: the
     sphere, or the clump an effect replaced it with); ``closed_form`` per world
     (:func:`rolling_distance_closed_form`)."""
 
@@ -323,8 +325,6 @@ def incline_sweep(material: str | list[str] = "PA", mu_r_values=SWEEP_MU_R, seed
                 worlds.append(SCENE.resolve({**(values or {}), "material": m, "rolling_friction": mu}, (), preset))
                 keys.append((m, mu, seed))
                 world_seeds.append(seed)
-    from warpdem.scenes.base import advance
-
     sim = SCENE.build(worlds, world_seeds, device)
     advance(sim)
     results = SCENE.measure(sim)

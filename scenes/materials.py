@@ -7,6 +7,8 @@ machine materials never touch in the scenes and carry no properties.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 from warpdem.engine.builder import ModelBuilder
 from warpdem.engine.materials import Material
 from warpdem.scenes.params import ResolvedParams
@@ -48,6 +50,13 @@ def pair_defaults(a: str, b: str) -> dict[str, float]:
     key = (a, b) if (a, b) in PAIRS else (b, a)
     e, mu_s, mu_r = PAIRS[key]
     return {"restitution": e, "sliding_friction": mu_s, "rolling_friction": mu_r, "cohesion_energy_density": 0.0}
+
+
+def softened_fertilizer(stiffness_scale: float) -> Material:
+    """The study's fertilizer (Table 13) with its Young's modulus times ``stiffness_scale`` (the shear modulus
+    follows from E and ν): the scenes' one way of running a softer, faster material."""
+    base = MATERIALS[FERTILIZER]
+    return replace(base, youngs_modulus=base.E * stiffness_scale, shear_modulus=None)
 
 
 def add_paper_materials(builder: ModelBuilder, params: ResolvedParams, world: int, main: str | None = None) -> None:

@@ -77,10 +77,10 @@ from warpdem.engine.contact_model import ContactModel
 from warpdem.errors import ParameterError
 from warpdem.geometry import mesh_parts, metering_device_geometry
 from warpdem.engine.insertion import DeviceFeeder, slot_capacity
-from warpdem.scenes.params import ParamSet, ParamSpec, contact_specs, register_params, time_step_spec
+from warpdem.scenes.params import ParamSet, ParamSpec, check_shared, contact_specs, register_params, time_step_spec
 from warpdem.scenes.metering_outputs import TORQUE_CONVENTION
 from warpdem.engine.particles import BoxRegion, Factory, paper_size_distribution
-from warpdem.scenes.base import Measurement, Scene, SceneOutputs, Simulation, check_shared, softened_fertilizer
+from warpdem.scenes.scene import Measurement, Scene, SceneOutputs, Simulation
 from warpdem.scenes.materials import (
     FERTILIZER,
     GROUND,
@@ -89,15 +89,12 @@ from warpdem.scenes.materials import (
     MATERIALS,
     add_ground_material,
     add_paper_materials,
+    softened_fertilizer,
 )
 from warpdem.scenes.measure import cvfu
 from warpdem.engine.sensors import CylinderGate, PlaneGate
 from warpdem.engine.solver import Solver
-from warpdem.engine.timestep import (
-    DEFAULT_RAYLEIGH_FRACTION,
-    MAX_HERTZ_FRACTION,
-    TimeStepAdvice,
-)
+from warpdem.engine.timestep import TimeStepAdvice
 
 G = 9.81
 HOOK_INTERVAL = 1e-3

@@ -7,9 +7,12 @@ world. Torque sign: :data:`TORQUE_CONVENTION`.
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import numpy as np
+
+from warpdem.io.tables import write_csv
 
 TORQUE_CONVENTION = (
     "shaft_torque_N_m is the torque the shaft supplies to the fluted and blocking wheels about the wheel axis, "
@@ -28,8 +31,6 @@ def write_tables(out, results, worlds, seeds) -> dict[str, Path]:
     """``cell_masses.csv`` (cell, start and end along the strip [mm], mass [g]) and ``mass_flow.csv`` (window
     centre [s], outlet flow [g/s], shaft torque [N m]) of every finished world; with more than one world both
     start with ``world`` and ``seed`` columns. Returns ``{"cells": path, "flow": path}``."""
-    from warpdem.io.frames import write_csv
-
     out = Path(out)
     rows = _world_columns(results, seeds)
     many = len(worlds) > 1
@@ -98,8 +99,6 @@ def plot_flow_and_torque(path, results, seeds) -> Path:
 
 def write_outputs(out, results, worlds, seeds) -> dict[str, Path]:
     """The tables of :func:`write_tables` and, where matplotlib is installed, ``mass_flow_torque.png``."""
-    import sys
-
     paths = write_tables(out, results, worlds, seeds)
     try:
         paths["flow_plot"] = plot_flow_and_torque(Path(out) / "mass_flow_torque.png", results, seeds)

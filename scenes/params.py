@@ -220,6 +220,15 @@ class ResolvedParams:
         return out
 
 
+def check_shared(worlds, keys) -> None:
+    """Every world of a batch has one value of each parameter in ``keys`` (one material table, one time step,
+    one rolling law): else a ParameterError naming the parameter and the values met."""
+    for key in keys:
+        values = {w[key] for w in worlds}
+        if len(values) > 1:
+            raise ParameterError(key, sorted(values, key=str), "one value for every world of a batch")
+
+
 def parse_assignment(text: str) -> tuple[str, str]:
     """Split one ``--set`` argument ``key=value`` into its key and its (string) value."""
     if "=" not in text:

@@ -99,12 +99,13 @@ from warpdem.engine.bodies import Kinematics, add_mesh_body
 from warpdem.engine.builder import ModelBuilder
 from warpdem.errors import ParameterError
 from warpdem.geometry import tube
+from warpdem.io.geometry import BodyMesh
 from warpdem.engine.insertion import FactoryFeeder, slot_capacity
-from warpdem.scenes.params import ParamSet, ParamSpec, contact_specs, register_params, time_step_spec
+from warpdem.scenes.params import ParamSet, ParamSpec, check_shared, contact_specs, register_params, time_step_spec
 from warpdem.engine.particles import CylinderRegion, Factory, paper_size_distribution
-from warpdem.scenes.base import (Measurement, Scene, SceneOutputs, Simulation, check_shared, softened_fertilizer,
-                                 world_granules)
-from warpdem.scenes.materials import FERTILIZER, MATERIAL_NAMES, MATERIALS, add_paper_materials
+from warpdem.scenes.readings import world_granules
+from warpdem.scenes.scene import Measurement, Scene, SceneOutputs, Simulation
+from warpdem.scenes.materials import FERTILIZER, MATERIAL_NAMES, MATERIALS, add_paper_materials, softened_fertilizer
 from warpdem.scenes.measure import repose_angle
 from warpdem.engine.solver import Solver
 
@@ -365,8 +366,6 @@ def settle(sim) -> float:
 def _body_meshes(stage, meshes, time: float):
     """The cylinder of every world (``meshes``: (vertices [v, 3] m, faces [t, 3]) per world) at its pose at
     ``time`` [s], for frames (io.BodyMesh list; the lift is a pure translation)."""
-    from warpdem.io.frames import BodyMesh
-
     out = []
     for w, (verts, faces) in enumerate(meshes):
         _, shift = stage.pose(("cylinder", w), time)

@@ -80,7 +80,8 @@ def test_advance_stopped_twice_then_finished_equals_uninterrupted_state(tmp_path
     rolling history on two planes) and the metering device while its factories fill it and the wheel turns
     (meshes, factory RNG, sensors), each stopped twice by a passed deadline and resumed from its checkpoints."""
     from warpdem.engine.checkpoint import Checkpointer, latest_checkpoint
-    from warpdem.scenes.base import WallLimitReached, advance, get_scene
+    from warpdem.scenes.run import WallLimitReached, advance
+    from warpdem.scenes.scene import get_scene
 
     scene = get_scene(scene_name)
     p = scene.resolve({}, preset="tiny")
@@ -115,7 +116,7 @@ def test_campaign_stopped_mid_batch_keeps_rows_and_resumes_bitwise(tmp_path, mon
     """A batch stopped mid-way resumes from its checkpoint as the same group of rows; finished batches stay in
     the store and are never run again; the end equals the uninterrupted campaign exactly."""
     from warpdem.calibration import executors
-    from warpdem.scenes import base
+    from warpdem.scenes import run
 
     c = drop_campaign(batch_size=6)  # 17 tasks -> batches of 6, 6, 5
     whole = cp.run_campaign(c, tmp_path / "whole.sqlite")
@@ -132,7 +133,7 @@ def test_campaign_stopped_mid_batch_keeps_rows_and_resumes_bitwise(tmp_path, mon
     # batch 1 is never started
     clock = types.SimpleNamespace(now=0.0, time=lambda: clock.now, perf_counter=time.perf_counter)
     monkeypatch.setattr(executors, "time", clock)
-    monkeypatch.setattr(base, "time", clock)
+    monkeypatch.setattr(run, "time", clock)
 
     def passed(results):
         clock.now = 2.0

@@ -16,8 +16,9 @@ import pytest
 from warpdem.calibration.gap import attribution
 from warpdem.cli import build_parser, main
 from warpdem.engine.warp_logging import NativeStderr
-from warpdem.io import frames as io
-from warpdem.scenes import base
+from warpdem.io import frames as io, run_folder
+from warpdem.scenes import run as scene_run
+from warpdem.scenes.scene import Measurement
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TABLE20 = os.path.join(ROOT, "calibration", "gap", "data", "table20_soilbin_cells.csv")
@@ -174,16 +175,16 @@ def test_a_reused_run_folder_is_cleared_of_the_old_series(tmp_path, capsys):
     for stale in ("frames/particles_000099.vtp", "renders", "checkpoints", "cell_masses.csv"):
         assert not (out / stale).exists(), stale
     assert (out / "run.log").read_text().startswith("earlier line")  # the log keeps its lines
-    assert len(io.open_frames(out)) >= base.DEFAULT_FRAME_COUNT - 1
+    assert len(io.open_frames(out)) >= scene_run.DEFAULT_FRAME_COUNT - 1
 
 
 def test_clear_previous_run_leaves_a_folder_that_is_not_a_run_alone(tmp_path):
     (tmp_path / "renders").mkdir()
     (tmp_path / "renders" / "mine.png").write_text("a user's picture")
-    assert io.clear_previous_run(tmp_path) == [] and (tmp_path / "renders" / "mine.png").is_file()
+    assert run_folder.clear_previous_run(tmp_path) == [] and (tmp_path / "renders" / "mine.png").is_file()
 
 
-class _CtrlCAfterTheFirstInterval(base.StopRequest):
+class _CtrlCAfterTheFirstInterval(scene_run.StopRequest):
     def __enter__(self):
         super().__enter__()
         self.requested = True  # as if Ctrl-C came during the first interval
@@ -196,8 +197,8 @@ def test_ctrl_c_checkpoints_and_the_printed_command_resumes_bitwise(tmp_path, mo
     expected = json.loads((whole / "summary.json").read_text())["results"]
     capsys.readouterr()
     out = tmp_path / "cut"
-    original = base.StopRequest
-    monkeypatch.setattr(base, "StopRequest", _CtrlCAfterTheFirstInterval)
+    original = scene_run.StopRequest
+    monkeypatch.setattr(scene_run, "StopRequest", _CtrlCAfterTheFirstInterval)
     assert main(DROP + ["--out", str(out)]) == 130
     printed = capsys.readouterr().out
     assert "interrupted (Ctrl-C) at t = " in printed and "resume with:" in printed
@@ -205,13 +206,13 @@ def test_ctrl_c_checkpoints_and_the_printed_command_resumes_bitwise(tmp_path, mo
     assert resume[:2] == ["warpdem", "run"] and resume[-2:] == ["--resume", str(out)]
     assert "interrupted (Ctrl-C)" in (out / "run.log").read_text()
     assert list((out / "checkpoints").glob("checkpoint_*.npz"))
-    monkeypatch.setattr(base, "StopRequest", original)
+    monkeypatch.setattr(scene_run, "StopRequest", original)
     assert main(resume[1:]) == 0
     assert json.loads((out / "summary.json").read_text())["results"] == expected
 
 
 def test_stop_request_stops_at_the_interval_then_at_once(capsys):
-    stop = base.StopRequest()
+    stop = scene_run.StopRequest()
     stop._handler(2, None)
     assert stop.requested and "stopping at the end of this interval" in capsys.readouterr().err
     with pytest.raises(KeyboardInterrupt):
@@ -362,7 +363,7 @@ def test_a_failed_repose_measurement_says_why():
         repose_angle(layer, np.full(len(layer), 0.002), centre=(0, 0, 0), floor_height=0.0)
     reason = measurement_failure(err.value)
     assert reason.startswith("no angle of repose: the flank fit needs a pile whose flank spans")
-    m = base.Measurement
+    m = Measurement
     results = [{"repose_angle_deg": m(21.0), "measurement_failure": m(None)},
                {"repose_angle_deg": m(float("nan")), "measurement_failure": m(reason)}]
     failed = _failures([0, 1], results)

@@ -12,10 +12,13 @@ import types
 import numpy as np
 import pytest
 
-from warpdem.io import frames as io
+from warpdem.io import frames as io, run_folder
 from warpdem.cli import configure_warp_logging, main
 from warpdem.errors import OutputError
-from warpdem.scenes import base
+from warpdem.scenes import frames as scene_frames
+from warpdem.scenes.scene import SCENES, Scene, Simulation, get_scene
+from warpdem.scenes.progress import Progress
+from warpdem.scenes.run import DEFAULT_FRAME_COUNT
 
 DROP = ["run", "drop", "--preset", "tiny", "--device", "cpu", "--no-render"]
 
@@ -43,28 +46,28 @@ def test_out_not_writable_fails_before_the_build(tmp_path, monkeypatch, capsys, 
     def denied(*args, **kwargs):
         raise PermissionError(13, "Permission denied")
 
-    monkeypatch.setattr(io.tempfile, "NamedTemporaryFile", denied)  # as for a non-root user in a 0555 folder
+    monkeypatch.setattr(run_folder.tempfile, "NamedTemporaryFile", denied)  # as for a non-root user in a 0555 folder
     assert main(DROP + ["--out", str(tmp_path / "ro")]) == 2
     _one_error_line(capsys, "--out", str(tmp_path / "ro"), "not writable", "Permission denied")
 
 
 def test_out_without_space_fails_before_the_build(tmp_path, monkeypatch, capsys, no_build):
     full = shutil.disk_usage(tmp_path)._replace(free=3 * 2**20)
-    monkeypatch.setattr(io.shutil, "disk_usage", lambda path: full)
+    monkeypatch.setattr(run_folder.shutil, "disk_usage", lambda path: full)
     assert main(DROP + ["--out", str(tmp_path / "full")]) == 2
     _one_error_line(capsys, "--out", "no space", "3.0 MiB free")
 
 
 def test_check_output_file(tmp_path):
-    assert io.check_output_file(tmp_path / "new" / "store.sqlite", "--store") == tmp_path / "new" / "store.sqlite"
+    assert run_folder.check_output_file(tmp_path / "new" / "store.sqlite", "--store") == tmp_path / "new" / "store.sqlite"
     assert (tmp_path / "new").is_dir()
     with pytest.raises(OutputError, match="--export .* is a folder, not a file"):
-        io.check_output_file(tmp_path / "new", "--export")
+        run_folder.check_output_file(tmp_path / "new", "--export")
 
 
 def test_summary_falls_back_when_it_cannot_be_written(tmp_path, capsys):
     (tmp_path / "gone").write_text("a file where the run folder was")
-    path = io.write_text_safely(tmp_path / "gone" / "summary.json", '{"results": 1}')
+    path = run_folder.write_text_safely(tmp_path / "gone" / "summary.json", '{"results": 1}')
     assert path != tmp_path / "gone" / "summary.json" and json.loads(path.read_text()) == {"results": 1}
     err = capsys.readouterr().err
     assert f"wrote {path} instead" in err
@@ -116,7 +119,7 @@ def test_summary_says_what_the_run_used(drop_run):
 
 def test_run_writes_frames_with_the_plate(drop_run):
     frames = io.open_frames(drop_run)
-    assert len(frames) >= base.DEFAULT_FRAME_COUNT - 1
+    assert len(frames) >= DEFAULT_FRAME_COUNT - 1
     plate = frames.read_bodies("last")
     assert plate.field_data["body_name"] == ["plane_0"]
     # the plate z = 0 under the particle, wider than the drop height
@@ -161,7 +164,7 @@ def test_paraview_script_glyphs_radius_and_colours_speed(drop_run, monkeypatch):
     simple.Render = lambda: None
     monkeypatch.setitem(sys.modules, "paraview", types.ModuleType("paraview"))
     monkeypatch.setitem(sys.modules, "paraview.simple", simple)
-    script = drop_run / io.PARAVIEW_SCRIPT
+    script = drop_run / run_folder.PARAVIEW_SCRIPT
     exec(compile(script.read_text(), str(script), "exec"), {"__file__": str(script), "__name__": "__main__"})
     readers = {c.registrationName: c for c in calls if c.kind == "PVDReader"}
     assert readers["particles"].FileName == str(drop_run / "frames" / "particles.pvd")
@@ -210,7 +213,7 @@ def test_warp_is_quiet_unless_verbose():
 
 
 def test_progress_shows_a_compile_phase_then_a_bar(capsys):
-    bar = base.Progress("probe")
+    bar = Progress("probe")
     for fraction in (0.05, 0.5, 1.0):
         bar(fraction)
     err = capsys.readouterr().err.splitlines()
@@ -225,10 +228,10 @@ def test_every_auto_parameter_of_every_scene_is_resolved():
     from warpdem.engine.materials import PAIR_PROPERTIES
 
     shared = {"dt", "duration_s", *PAIR_PROPERTIES}
-    for name in base.SCENES:
-        scene = base.get_scene(name)
+    for name in SCENES:
+        scene = get_scene(name)
         auto = {spec.name for spec in scene.params if spec.default is None} - shared
-        own = type(scene).auto_values is not base.Scene.auto_values
+        own = type(scene).auto_values is not Scene.auto_values
         assert not auto or own, f"scene {name}: {sorted(auto)} stay 'auto' in summary.json"
 
 
@@ -249,13 +252,13 @@ def test_plane_patches_meet_where_the_incline_meets_the_floor():
     b.add_plane((0, 0, 0), n, "fertilizer")
     b.add_particle((-0.1, 0.0, 0.06), 2e-3, "fertilizer")
     model, state = b.finalize("cpu")
-    sim = base.Simulation(model, state, None, [], [], duration=1.0)
-    floor, incline = base.plane_bodies(sim, state.particle_q.numpy(), np.zeros(1, dtype=int))
+    sim = Simulation(model, state, None, [], [], duration=1.0)
+    floor, incline = scene_frames.plane_bodies(sim, state.particle_q.numpy(), np.zeros(1, dtype=int))
     assert (floor.name, incline.name) == ("plane_0", "plane_1")
     assert floor.vertices[:, 0].min() == pytest.approx(0.0, abs=1e-12) and np.allclose(floor.vertices[:, 2], 0.0)
     assert incline.vertices[:, 2].min() == pytest.approx(0.0, abs=1e-12)
     assert np.allclose(incline.vertices @ np.array(n), 0.0, atol=1e-6)  # on the incline (float32 normal)
-    margin = base.PLANE_MARGIN_RADII * 2e-3
+    margin = scene_frames.PLANE_MARGIN_RADII * 2e-3
     uphill = np.array([-math.cos(th), 0.0, math.sin(th)])  # in the incline, away from the floor
     reach = np.array([-0.1, 0.0, 0.06]) @ uphill
     assert (incline.vertices @ uphill).max() == pytest.approx(reach + margin, rel=1e-5)  # past it by the margin

@@ -1,4 +1,4 @@
-"""warpdem.io.frames: VTP/PVD frames, npz and CSV. Checks exact round trips, the pose transform of body meshes against
+"""warpdem.io.frames, vtk, geometry and tables: VTP/PVD frames, npz and CSV. Checks exact round trips, the pose transform of body meshes against
 the axis-angle rotation formula, and that pyvista (VTK's own XML reader) opens the frames with every field."""
 
 import math
@@ -6,7 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from warpdem.io import frames as io
+from warpdem.engine.clumps import quaternion_to_matrix
+from warpdem.io import frames as io, geometry, tables, vtk
 from warpdem.errors import ParameterError, WarpDEMError
 
 
@@ -30,13 +31,13 @@ def _particles(n=40, seed=0):
     )
 
 
-@pytest.mark.parametrize("encoding", io.ENCODINGS)
+@pytest.mark.parametrize("encoding", vtk.ENCODINGS)
 def test_particles_round_trip_exact(tmp_path, encoding):
     p = _particles()
     omega = np.random.default_rng(1).normal(size=(40, 3))
     path = io.write_particles_vtp(tmp_path / "p.vtp", time=0.125, extra={"angular_velocity": omega},
                                   encoding=encoding, **p)
-    back = io.read_vtp(path)
+    back = vtk.read_vtp(path)
     np.testing.assert_array_equal(back.points, p["position"])
     assert back.points.dtype == np.float32
     np.testing.assert_array_equal(back.point_data["velocity"], p["velocity"])
@@ -54,7 +55,7 @@ def test_speed_is_norm_of_velocity(tmp_path):
     # 3-4-5 triangle: |(3, 4, 0)| = 5, |(0, 0, -2)| = 2
     path = io.write_particles_vtp(tmp_path / "p.vtp", [[0, 0, 0], [1, 0, 0]], [[3.0, 4.0, 0.0], [0, 0, -2.0]],
                                   [1e-3, 1e-3])
-    np.testing.assert_array_equal(io.read_vtp(path).point_data["speed"], [5.0, 2.0])
+    np.testing.assert_array_equal(vtk.read_vtp(path).point_data["speed"], [5.0, 2.0])
 
 
 def test_quaternion_matches_axis_angle_formula():
@@ -67,19 +68,19 @@ def test_quaternion_matches_axis_angle_formula():
         kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
         expected = np.eye(3) + math.sin(a) * kx + (1 - math.cos(a)) * kx @ kx
         q = np.r_[k * math.sin(a / 2), math.cos(a / 2)] * 3.0  # not normalised on purpose
-        np.testing.assert_allclose(io.quaternion_to_matrix(q), expected, atol=1e-12)
+        np.testing.assert_allclose(quaternion_to_matrix(q), expected, atol=1e-12)
     with pytest.raises(ParameterError, match="quaternion"):
-        io.quaternion_to_matrix([0, 0, 0, 0])
+        quaternion_to_matrix([0, 0, 0, 0])
 
 
-@pytest.mark.parametrize("encoding", io.ENCODINGS)
+@pytest.mark.parametrize("encoding", vtk.ENCODINGS)
 def test_bodies_posed_into_world(tmp_path, encoding):
     v, t = _cube()
     s = math.sqrt(0.5)
-    wheel = io.BodyMesh("fluted_wheel", v, t, position=[0.1, 0.2, 0.3], quaternion=[0, 0, s, s], world_id=1,
+    wheel = geometry.BodyMesh("fluted_wheel", v, t, position=[0.1, 0.2, 0.3], quaternion=[0, 0, s, s], world_id=1,
                         axis=[0, 0, 1], fields={"torque": [0.0, 0.0, 0.5], "angle": 1.5})
-    plate = io.BodyMesh("plate", v * 2.0, t, fields={"torque": [0.0, 0.0, 0.0], "angle": 0.0})
-    back = io.read_vtp(io.write_bodies_vtp(tmp_path / "b.vtp", [wheel, plate], time=2.0, encoding=encoding))
+    plate = geometry.BodyMesh("plate", v * 2.0, t, fields={"torque": [0.0, 0.0, 0.0], "angle": 0.0})
+    back = vtk.read_vtp(geometry.write_bodies_vtp(tmp_path / "b.vtp", [wheel, plate], time=2.0, encoding=encoding))
     # 90 deg about z: (x, y, z) -> (-y, x, z), then translated
     expected = np.c_[-v[:, 1], v[:, 0], v[:, 2]] + [0.1, 0.2, 0.3]
     np.testing.assert_allclose(back.points[:8], expected, atol=1e-12)
@@ -100,7 +101,7 @@ def test_frame_writer_series(tmp_path):
     v, t = _cube()
     for i in range(3):
         p = _particles(seed=i)
-        writer.write(0.1 * i, bodies=[io.BodyMesh("box", v, t)], **p)
+        writer.write(0.1 * i, bodies=[geometry.BodyMesh("box", v, t)], **p)
     frames = io.open_frames(tmp_path)
     assert len(frames) == 3
     assert [round(e[0], 12) for e in frames.particles] == [0.0, 0.1, 0.2]
@@ -122,7 +123,7 @@ def test_bad_input_names_the_field(tmp_path):
     with pytest.raises(ParameterError, match="encoding"):
         io.write_particles_vtp(tmp_path / "x.vtp", p["position"], p["velocity"], p["radius"], encoding="zip")
     with pytest.raises(ParameterError, match="triangles"):
-        io.write_vtp(tmp_path / "x.vtp", np.zeros((3, 3)), triangles=[[0, 1, 5]])
+        vtk.write_vtp(tmp_path / "x.vtp", np.zeros((3, 3)), triangles=[[0, 1, 5]])
     with pytest.raises(ParameterError, match="extra.speed"):
         io.write_particles_vtp(tmp_path / "x.vtp", p["position"], p["velocity"], p["radius"],
                                extra={"speed": p["radius"]})
@@ -133,26 +134,26 @@ def test_bad_input_names_the_field(tmp_path):
 def test_csv_and_npz_round_trip(tmp_path):
     time = np.linspace(0.0, 1.0, 7) / 3.0
     mass = np.arange(7) * 0.1
-    back = io.read_csv(io.write_csv(tmp_path / "t.csv", {"time_s": time, "mass_g": mass, "cell": list("abcdefg")}))
+    back = tables.read_csv(tables.write_csv(tmp_path / "t.csv", {"time_s": time, "mass_g": mass, "cell": list("abcdefg")}))
     np.testing.assert_array_equal(back["time_s"], time)  # repr precision: exact
     np.testing.assert_array_equal(back["mass_g"], mass)
     assert list(back["cell"]) == list("abcdefg")
     with pytest.raises(ParameterError, match="columns"):
-        io.write_csv(tmp_path / "u.csv", {"a": [1, 2], "b": [1]})
+        tables.write_csv(tmp_path / "u.csv", {"a": [1, 2], "b": [1]})
     p = _particles()
     arrays = io.read_frame_npz(io.write_frame_npz(tmp_path / "f.npz", 0.5, **p))
     assert float(arrays["time"]) == 0.5
     np.testing.assert_array_equal(arrays["velocity"], p["velocity"])
 
 
-@pytest.mark.parametrize("encoding", io.ENCODINGS)
+@pytest.mark.parametrize("encoding", vtk.ENCODINGS)
 def test_pyvista_opens_frames_with_all_fields(tmp_path, encoding):
     pv = pytest.importorskip("pyvista")
     writer = io.FrameWriter(tmp_path, encoding=encoding)
     v, t = _cube()
     p = _particles()
     for i in range(2):
-        writer.write(0.5 * i, bodies=[io.BodyMesh("fluted_wheel", v, t, axis=[1, 0, 0], fields={"torque": [1, 2, 3]})],
+        writer.write(0.5 * i, bodies=[geometry.BodyMesh("fluted_wheel", v, t, axis=[1, 0, 0], fields={"torque": [1, 2, 3]})],
                      extra={"temperature": np.full(40, 293.0)}, **p)
     mesh = pv.read(tmp_path / "frames" / "particles_000001.vtp")
     assert mesh.n_points == 40 and mesh.n_cells == 40  # one vertex cell per particle

@@ -61,9 +61,9 @@ def test_rolling_stage_smoke_resume_and_report(tmp_path, capsys):
 
 
 def test_missing_scene_is_a_reported_skip(tmp_path, monkeypatch):
-    from warpdem.scenes import base
+    from warpdem.scenes.scene import SCENES
 
-    monkeypatch.setitem(base.SCENES, "repose", "warpdem.scenes.no_such_scene")
+    monkeypatch.setitem(SCENES, "repose", "warpdem.scenes.no_such_scene")
     res = pl.run_pipeline("tiny", "cpu", tmp_path, stages=("repose",))
     assert "not available" in res["stages"]["repose"]["skipped"]
     assert "Skipped: scene 'repose' is not available" in (tmp_path / "report.md").read_text()

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from warpdem.cli import render as render_cli
-from warpdem.io import frames as io, render
+from warpdem.io import frames as io, geometry, render, tables, vtk
 from warpdem.errors import ParameterError, WarpDEMError
 
 FRAME_COUNT = 4
@@ -63,8 +63,8 @@ def run_dir(tmp_path_factory):
         vel = np.c_[np.zeros(PARTICLE_COUNT), np.zeros(PARTICLE_COUNT), -speed]
         writer.write(FRAME_DT * f, pos.astype(np.float32), vel.astype(np.float32), radius.astype(np.float32),
                      particle_id=np.arange(PARTICLE_COUNT) + 1000,
-                     bodies=[io.BodyMesh("housing", box_v, box_t),
-                             io.BodyMesh("fluted_wheel", wheel_v, wheel_t, quaternion=_rotation_x(0.4 * f))])
+                     bodies=[geometry.BodyMesh("housing", box_v, box_t),
+                             geometry.BodyMesh("fluted_wheel", wheel_v, wheel_t, quaternion=_rotation_x(0.4 * f))])
     return d
 
 
@@ -100,9 +100,9 @@ def test_wheel_section_plane_uses_body_axis(tmp_path):
     v, t = _cylinder(0.02, 0.03)
     axis = np.array([0.0, 0.6, 0.8])
     # Named as the metering geometry names it ("wheel"), next to a blocking wheel that must not be chosen.
-    bodies = [io.BodyMesh("blocking_wheel", v, t, axis=[1, 0, 0]),
-              io.BodyMesh("wheel", v, t, position=[1, 2, 3], axis=axis)]
-    frame = io.read_vtp(io.write_bodies_vtp(tmp_path / "b.vtp", bodies))
+    bodies = [geometry.BodyMesh("blocking_wheel", v, t, axis=[1, 0, 0]),
+              geometry.BodyMesh("wheel", v, t, position=[1, 2, 3], axis=axis)]
+    frame = vtk.read_vtp(geometry.write_bodies_vtp(tmp_path / "b.vtp", bodies))
     origin, normal = render.wheel_section_plane(frame)
     np.testing.assert_allclose(origin, [1, 2, 3], atol=1e-12)
     np.testing.assert_allclose(normal, axis)
@@ -212,7 +212,7 @@ def test_trajectory_render(run_dir):
         assert paths[key].is_file(), key
     assert _image(paths["path"]).std() > 0.05
     assert _image(paths["speed"]).std() > 0.05
-    table = io.read_csv(paths["csv"])
+    table = tables.read_csv(paths["csv"])
     np.testing.assert_allclose(table["time_s"], FRAME_DT * np.arange(FRAME_COUNT))
 
 
@@ -278,7 +278,7 @@ def test_particles_drawn_at_their_radius():
     # 0.02 / 0.1 * 400 = 80 px, one of 5 mm spans 40 px.
     pytest.importorskip("pyvista")
     pv = render._pyvista()
-    particles = io.PolyData(np.array([[-0.02, 0.0, 0.0], [0.02, 0.0, 0.0]]),
+    particles = vtk.PolyData(np.array([[-0.02, 0.0, 0.0], [0.02, 0.0, 0.0]]),
                             {"radius": np.array([0.01, 0.005]), "speed": np.array([0.0, 1.0])}, {}, {},
                             np.zeros((0, 3)))
     plotter = render._plotter(pv, (400, 400))

@@ -10,7 +10,8 @@ from warpdem.engine.builder import ModelBuilder
 from warpdem.engine.clump_stage import add_clump
 from warpdem.engine.clumps import Clump
 from warpdem.errors import ParameterError
-from warpdem.scenes.base import Simulation, advance
+from warpdem.scenes.run import advance
+from warpdem.scenes.scene import Simulation
 from warpdem.engine.solver import Solver
 
 

@@ -12,8 +12,7 @@ from warpdem.engine.builder import ModelBuilder
 from warpdem.cli import main
 from warpdem.geometry import hopper, load_mesh, tube
 from warpdem.scenes.params import ParamSet, ParamSpec
-from warpdem.scenes import base
-from warpdem.scenes.base import Measurement, Scene, Simulation
+from warpdem.scenes.scene import SCENES, Measurement, Scene, Simulation
 from warpdem.engine.solver import Solver
 
 PROBE = ParamSet("probe", (
@@ -183,7 +182,7 @@ CASES = [
 
 @pytest.fixture
 def probe_scene(monkeypatch):
-    monkeypatch.setitem(base.SCENES, "probe", __name__)
+    monkeypatch.setitem(SCENES, "probe", __name__)
 
 
 def _expand(items, tmp_path):

@@ -14,7 +14,8 @@ from warpdem.engine.accounting import mass_balance, start_accounting
 from warpdem.engine.checkpoint import (CheckpointError, Checkpointer, checkpoint_files, latest_checkpoint,
                                 load_checkpoint, save_checkpoint)
 from warpdem.cli import main
-from warpdem.scenes.base import SceneOutputs, advance
+from warpdem.scenes.run import advance
+from warpdem.scenes.scene import SceneOutputs
 from warpdem.engine.watchdog import install_watchdog
 
 

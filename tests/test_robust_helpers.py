@@ -7,7 +7,7 @@ import numpy as np
 
 from warpdem.engine.builder import ModelBuilder
 from warpdem.engine.particles import BoxRegion, Factory, SizeClass, SizeDistribution
-from warpdem.scenes.base import SceneOutputs, Simulation
+from warpdem.scenes.scene import SceneOutputs, Simulation
 from warpdem.engine.solver import Solver
 
 RADIUS = 2.0e-3

@@ -11,7 +11,8 @@ from warpdem.engine.accounting import mass_balance, start_accounting
 from warpdem.engine.builder import ModelBuilder
 from warpdem.errors import SimulationError
 from warpdem.scenes.params import ParamSet, ParamSpec
-from warpdem.scenes.base import Measurement, Scene, Simulation, advance, run_scene
+from warpdem.scenes.run import RunOptions, advance, run_scene
+from warpdem.scenes.scene import Measurement, Scene, Simulation
 from warpdem.engine.solver import Solver
 from warpdem.engine.watchdog import Watchdog, install_watchdog
 
@@ -143,7 +144,7 @@ class BoxScene(Scene):
 def test_run_scene_summary_marks_the_failed_world(tmp_path):
     scene = BoxScene()
     worlds = [scene.resolve({"particle_material": m}, preset="tiny") for m in ("f", "stiff", "f")]
-    results = run_scene(scene, worlds, device="cpu", out=tmp_path, checkpoint_every=0.002)
+    results = run_scene(scene, worlds, device="cpu", options=RunOptions(out=tmp_path, checkpoint_every=0.002))
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert [w.get("status") for w in summary["worlds"]] == [None, "failed", None]
     assert "world 1 failed" in summary["worlds"][1]["failure"] and "failed" in results[1]
@@ -171,7 +172,7 @@ def test_a_failed_run_keeps_its_last_checkpoint(tmp_path):
 
     worlds = [scene.resolve(preset="tiny")]
     with pytest.raises(SimulationError) as err:
-        run_scene(Late(), worlds, device="cpu", out=tmp_path, checkpoint_every=0.001)
+        run_scene(Late(), worlds, device="cpu", options=RunOptions(out=tmp_path, checkpoint_every=0.001))
     msg = str(err.value)
     assert "world 0 failed" in msg and "likely cause: stiffness" in msg
     assert "the last checkpoint (t = 0.003 s) is kept at" in msg

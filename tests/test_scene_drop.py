@@ -6,7 +6,7 @@ import json
 import pytest
 
 from warpdem.cli import main
-from warpdem.scenes.base import run_scene
+from warpdem.scenes.run import run_scene
 from warpdem.scenes.drop import SCENE
 from warpdem.scenes.materials import pair_defaults
 

@@ -14,7 +14,8 @@ import pytest
 import warp as wp
 
 from warpdem.errors import ParameterError
-from warpdem.scenes.base import advance, get_scene, run_scene
+from warpdem.scenes.run import RunOptions, advance, run_scene
+from warpdem.scenes.scene import get_scene
 from warpdem.scenes.incline import (SCENE, invert_distances, measured_rolling_distances,
                                     rolling_distance_closed_form)
 
@@ -108,7 +109,7 @@ def test_table2_ships_with_the_package():
 def test_registered_and_summary(tmp_path):
     scene = get_scene("incline")
     p = scene.resolve({"release_height_mm": 5.0, "rolling_friction": 0.2}, (), "tiny")
-    results = run_scene(scene, [p], [0], "cpu", out=tmp_path, preset="tiny")
+    results = run_scene(scene, [p], [0], "cpu", RunOptions(out=tmp_path, preset="tiny"))
     assert (tmp_path / "summary.json").is_file()
     assert results[0]["rolling_distance_mm"].value > 0.0
 

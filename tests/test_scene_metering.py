@@ -16,7 +16,7 @@ from warpdem.engine.insertion import activate_particles, slot_capacity
 from warpdem.engine.materials import Material
 from warpdem.engine.particles import paper_size_distribution
 from warpdem.scenes import metering
-from warpdem.scenes.base import run_scene
+from warpdem.scenes.run import RunOptions, run_scene
 from warpdem.scenes.measure import cvfu
 from warpdem.engine.solver import Solver, advise_time_step
 
@@ -37,7 +37,7 @@ def tiny_run(tmp_path_factory):
 
     scene.measure = keep
     try:
-        results = run_scene(scene, worlds, [3, 4], "cpu", out, "tiny", frame_interval=0.1)
+        results = run_scene(scene, worlds, [3, 4], "cpu", RunOptions(out=out, preset="tiny", frame_interval=0.1))
     finally:
         scene.measure = measure
     return out, worlds, results, captured["sim"]

@@ -9,7 +9,7 @@ import os
 import numpy as np
 import pytest
 
-from warpdem.io import frames as io
+from warpdem.io import frames as io, run_folder, tables
 from warpdem.cli import main
 from warpdem.cli import demo as demo_cli
 
@@ -25,11 +25,11 @@ def demo_dir(tmp_path_factory):
 def test_demo_writes_summary_tables_and_frames(demo_dir, capsys):
     summary = json.loads((demo_dir / "summary.json").read_text())
     res = summary["results"]
-    cells = io.read_csv(demo_dir / "cell_masses.csv")
+    cells = tables.read_csv(demo_dir / "cell_masses.csv")
     np.testing.assert_allclose(cells["mass_g"], res["cell_masses_g"]["value"])
     assert cells["mass_g"].size == 5
     np.testing.assert_allclose(np.diff(cells["start_mm"]), summary["params"]["cell_length_mm"])
-    flow = io.read_csv(demo_dir / "mass_flow.csv")
+    flow = tables.read_csv(demo_dir / "mass_flow.csv")
     np.testing.assert_allclose(flow["mass_flow_g_per_s"], res["mass_flow_g_per_s"]["value"])
     assert flow["mass_flow_g_per_s"].max() > 0
     assert len(io.open_frames(demo_dir)) > 5
@@ -37,7 +37,7 @@ def test_demo_writes_summary_tables_and_frames(demo_dir, capsys):
     np.testing.assert_allclose(flow["shaft_torque_N_m"], res["shaft_torque_over_time_N_m"]["value"])
     assert "positive" in summary["conventions"]["shaft_torque_N_m"]
     assert None not in summary["params"].values()  # auto contact values and dt resolved
-    assert (demo_dir / "run.log").is_file() and (demo_dir / io.PARAVIEW_SCRIPT).is_file()
+    assert (demo_dir / "run.log").is_file() and (demo_dir / run_folder.PARAVIEW_SCRIPT).is_file()
 
 
 def test_flow_and_torque_plot_is_drawn(demo_dir):

@@ -9,7 +9,7 @@ from test_robust_helpers import assert_same_state, state_of
 from warpdem.engine.accounting import start_accounting
 from warpdem.engine.checkpoint import Checkpointer, checkpoint_files, load_checkpoint
 from warpdem.scenes import metering
-from warpdem.scenes.base import advance
+from warpdem.scenes.run import advance
 
 # a short strip (5 × 10 mm from 0.1 s) so the run is 0.25 s
 SHORT = {"sampling_start_s": 0.1, "cell_length_mm": 10.0}

@@ -15,7 +15,8 @@ import warp as wp
 
 from warpdem.engine.accounting import mass_balance, start_accounting
 from warpdem.errors import ParameterError
-from warpdem.scenes.base import advance, get_scene
+from warpdem.scenes.run import advance
+from warpdem.scenes.scene import get_scene
 from warpdem.scenes.repose import SCENE, lift_kinematics, timeline
 
 wp.config.quiet = True

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from warpdem.scenes import metering
-from warpdem.scenes.base import advance
+from warpdem.scenes.run import advance
 
 def _published(sim, key):
     """An object the scene publishes for its hooks and measure (its typed outputs: ``mesh_stage``,

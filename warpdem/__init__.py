@@ -24,16 +24,19 @@ from warpdem.engine.types import Model, State
 
 def get_scene(name: str):
     """The scene object registered under ``name`` (drop, incline, repose, metering)."""
-    from warpdem.scenes.base import get_scene as _get
+    from warpdem.scenes.scene import get_scene as _get
 
     return _get(name)
 
 
-def run_scene(scene, worlds, seeds=None, device=None, out=None, **kwargs):
-    """Build, run and measure a scene with one world per entry of ``worlds`` (see warpdem.scenes.base)."""
-    from warpdem.scenes.base import run_scene as _run
+def run_scene(scene, worlds, seeds=None, device=None, out=None, **options):
+    """Build, run and measure a scene with one world per entry of ``worlds``, writing the run folder ``out``
+    (None: nothing); ``options`` are the other fields of :class:`warpdem.scenes.run.RunOptions` (``preset``,
+    ``frame_interval``, ``renders``, ``progress``, ``checkpoint_every``, ``resume``, ``watchdog``, ``deadline``,
+    ``command``). See :func:`warpdem.scenes.run.run_scene`."""
+    from warpdem.scenes.run import RunOptions, run_scene as _run
 
-    return _run(scene, worlds, seeds, device, out, **kwargs)
+    return _run(scene, worlds, seeds, device, RunOptions(out=out, **options))
 
 
 __all__ = [

@@ -121,10 +121,10 @@ def _run_scene_benchmark(args) -> dict:
         if args.seeds < 1:
             raise ParameterError("--seeds", args.seeds, "an integer ≥ 1")
         def write(table):  # after every finished scale
-            from warpdem.io import frames as io
+            from warpdem.io.run_folder import write_text_safely
 
             if args.json:
-                io.write_text_safely(args.json, json.dumps(table, indent=2))
+                write_text_safely(args.json, json.dumps(table, indent=2))
             if args.csv:
                 write_softening_csv(table, args.csv)
 
@@ -134,11 +134,11 @@ def _run_scene_benchmark(args) -> dict:
 
 
 def run(args) -> int:
-    from warpdem.io import frames as io
     from warpdem.errors import ParameterError
+    from warpdem.io.run_folder import check_output_file, write_text_safely
 
     if args.json:
-        io.check_output_file(args.json, "--json", create=False)  # before the benchmark, not after it
+        check_output_file(args.json, "--json", create=False)  # before the benchmark, not after it
 
     if args.benchmark == "compare":
         if not args.baseline or not args.current:
@@ -170,5 +170,5 @@ def run(args) -> int:
                               args.threads)
     print(json.dumps(result, indent=2))
     if args.json:
-        io.write_text_safely(args.json, json.dumps(result, indent=2))
+        write_text_safely(args.json, json.dumps(result, indent=2))
     return 0

@@ -43,14 +43,13 @@ def run_paper(args) -> int:
 
     from warpdem.calibration.executors import make_executor
     from warpdem.calibration.pipeline import run_pipeline
-    from warpdem.scenes.base import wall_deadline
-
     from warpdem.calibration.pipeline import STAGES
-    from warpdem.io import frames as io
+    from warpdem.io.run_folder import check_output_dir
+    from warpdem.scenes.run import wall_deadline
 
     deadline = wall_deadline(args.wall_limit)
     stages = check_names("--stages", args.stages, STAGES)
-    io.check_output_dir(args.out, "--out", create=False)  # before the pipeline runs, not after it
+    check_output_dir(args.out, "--out", create=False)  # before the pipeline runs, not after it
     executor = make_executor(args.executor, args.scheduler, args.workers, args.gpus)
     results = run_with_executor(args, executor, lambda: run_pipeline(
         args.preset, args.device, args.out, executor, stages, progress=not args.quiet, deadline=deadline))
@@ -81,10 +80,10 @@ def check_names(field: str, text: str, accepted) -> tuple[str, ...]:
 def run_rigs(args) -> int:
     """``calibrate rigs``: the drop, incline and repose rigs at the study's parameters."""
     from warpdem.calibration.rigs import RIGS, run_cli
-    from warpdem.io import frames as io
+    from warpdem.io.run_folder import check_output_dir
 
     check_names("--rigs", args.rigs, RIGS)
-    io.check_output_dir(args.out, "--out", create=False)
+    check_output_dir(args.out, "--out", create=False)
     return run_cli(args)
 
 

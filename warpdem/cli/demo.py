@@ -72,7 +72,7 @@ def run(args) -> int:
     from warpdem.errors import WarpDEMError
 
     from warpdem.engine.builder import resolve_device
-    from warpdem.scenes.base import run_scene
+    from warpdem.scenes.run import RunOptions, run_scene
     from warpdem.scenes.metering import SCENE
 
     params = demo_params(args.preset)
@@ -89,8 +89,9 @@ def run(args) -> int:
           f"{params['shaft_speed_rpm']:g} r/min on {device}; writing {out}/")
     SCENE.measure = keep
     try:
-        results = run_scene(SCENE, [params], [0], device, out, args.preset, frame_interval=params["frame_interval_s"],
-                            progress=True, command=getattr(args, "command_line", None))
+        options = RunOptions(out=out, preset=args.preset, frame_interval=params["frame_interval_s"], progress=True,
+                             command=getattr(args, "command_line", None))
+        results = run_scene(SCENE, [params], [0], device, options)
     finally:
         SCENE.measure = measure
     r = results[0]

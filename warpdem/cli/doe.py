@@ -79,7 +79,7 @@ def run_with_executor(args, executor, work):
     import sys
 
     from warpdem.calibration.campaign import CampaignInterrupted
-    from warpdem.scenes.base import resume_message
+    from warpdem.scenes.run import resume_message
 
     try:
         return work()
@@ -95,7 +95,7 @@ def run(args) -> int:
     from warpdem.calibration.campaign import check_campaign, default_model, run_campaign
     from warpdem.calibration.executors import make_executor
     from warpdem.cli.config import load_campaign
-    from warpdem.scenes.base import wall_deadline
+    from warpdem.scenes.run import wall_deadline
 
     deadline = wall_deadline(args.wall_limit)
     campaign = load_campaign(args.campaign)

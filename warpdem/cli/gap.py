@@ -229,12 +229,12 @@ def run(args) -> int:
         for name in scenes:
             if name not in CASES:
                 raise ParameterError("--scene", name, " | ".join(CASES) + " | all", did_you_mean(name, CASES))
-        from warpdem.io import frames as io
+        from warpdem.io.run_folder import check_output_file
 
         _check_chunk(args)
-        io.check_output_file(args.json, "--json", create=False)  # before the runs, not after them
+        check_output_file(args.json, "--json", create=False)  # before the runs, not after them
         if args.markdown:
-            io.check_output_file(args.markdown, "--markdown", create=False)
+            check_output_file(args.markdown, "--markdown", create=False)
         effects = None if args.effects is None else (
             "all" if args.effects.strip() == "all" else [e.strip() for e in args.effects.split(",") if e.strip()])
         # every scene's case is set up before any run, so a misspelt effect fails first
@@ -246,10 +246,10 @@ def run(args) -> int:
                    for name in scenes}
         for r in results.values():
             r.update(provenance(getattr(args, "command_line", None)))
-        io.check_output_file(args.json, "--json")
+        check_output_file(args.json, "--json")
         write_json(results if len(scenes) > 1 else results[scenes[0]], args.json)
         if args.markdown:
-            io.check_output_file(args.markdown, "--markdown")
+            check_output_file(args.markdown, "--markdown")
             with open(args.markdown, "w") as f:
                 f.write(markdown(results))
         for name, r in results.items():
@@ -333,13 +333,13 @@ def parse_heldout(text: str, count: int) -> list[int]:
 
 
 def _diagnose(args) -> int:
-    from warpdem.io import frames as io
     from warpdem.calibration.gap.attribution import run_diagnosis
     from warpdem.calibration.gap.data import load_real_data, study_data
     from warpdem.calibration.gap.effects import effects_for_scene
     from warpdem.calibration.gap.path import path_section
     from warpdem.calibration.gap.report import summary, write_report
-    from warpdem.scenes.base import get_scene
+    from warpdem.io.run_folder import check_output_dir, check_output_file
+    from warpdem.scenes.scene import get_scene
 
     _check_chunk(args)
     if args.seeds < 5:
@@ -386,9 +386,9 @@ def _diagnose(args) -> int:
 
     # every check has passed: only now is anything written (the folder, its store)
     store_path = Path(args.store) if args.store is not None else Path(args.out) / DEFAULT_STORE
-    io.check_output_dir(args.out, "--out", create=False)
-    io.check_output_file(store_path, "--store", create=False)
-    io.check_output_dir(args.out, "--out")
+    check_output_dir(args.out, "--out", create=False)
+    check_output_file(store_path, "--store", create=False)
+    check_output_dir(args.out, "--out")
     store = _open_store(args, store_path)
     say = lambda m: print(m, file=sys.stderr)  # noqa: E731
     t0 = time.perf_counter()

@@ -61,10 +61,11 @@ def run(args: argparse.Namespace) -> int:
     import sys
     import time
 
-    from warpdem.io import frames as io, render
+    from warpdem.io import render
+    from warpdem.io.frames import open_frames
 
     section = parse_section(args.section)
-    frames = io.open_frames(args.dir)
+    frames = open_frames(args.dir)
     index = frames.index(args.frame)
     t0 = time.perf_counter()
 

@@ -62,7 +62,7 @@ def listed_values(scene, params) -> dict:
 
 def preset_help() -> str:
     """``--preset``'s help: the presets every scene has and those only some have (metering's paper-soft-*)."""
-    from warpdem.scenes.base import SCENES, get_scene
+    from warpdem.scenes.scene import SCENES, get_scene
 
     presets = {name: list(get_scene(name).presets) for name in SCENES}
     common = [p for p in next(iter(presets.values())) if all(p in v for v in presets.values())]
@@ -74,8 +74,8 @@ def preset_help() -> str:
 
 def run(args) -> int:
     from warpdem.engine.builder import resolve_device
-    from warpdem.scenes.base import (Interrupted, WallLimitReached, get_scene, resume_message, run_scene,
-                                     wall_deadline)
+    from warpdem.scenes.run import Interrupted, RunOptions, WallLimitReached, resume_message, run_scene, wall_deadline
+    from warpdem.scenes.scene import get_scene
 
     deadline = wall_deadline(args.wall_limit)
 
@@ -115,10 +115,10 @@ def run(args) -> int:
         raise ParameterError("--wall-limit", args.wall_limit, "a value together with --out DIR (the checkpoint "
                              "it resumes from is written to DIR/checkpoints/)")
     try:
-        results = run_scene(scene, [params] * args.seeds, [seed0 + k for k in range(args.seeds)], device, out, preset,
-                            frame_interval=frame_interval if out else None, renders=not args.no_render, progress=True,
-                            checkpoint_every=args.checkpoint_every, resume=args.resume, deadline=deadline,
-                            command=getattr(args, "command_line", None))
+        options = RunOptions(out=out, preset=preset, frame_interval=frame_interval if out else None,
+                             renders=not args.no_render, progress=True, checkpoint_every=args.checkpoint_every,
+                             resume=args.resume, deadline=deadline, command=getattr(args, "command_line", None))
+        results = run_scene(scene, [params] * args.seeds, [seed0 + k for k in range(args.seeds)], device, options)
     except WallLimitReached as stop:  # the wall-time limit, or Ctrl-C (Interrupted): checkpointed, resumable
         print(resume_message(stop, getattr(args, "argv", sys.argv[1:]), "--resume", str(out)))
         return 130 if isinstance(stop, Interrupted) else 0

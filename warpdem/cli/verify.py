@@ -21,12 +21,12 @@ def register(parser: argparse.ArgumentParser) -> None:
 def run(args) -> int:
     from tqdm import tqdm
 
-    from warpdem.io import frames as io
     from warpdem.engine.builder import resolve_device
+    from warpdem.io.run_folder import check_output_file, write_text_safely
 
     device = resolve_device(args.device)
     if args.json:
-        io.check_output_file(args.json, "--json", create=False)  # before the cases run, not after
+        check_output_file(args.json, "--json", create=False)  # before the cases run, not after
     results = []
     names = args.case or list(CASES)
     with tqdm(names, desc="verify", unit="case", file=sys.stderr, leave=False, disable=None) as bar:
@@ -37,7 +37,7 @@ def run(args) -> int:
         mark = "ok  " if r.passed else "FAIL"
         print(f"{mark} {r.case:24s} {r.quantity:32s} {r.describe()}")
     if args.json:
-        io.write_text_safely(args.json, json.dumps({
+        write_text_safely(args.json, json.dumps({
             **provenance(getattr(args, "command_line", None)),
             "device": device.name if hasattr(device, "name") else str(device),
             "results": [asdict(r) for r in results]}, indent=2))

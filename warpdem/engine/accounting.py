@@ -9,7 +9,7 @@ and raises :class:`AccountingError` when it does not close: a particle lost or c
 A "particle" here is a unit that moves on its own: a free sphere, or a clump (its member spheres count once,
 as the solver counts a clump that leaves the domain). Generated = active at :func:`start_accounting` plus what
 the factories delivered since: every object among the fields of ``sim.outputs`` (the scene's typed outputs,
-:class:`warpdem.scenes.base.SceneOutputs`: directly, or inside a list, tuple or dict) with ``delivered_count``
+:class:`warpdem.scenes.scene.SceneOutputs`: directly, or inside a list, tuple or dict) with ``delivered_count``
 and ``world`` attributes (:class:`warpdem.engine.particles.Factory`) is a source. Sensors or
 sinks that take particles out call :func:`remove_particles`, which deactivates and counts them.
 """

@@ -1,4 +1,4 @@
-"""What produced a result file: the command line and the versions of warpdem, Warp, NumPy and Python.
+"""What produced a result file: the command line, the versions of warpdem, Warp, NumPy and Python, the device.
 
 One helper for every JSON output (``summary.json`` of a run, ``verify.json``, ``rigs.json``, a gap ``report.json``,
 ``selftest.json``), so each says how to make it again and with what."""
@@ -9,6 +9,11 @@ import platform
 import shlex
 import sys
 from pathlib import Path
+
+import numpy as np
+import warp as wp
+
+import warpdem
 
 
 def command_line(argv: list[str] | None = None) -> str:
@@ -24,13 +29,23 @@ def command_line(argv: list[str] | None = None) -> str:
 
 def versions() -> dict[str, str]:
     """Versions of what produced a result: warpdem, Warp, NumPy, Python."""
-    import numpy as np
-    import warp as wp
-
-    import warpdem
-
     return {"warpdem": warpdem.__version__, "warp": wp.__version__, "numpy": np.__version__,
             "python": platform.python_version()}
+
+
+def device_name(device) -> str:
+    """The card's name for a CUDA device (e.g. ``NVIDIA H100 80GB HBM3``), the processor's model for the CPU."""
+    d = wp.get_device(device)
+    if d.is_cuda:
+        return d.name
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or d.name
 
 
 def provenance(command: str | None = None) -> dict:

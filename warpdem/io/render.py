@@ -1,4 +1,4 @@
-"""Off-screen pictures of a run directory (layout in :mod:`warpdem.io.frames`): particles as spheres coloured by speed
+"""Off-screen pictures of a run directory (layout in :mod:`warpdem.io.run_folder`): particles as spheres coloured by speed
 with a colour bar, bodies translucent; a cut-away section through the fluted wheel (the study's Fig. 14); the
 trajectory of one particle coloured by speed with its speed over time (Fig. 15); an MP4 (or GIF) of the series.
 
@@ -11,14 +11,19 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import subprocess
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
-from warpdem.io import frames as io
 from warpdem.errors import ParameterError, WarpDEMError, check_range
+from warpdem.io.frames import Frames, open_frames, series_top_speed
+from warpdem.io.run_folder import RENDERS_DIR
+from warpdem.io.tables import write_csv
+from warpdem.io.vtk import PolyData, read_vtp
 
 SPEED_BAR_TITLE = "speed [m/s]"
 COLORMAP = "jet"  # EDEM's default velocity scale runs blue (slow) to red (fast)
@@ -56,9 +61,6 @@ def headless_window() -> str:
     global _window_class
     if _window_class is not None:
         return _window_class
-    import subprocess
-    import sys
-
     if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
         candidates = [os.environ.get("VTK_DEFAULT_OPENGL_WINDOW")]  # VTK's own choice
     elif os.environ.get("VTK_DEFAULT_OPENGL_WINDOW"):
@@ -143,7 +145,7 @@ def symmetry_axis(vertices, triangles) -> np.ndarray:
     return vectors[:, int(np.argmax(apart))]
 
 
-def wheel_section_plane(bodies: io.PolyData, name: str | None = None) -> tuple[np.ndarray, np.ndarray]:
+def wheel_section_plane(bodies: PolyData, name: str | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Mid-plane of the wheel: (origin [m] shape (3,), unit normal shape (3,)) from a bodies frame.
 
     The body is ``name`` (else the first whose name contains it); by default the first of :data:`WHEEL_NAMES`
@@ -203,7 +205,7 @@ class Section:
     normal: np.ndarray
 
 
-def _particle_cloud(pv, particles: io.PolyData, keep=None):
+def _particle_cloud(pv, particles: PolyData, keep=None):
     """Particle centres with ``radius`` [m] and ``speed`` [m/s] point arrays, or None when no particle is kept."""
     points = particles.points.astype(np.float64)
     radius = np.asarray(particles.point_data["radius"], dtype=np.float64)
@@ -230,7 +232,7 @@ def _add_particles(plotter, cloud, clim, scalar_bar: bool) -> None:
     actor.mapper.scale_factor = 1.0  # splat radius = particle radius [m]
 
 
-def _body_mesh(pv, bodies: io.PolyData | None):
+def _body_mesh(pv, bodies: PolyData | None):
     if bodies is None or bodies.triangles.shape[0] == 0:
         return None
     return pv.PolyData.from_regular_faces(bodies.points.astype(np.float64), bodies.triangles)
@@ -268,25 +270,25 @@ def _set_camera(plotter, section: Section | None, bounds) -> None:
     plotter.reset_camera(bounds=bounds)
 
 
-def _bounds(frames: Sequence[io.PolyData]) -> list[float]:
+def _bounds(frames: Sequence[PolyData]) -> list[float]:
     pts = np.concatenate([f.points.astype(np.float64) for f in frames if f is not None and f.points.size])
     lo, hi = pts.min(0), pts.max(0)
     pad = 0.02 * float(np.linalg.norm(hi - lo) or 1.0)
     return [lo[0] - pad, hi[0] + pad, lo[1] - pad, hi[1] + pad, lo[2] - pad, hi[2] + pad]
 
 
-def _speed_range(particle_frames: Sequence[io.PolyData]) -> tuple[float, float]:
+def _speed_range(particle_frames: Sequence[PolyData]) -> tuple[float, float]:
     top = max((float(np.max(f.point_data["speed"])) for f in particle_frames if f.points.size), default=0.0)
     return (0.0, top if top > 0.0 else 1.0)
 
 
 def _renders_dir(run_dir) -> Path:
-    out = Path(run_dir) / io.RENDERS_DIR
+    out = Path(run_dir) / RENDERS_DIR
     out.mkdir(parents=True, exist_ok=True)
     return out
 
 
-def _resolve_section(frames: io.Frames, index: int, section) -> Section | None:
+def _resolve_section(frames: Frames, index: int, section) -> Section | None:
     """``section``: None (no cut), ``"wheel"`` (the wheel's mid-plane) or (origin, normal)."""
     if section is None:
         return None
@@ -314,11 +316,11 @@ def render_frame(run_dir, frame="last", section=None, out=None, window_size=WIND
     (origin [m], normal) — the half on the normal's side is removed and the camera looks along -normal.
     Writes ``DIR/renders/frame_NNNNNN.png`` (``section_NNNNNN.png`` for a cut-away) unless ``out`` is given."""
     pv = _pyvista()
-    frames = io.open_frames(run_dir)
+    frames = open_frames(run_dir)
     index = frames.index(frame)
     particles, bodies = frames.read_particles(index), frames.read_bodies(index)
     cut = _resolve_section(frames, index, section)
-    top = io.series_top_speed(frames)
+    top = series_top_speed(frames)
     plotter = _plotter(pv, window_size)
     try:
         _draw(plotter, pv, particles, bodies, (0.0, top if top > 0.0 else 1.0), cut, scalar_bar)
@@ -353,7 +355,7 @@ def render_movie(run_dir, section=None, out=None, fps: float = 10.0, every: int 
         except ImportError:
             fmt = "gif"
     pv = _pyvista()
-    frames = io.open_frames(run_dir)
+    frames = open_frames(run_dir)
     indices = list(range(0, len(frames), int(every)))
     particle_frames = [frames.read_particles(i) for i in indices]
     body_frames = [frames.read_bodies(i) for i in indices]
@@ -362,8 +364,6 @@ def render_movie(run_dir, section=None, out=None, fps: float = 10.0, every: int 
     bounds = _bounds(particle_frames + body_frames)
     images = []
     plotter = _plotter(pv, window_size)
-    from tqdm import tqdm
-
     tty = bool(getattr(sys.stderr, "isatty", lambda: False)())
     quarter = max(1, len(indices) // 4)
     try:
@@ -424,11 +424,11 @@ class Trajectory:
 
 def particle_trajectory(run_dir, particle_id: int) -> Trajectory:
     """Follow ``particle_id`` (the ``particle_id`` field) through the frames of ``run_dir`` (NumPy only)."""
-    frames = io.open_frames(run_dir)
+    frames = open_frames(run_dir)
     times, positions, speeds = [], [], []
     seen_ids = 0
     for time, path in frames.particles:
-        p = io.read_vtp(path)
+        p = read_vtp(path)
         ids = np.asarray(p.point_data["particle_id"])
         seen_ids = max(seen_ids, int(ids.max()) + 1 if ids.size else 0)
         hit = np.flatnonzero(ids == particle_id)
@@ -452,16 +452,16 @@ def render_trajectory(run_dir, particle_id: int, window_size=WINDOW_SIZE) -> dic
     traj = particle_trajectory(run_dir, particle_id)
     out_dir = _renders_dir(run_dir)
     stem = f"trajectory_{traj.particle_id}"
-    paths = {"csv": io.write_csv(out_dir / f"{stem}.csv", {
+    paths = {"csv": write_csv(out_dir / f"{stem}.csv", {
         "time_s": traj.time, "x_m": traj.position[:, 0], "y_m": traj.position[:, 1], "z_m": traj.position[:, 2],
         "speed_m_per_s": traj.speed})}
 
     pv = _pyvista()
-    frames = io.open_frames(run_dir)
+    frames = open_frames(run_dir)
     bodies = frames.read_bodies("last")
     line = pv.lines_from_points(traj.position)
     line["speed"] = traj.speed
-    bounds = _bounds([io.PolyData(traj.position, {}, {}, {}, np.zeros((0, 3))), bodies])
+    bounds = _bounds([PolyData(traj.position, {}, {}, {}, np.zeros((0, 3))), bodies])
     scene_size = float(np.linalg.norm(np.subtract(bounds[1::2], bounds[0::2])))
     plotter = _plotter(pv, window_size)
     try:

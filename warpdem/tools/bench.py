@@ -15,9 +15,11 @@ import numpy as np
 import warp as wp
 
 from warpdem.engine.builder import ModelBuilder, resolve_device
-from warpdem.scenes.base import device_name
 from warpdem.engine.solver import Solver
 from warpdem.engine.types import array_bytes
+from warpdem.io.provenance import device_name
+from warpdem.scenes.materials import FERTILIZER, MATERIALS, PAIRS
+from warpdem.tools.peers.scene import settle_scene
 
 SETTLE_DT = 1e-5
 SETTLE_TIME = 0.3
@@ -26,9 +28,6 @@ SETTLE_TIME = 0.3
 def build_settle(n: int, device=None, worlds: int = 1, contact_slots: int = 16, wall_slots: int = 8,
                  jitter: float = 0.0, seed: int = 0, contact_layout: str | None = None):
     """The settle scene of :mod:`warpdem.tools.peers.scene` (the one definition shared with LIGGGHTS and Yade)."""
-    from warpdem.tools.peers.scene import settle_scene
-    from warpdem.scenes.materials import FERTILIZER, MATERIALS, PAIRS
-
     scene = settle_scene(n, 1, jitter=jitter, seed=seed)
     b = ModelBuilder(worlds)
     b.add_material(MATERIALS[FERTILIZER])

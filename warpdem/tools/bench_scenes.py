@@ -33,18 +33,31 @@ hooks' time, a frame write and a stage-by-stage profile (:func:`_timed_scene`).
 
 from __future__ import annotations
 
+import csv
 import json
 import math
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 import warp as wp
 
+from warpdem.calibration.campaign import Campaign
+from warpdem.calibration.doe import Factor
+from warpdem.calibration.pipeline import OPERATING
 from warpdem.engine.builder import resolve_device
-
+from warpdem.engine.checkpoint import checkpoint_files
 from warpdem.engine.solver import Solver
+from warpdem.engine.types import array_bytes
+from warpdem.io.frames import FrameWriter
+from warpdem.io.provenance import device_name
+from warpdem.kernels.sensors import accumulate_sphere_steps, count_active_particles
 from warpdem.scenes.drum import DEFAULT_RPM, DRUM_FILL, DRUM_RADIUS, DRUM_WALL, build_drum
+from warpdem.scenes.frames import write_frame
+from warpdem.scenes.metering import SCENE
+from warpdem.scenes.run import RunOptions, advance, run_scene
+from warpdem.tools.bench import SETTLE_DT
 
 DEFAULT_SIM_TIME = 0.1
 """Default timed simulated time of ``metering`` and ``batch`` [s]."""
@@ -62,9 +75,6 @@ OPERATING_CENTER_RPM = 35.0
 def _result(benchmark: str, model, state, solver, n: int, steps: int, wall: float, sphere_steps: float) -> dict:
     """The fields every benchmark writes (those of ``settle``): ``n`` spheres (active) over ``steps`` steps in
     ``wall`` [s]; ``sphere_steps`` the sum over steps of the active spheres; memory per particle slot."""
-    from warpdem.engine.types import array_bytes
-    from warpdem.scenes.base import device_name
-
     device = model.device
     counts = state.particle_contact_count.numpy()
     active = state.particle_active.numpy().astype(bool)
@@ -108,8 +118,6 @@ def _timed_steps(solver, steps: int) -> float:
 def bench_drum(n: int, steps: int, device=None, rpm: float = DEFAULT_RPM, settle_time: float = 0.3,
                skin: float | None = None) -> dict:
     """``drum``: ``settle_time`` [s] of the turning drum untimed, then ``steps`` steps timed."""
-    from warpdem.tools.bench import SETTLE_DT
-
     device = resolve_device(device)
     model, state, drum = build_drum(n, rpm, device)
     # falls inside the drum stay below sqrt(2 g D) < 2 m/s for D < 0.2 m: the Hertz check of settle holds
@@ -142,8 +150,6 @@ class ActiveCounter:
         self._sum = wp.zeros(1, dtype=wp.float64, device=device)
 
     def __call__(self, sim) -> None:
-        from warpdem.kernels.sensors import accumulate_sphere_steps, count_active_particles
-
         step = int(sim.state.step_count)
         if self.first_step is None:
             self.first_step = self.last_step = step
@@ -205,11 +211,6 @@ class HookProfile:
 
 def _frame_write_ms(sim) -> float:
     """Wall time [ms] of writing one frame of ``sim`` (particles and bodies, VTK) to a scratch folder."""
-    import tempfile
-
-    from warpdem.io.frames import FrameWriter
-    from warpdem.scenes.base import write_frame
-
     with tempfile.TemporaryDirectory() as folder:
         frames = FrameWriter(folder)
         wp.synchronize_device(sim.model.device)
@@ -242,9 +243,6 @@ def _timed_scene(benchmark: str, worlds, seeds, device, settle_time: float, sim_
     mesh-contact figures. With ``profile_steps`` > 0 (``--profile``) the timed part also times every hook (device
     synchronised around it: the wall time then includes those synchronisations), one frame write, and after it
     ``profile_steps`` un-captured steps stage by stage (:meth:`Solver.profile_steps`), under ``profile``."""
-    from warpdem.scenes.base import advance
-    from warpdem.scenes.metering import SCENE
-
     t0 = time.perf_counter()
     sim = SCENE.build(worlds, seeds, device)
     build_wall = time.perf_counter() - t0
@@ -291,8 +289,6 @@ def _timed_scene(benchmark: str, worlds, seeds, device, settle_time: float, sim_
 def bench_metering(preset: str | None = None, device=None, settle_time: float = 0.3,
                    sim_time: float = DEFAULT_SIM_TIME, profile_steps: int = 0) -> dict:
     """``metering``: one world of the metering scene at ``preset`` (``profile_steps``: see :func:`_timed_scene`)."""
-    from warpdem.scenes.metering import SCENE
-
     device = resolve_device(device)
     preset = default_preset(device) if preset is None else preset
     out = _timed_scene("metering", [SCENE.resolve(preset=preset)], [0], device, settle_time, sim_time, profile_steps)
@@ -303,11 +299,6 @@ def bench_metering(preset: str | None = None, device=None, settle_time: float = 
 def operating_campaign(preset: str):
     """The 17-row operating Box–Behnken campaign of the metering scene at ``preset`` (Table 15 levels, the shaft
     speed scaled by the preset's speed over 35 r/min)."""
-    from warpdem.calibration.campaign import Campaign
-    from warpdem.calibration.doe import Factor
-    from warpdem.calibration.pipeline import OPERATING
-    from warpdem.scenes.metering import SCENE
-
     scale = SCENE.resolve(preset=preset)["shaft_speed_rpm"] / OPERATING_CENTER_RPM
     factors = [Factor(name, lo * scale, hi * scale, integer=integer) if name == "shaft_speed_rpm"
                else Factor(name, lo, hi, integer=integer) for name, lo, hi, integer in OPERATING]
@@ -319,8 +310,6 @@ def operating_campaign(preset: str):
 def bench_batch(preset: str | None = None, device=None, settle_time: float = 0.3,
                 sim_time: float = DEFAULT_SIM_TIME, profile_steps: int = 0) -> dict:
     """``batch``: the 17 rows of :func:`operating_campaign` as one batch, then its first centre row alone."""
-    from warpdem.scenes.metering import SCENE
-
     device = resolve_device(device)
     preset = default_preset(device) if preset is None else preset
     campaign = operating_campaign(preset)
@@ -357,8 +346,6 @@ SOFTENING_SCALARS = ("mean_mass_flow_g_per_s", "mean_cell_mass_g", "cvfu_pct", "
 def softening_batch(preset: str, scale: float, seeds: int, sets=()):
     """(worlds, seeds) of one stiffness scale: the metering scene at ``preset`` with ``stiffness_scale`` = ``scale``
     and the ``sets`` overrides, seeds 0 … seeds-1 (the same for every scale: a paired comparison)."""
-    from warpdem.scenes.metering import SCENE
-
     world = SCENE.resolve({"stiffness_scale": float(scale)}, list(sets), preset)
     return [world] * int(seeds), list(range(int(seeds)))
 
@@ -404,8 +391,6 @@ def softening_table(summaries: dict) -> dict:
 
 def write_softening_csv(table: dict, path) -> None:
     """One line per stiffness scale: mean and seed SD of every compared result, the cells' means, the wall time."""
-    import csv
-
     head = ["stiffness_scale", "seeds", "dt_s", "wall_time_s"]
     for key in SOFTENING_SCALARS:
         head += [f"{key}_mean", f"{key}_sd", f"{key}_within_noise"]
@@ -431,10 +416,6 @@ def bench_softening(preset: str = "paper", device=None, scales=SOFTENING_SCALES,
     a command killed at its time limit loses at most one checkpoint interval and the next one goes on.
     ``on_scale(table)`` is called with the table of the scales finished so far after each one (the command
     line writes its JSON and CSV there, so a killed command leaves the finished rows)."""
-    from warpdem.engine.checkpoint import checkpoint_files
-    from warpdem.scenes.base import run_scene
-    from warpdem.scenes.metering import SCENE
-
     device = resolve_device(device)
     work = Path(work)
     summaries = {}
@@ -444,8 +425,8 @@ def bench_softening(preset: str = "paper", device=None, scales=SOFTENING_SCALES,
         if not summary.is_file():
             worlds, seed_list = softening_batch(preset, scale, seeds, sets)
             resume = folder if checkpoint_files(folder / "checkpoints") else None
-            run_scene(SCENE, worlds, seed_list, device, folder, preset, progress=True,
-                      checkpoint_every=checkpoint_every, resume=resume)
+            run_scene(SCENE, worlds, seed_list, device, RunOptions(out=folder, preset=preset, progress=True,
+                                                                   checkpoint_every=checkpoint_every, resume=resume))
         with open(summary) as f:
             summaries[float(scale)] = json.load(f)
         table = softening_table(summaries)

@@ -1,11 +1,14 @@
-"""Insertion stage: point queries against a closed triangle mesh (inside test and clearance to the surface).
+"""Insertion stage: point queries against a closed triangle mesh (inside test and clearance to the surface), the
+activation of reserved particle slots, and the placement of factory particles on the device.
 
-Used on the host side by mesh insertion regions (a sphere may be placed only where its centre is inside the
-mesh and its radius fits inside the clearance) and by the sphere filling of multi-sphere clumps (the clearance
-at an interior point is the radius of the largest sphere centred there that stays inside).
+The mesh queries serve, on the host side, mesh insertion regions (a sphere may be placed only where its centre
+is inside the mesh and its radius fits inside the clearance) and the sphere filling of multi-sphere clumps (the
+clearance at an interior point is the radius of the largest sphere centred there that stays inside).
 """
 
 import warp as wp
+
+wp.set_module_options({"enable_backward": False})
 
 
 @wp.kernel
@@ -95,6 +98,25 @@ def write_sphere_slot(slots: SphereSlots, i: int, r: float, density: float, posi
     for s in range(slots.wall_slot_count):
         slots.wall_key[i * slots.wall_slot_count + s] = -1
     slots.particle_active[i] = 1
+
+
+@wp.kernel
+def activate_slots(
+    # Model:
+    density: float,
+    # State in:
+    slot_in: wp.array(dtype=wp.int32),
+    position_in: wp.array(dtype=wp.vec3),
+    velocity_in: wp.array(dtype=wp.vec3),
+    radius_in: wp.array(dtype=float),
+    # State out:
+    slots_out: SphereSlots,
+):
+    """Make each listed slot ``slot_in[k]`` an active solid sphere of ``radius_in[k]`` [m] and ``density``
+    [kg/m³] at ``position_in[k]`` [m] with ``velocity_in[k]`` [m/s] (:func:`write_sphere_slot`; ``slots_out``
+    holds the slot's size and mass in the Model and its motion in the State). Shapes: the inputs [k]."""
+    k = wp.tid()
+    write_sphere_slot(slots_out, slot_in[k], radius_in[k], density, position_in[k], velocity_in[k])
 
 
 @wp.struct

@@ -67,34 +67,31 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 import warp as wp
 
 from warpdem.engine.bodies import Kinematics, add_mesh_body
 from warpdem.engine.builder import ModelBuilder
+from warpdem.engine.clumps import rotation_to_quaternion
 from warpdem.engine.contact_model import ContactModel
-from warpdem.errors import ParameterError
-from warpdem.geometry import mesh_parts, metering_device_geometry
 from warpdem.engine.insertion import DeviceFeeder, slot_capacity
-from warpdem.scenes.params import ParamSet, ParamSpec, check_shared, contact_specs, register_params, time_step_spec
-from warpdem.scenes.metering_outputs import TORQUE_CONVENTION
 from warpdem.engine.particles import BoxRegion, Factory, paper_size_distribution
-from warpdem.scenes.scene import Measurement, Scene, SceneOutputs, Simulation
-from warpdem.scenes.materials import (
-    FERTILIZER,
-    GROUND,
-    MACHINE_MATERIALS,
-    MATERIAL_NAMES,
-    MATERIALS,
-    add_ground_material,
-    add_paper_materials,
-    softened_fertilizer,
-)
-from warpdem.scenes.measure import cvfu
 from warpdem.engine.sensors import CylinderGate, PlaneGate
 from warpdem.engine.solver import Solver
 from warpdem.engine.timestep import TimeStepAdvice
+from warpdem.errors import ParameterError
+from warpdem.geometry import MeteringDeviceParams, mesh_parts, metering_device_geometry
+from warpdem.geometry.metering import housing_outline
+from warpdem.io.geometry import BodyMesh
+from warpdem.kernels.sensors import record_landings
+from warpdem.scenes.materials import (FERTILIZER, GROUND, MACHINE_MATERIALS, MATERIAL_NAMES, MATERIALS,
+                                      add_ground_material, add_paper_materials, softened_fertilizer)
+from warpdem.scenes.measure import cvfu
+from warpdem.scenes.metering_outputs import TORQUE_CONVENTION, write_outputs
+from warpdem.scenes.params import ParamSet, ParamSpec, check_shared, contact_specs, register_params, time_step_spec
+from warpdem.scenes.scene import Measurement, Scene, SceneOutputs, Simulation
 
 G = 9.81
 HOOK_INTERVAL = 1e-3
@@ -190,8 +187,6 @@ def factory_box(geometry: dict, device: dict, height: float, depth: float, span:
     above its outlet: the frustum's cross-section grows linearly from the outlet slot (housing width in x,
     inlet width in y) to the square top over the sloped height, then stays (the rim). ``span="wheel"`` keeps
     only its part over the fluted wheel, x in [0, L], so no fertilizer is generated over the blocking wheel."""
-    from warpdem.geometry import MeteringDeviceParams
-
     d = MeteringDeviceParams.from_dict(device)
     lo_mesh, hi_mesh = geometry["hopper"].mesh.bounds
     z0 = float(lo_mesh[2])
@@ -265,8 +260,6 @@ class LandingRecorder:
     def sample(self, t: float, q, active, radius, mass) -> None:
         """Record new landings at time ``t`` [s] from positions q [n, 3] m, active [n], radius [n] m, mass [n] kg
         (Warp arrays on the recorder's device, or NumPy arrays, copied there)."""
-        from warpdem.kernels.sensors import record_landings
-
         def dev(x, dtype):
             return x if isinstance(x, wp.array) else wp.array(np.asarray(x), dtype=dtype, device=self.device)
 
@@ -373,8 +366,6 @@ class MeteringScene(Scene):
 
     def write_outputs(self, out, results, worlds, seeds):
         """cell_masses.csv, mass_flow.csv and mass_flow_torque.png (:mod:`warpdem.scenes.metering_outputs`)."""
-        from warpdem.scenes.metering_outputs import write_outputs
-
         return write_outputs(out, results, worlds, seeds)
 
     def build(self, worlds, seeds, device=None) -> Simulation:
@@ -386,50 +377,12 @@ class MeteringScene(Scene):
         b = ModelBuilder(W)
         b.gravity = (0.0, 0.0, -G)
         b.add_material(fertilizer)  # before add_paper_materials, which adds only the materials still missing
-
-        geometries, devices, cache = [], [], {}
-        factories, slots, ground_z, ground_v, outlets, bodies = [], [], [], [], [], []
-        r_max = 0.5 * sizes.diameter_max
-        total_mass = 1e-3 * p0["fertilizer_mass_g"]
-        capacity = slot_capacity(sizes, total_mass, fertilizer.density)
-        for w, p in enumerate(worlds):
-            add_paper_materials(b, p, w, main=p["material"])
-            add_ground_material(b, p, w)
-            dev = device_params(p)
-            key = tuple(sorted(dev.items()))
-            if key not in cache:
-                cache[key] = metering_device_geometry(dev)
-            geom = cache[key]
-            geometries.append(geom)
-            devices.append(dev)
-            omega = p["shaft_speed_rpm"] * 2.0 * math.pi / 60.0
-            axis = geom["wheel_axis"]
-            world_bodies = []
-            for name, part in mesh_parts(geom).items():
-                material = p["material"] if name == "wheel" else part.material
-                kin = Kinematics.rotate(axis.point, axis.direction, omega) if part.role == "rotating" else None
-                verts = np.asarray(part.mesh.vertices, np.float64)
-                faces = np.asarray(part.mesh.faces, np.int64)
-                add_mesh_body(b, (verts, faces), material, world=w, kinematics=kin, name=name)
-                world_bodies.append((name, verts, faces, part.role == "rotating"))
-            bodies.append(world_bodies)
-            outlet = geom["outlet"]
-            outlets.append(outlet)
-            z_g = float(outlet.center[2]) - 1e-3 * p["ground_drop_mm"]
-            v = p["forward_speed_m_per_s"]
-            b.add_plane((0.0, 0.0, z_g), (0.0, 0.0, 1.0), GROUND, world=w, velocity=(0.0, -v, 0.0))
-            ground_z.append(z_g)
-            ground_v.append(v)
-            region = factory_box(geom, dev, 1e-3 * p["factory_height_mm"], 1e-3 * p["factory_depth_mm"],
-                                 p["factory_span"])
-            factories.append(Factory(region, sizes, fertilizer.density, rate=p["generation_rate_kg_per_s"],
-                                     total_mass=total_mass, total_count=capacity, seed=int(seeds[w]), world=w))
-            slots.append(b.add_factory(factories[-1], capacity, r_max, FERTILIZER))
-
-        lo = np.min([g["hopper"].mesh.bounds[0] for g in geometries], axis=0)
-        hi = np.max([g["hopper"].mesh.bounds[1] for g in geometries], axis=0)
-        y_out = min(float(o.center[1]) for o in outlets)
-        b.set_domain((lo[0] - 0.05, y_out - RUNOUT, min(ground_z) - 0.02), (hi[0] + 0.05, hi[1] + 0.05, hi[2] + 0.05))
+        capacity = slot_capacity(sizes, 1e-3 * p0["fertilizer_mass_g"], fertilizer.density)
+        cache = {}
+        built = [add_world(b, p, w, int(seeds[w]), fertilizer, sizes, capacity, cache) for w, p in enumerate(worlds)]
+        outlets = [x.geometry["outlet"] for x in built]
+        ground_z = [x.ground_height for x in built]
+        set_domain(b, [x.geometry for x in built], outlets, ground_z)
         model, state = b.finalize(device, rolling_model="epsd")
 
         walls = [MATERIALS[m] for m in MACHINE_MATERIALS] + [b.materials.materials[b.materials.index(GROUND)]]
@@ -438,34 +391,25 @@ class MeteringScene(Scene):
         solver = Solver(model, state, dt=dt, force_dt=True)  # checked above against the smallest particle
         stage = b.stages[0].stage
 
-        gate_z = min(float(o.center[2]) for o in outlets) - GATE_DROP
-        y0 = min(float(o.center[1] - o.size[1] / 2) for o in outlets) - 0.01
-        y1 = max(float(o.center[1] + o.size[1] / 2) for o in outlets) + 0.01
-        cx = float(outlets[0].center[0])
-        half_x = max(o.size[0] for o in outlets) / 2 + 0.01
-        gate = PlaneGate((cx, 0.5 * (y0 + y1), gate_z), (0.0, 0.0, -1.0), (half_x, 0.5 * (y1 - y0)),
-                         u_axis=(1.0, 0.0, 0.0), world_count=W, device=model.device)
-        wheel, wheel_bottom = discharge_gate(devices, W, model.device)
-        feeder = DeviceFeeder(model, factories, slots, HOOK_INTERVAL)
-        landing = LandingRecorder(model, ground_z, ground_v)
+        gate, gate_z = outlet_gate(outlets, W, model.device)
+        wheel, wheel_bottom = discharge_gate([x.device for x in built], W, model.device)
+        factories = [x.factory for x in built]
+        feeder = DeviceFeeder(model, factories, [x.slots for x in built], HOOK_INTERVAL)
+        landing = LandingRecorder(model, ground_z, [x.ground_speed for x in built])
 
         sim = Simulation(model, state, solver, list(worlds), list(seeds), duration=max(map(run_duration, worlds)),
                          hook_interval=HOOK_INTERVAL)
         stage_gates = {"wheel": StageGate(wheel, [wheel_bottom] * W), "outlet": StageGate(gate, [gate_z] * W)}
         sim.outputs = MeteringOutputs(factories=factories, feeder=feeder, mesh_stage=stage, rotating_bodies=ROTATING,
                                       outlets=outlets, ground_height=ground_z, advice=advice, landing=landing,
-                                      gate=gate, geometries=geometries, gate_z=gate_z, stage_gates=stage_gates)
-
-        def sample_gate(s):  # every stage gate, including those an effect adds after the build
-            for g in s.outputs.stage_gates.values():
-                g.gate.sample(s.state.time, s.state.particle_q, particle_mass=s.model.particle_mass,
-                              particle_world=s.model.particle_world, particle_active=s.state.particle_active,
-                              read=False)
+                                      gate=gate, geometries=[x.geometry for x in built], gate_z=gate_z,
+                                      stage_gates=stage_gates)
 
         def record_torque(s):
             stage.record(s.solver)
 
-        sim.hooks += [feeder, landing, sample_gate, record_torque]
+        sim.hooks += [feeder, landing, sample_stage_gates, record_torque]
+        bodies = [x.bodies for x in built]
         sim.bodies = lambda: body_meshes(stage, bodies, state.time)
         return sim
 
@@ -542,6 +486,85 @@ class MeteringScene(Scene):
         return out
 
 
+class MeteringWorld(NamedTuple):
+    """What :func:`add_world` adds for one world: its device geometry and parameters, its ground, its factory."""
+
+    geometry: dict
+    """:func:`warpdem.geometry.metering_device_geometry` of the world's device."""
+    device: dict
+    """Its :class:`~warpdem.geometry.MeteringDeviceParams` fields (:func:`device_params`)."""
+    ground_height: float
+    """Height z of the ground plane [m], ``ground_drop_mm`` below the outlet."""
+    ground_speed: float
+    """Speed of the ground surface towards −y [m/s] (the forward speed)."""
+    factory: Factory
+    slots: np.ndarray
+    """The particle slots reserved for the factory."""
+    bodies: list
+    """(name, vertices [v, 3] m, faces [t, 3], rotating) of each mesh body, for the frames."""
+
+
+def add_world(b: ModelBuilder, p, w: int, seed: int, fertilizer, sizes, capacity: int, cache: dict) -> MeteringWorld:
+    """World ``w`` of parameters ``p``: the study's materials and the ground's, the device's parts as mesh bodies
+    (the wheel of ``material`` and the blocking wheel turning with the shaft), the moving ground plane and the
+    fertilizer factory (``fertilizer`` of the size distribution ``sizes``) with ``capacity`` reserved slots.
+    ``cache`` shares one geometry among worlds of the same device parameters."""
+    add_paper_materials(b, p, w, main=p["material"])
+    add_ground_material(b, p, w)
+    dev = device_params(p)
+    key = tuple(sorted(dev.items()))
+    if key not in cache:
+        cache[key] = metering_device_geometry(dev)
+    geom = cache[key]
+    omega = p["shaft_speed_rpm"] * 2.0 * math.pi / 60.0
+    axis = geom["wheel_axis"]
+    world_bodies = []
+    for name, part in mesh_parts(geom).items():
+        material = p["material"] if name == "wheel" else part.material
+        kin = Kinematics.rotate(axis.point, axis.direction, omega) if part.role == "rotating" else None
+        verts = np.asarray(part.mesh.vertices, np.float64)
+        faces = np.asarray(part.mesh.faces, np.int64)
+        add_mesh_body(b, (verts, faces), material, world=w, kinematics=kin, name=name)
+        world_bodies.append((name, verts, faces, part.role == "rotating"))
+    z_g = float(geom["outlet"].center[2]) - 1e-3 * p["ground_drop_mm"]
+    v = p["forward_speed_m_per_s"]
+    b.add_plane((0.0, 0.0, z_g), (0.0, 0.0, 1.0), GROUND, world=w, velocity=(0.0, -v, 0.0))
+    region = factory_box(geom, dev, 1e-3 * p["factory_height_mm"], 1e-3 * p["factory_depth_mm"], p["factory_span"])
+    factory = Factory(region, sizes, fertilizer.density, rate=p["generation_rate_kg_per_s"],
+                      total_mass=1e-3 * p["fertilizer_mass_g"], total_count=capacity, seed=seed, world=w)
+    slots = b.add_factory(factory, capacity, 0.5 * sizes.diameter_max, FERTILIZER)
+    return MeteringWorld(geom, dev, z_g, v, factory, slots, world_bodies)
+
+
+def set_domain(b: ModelBuilder, geometries: list[dict], outlets: list, ground_z: list[float]) -> None:
+    """The domain: the hoppers' extent in x and above, from the ground (20 mm below the lowest) and
+    :data:`RUNOUT` downstream of the outlets (landed particles ride out of it and are dropped)."""
+    lo = np.min([g["hopper"].mesh.bounds[0] for g in geometries], axis=0)
+    hi = np.max([g["hopper"].mesh.bounds[1] for g in geometries], axis=0)
+    y_out = min(float(o.center[1]) for o in outlets)
+    b.set_domain((lo[0] - 0.05, y_out - RUNOUT, min(ground_z) - 0.02), (hi[0] + 0.05, hi[1] + 0.05, hi[2] + 0.05))
+
+
+def outlet_gate(outlets: list, world_count: int, device=None) -> tuple[PlaneGate, float]:
+    """The outlet's stage gate: a :class:`~warpdem.engine.sensors.PlaneGate` facing down :data:`GATE_DROP` below
+    the lowest outlet, 10 mm wider than the outlets on every side. Returns (gate, its height z [m])."""
+    gate_z = min(float(o.center[2]) for o in outlets) - GATE_DROP
+    y0 = min(float(o.center[1] - o.size[1] / 2) for o in outlets) - 0.01
+    y1 = max(float(o.center[1] + o.size[1] / 2) for o in outlets) + 0.01
+    cx = float(outlets[0].center[0])
+    half_x = max(o.size[0] for o in outlets) / 2 + 0.01
+    gate = PlaneGate((cx, 0.5 * (y0 + y1), gate_z), (0.0, 0.0, -1.0), (half_x, 0.5 * (y1 - y0)),
+                     u_axis=(1.0, 0.0, 0.0), world_count=world_count, device=device)
+    return gate, gate_z
+
+
+def sample_stage_gates(sim) -> None:
+    """The hook sampling every stage gate of ``sim``, including those an effect adds after the build."""
+    for g in sim.outputs.stage_gates.values():
+        g.gate.sample(sim.state.time, sim.state.particle_q, particle_mass=sim.model.particle_mass,
+                      particle_world=sim.model.particle_world, particle_active=sim.state.particle_active, read=False)
+
+
 def stage_window(sampling_start: float, strip_time: float, height: float, ground_height: float) -> tuple:
     """(start, end) [s] of the discharge through a gate at ``height`` [m] that the strip samples: the strip's
     ``strip_time`` [s] from ``sampling_start`` [s], earlier by the free fall from rest from the gate to the ground
@@ -567,8 +590,6 @@ def discharge_gate(devices: list[dict], world_count: int, device=None) -> tuple[
     side up to the baffle. Its net outward mass is what the grooves discharge: the seals and the baffle leave
     granules no other way from the inlet to the outlet, and the inlet's arc, where the grooves fill, is left
     out. Returns (gate, z [m] of the wheel's lowest point)."""
-    from warpdem.geometry.metering import MeteringDeviceParams, housing_outline
-
     layouts = set()
     for dev in devices:
         d = MeteringDeviceParams.from_dict(dev)
@@ -616,9 +637,6 @@ def shaft_torque(stage, world: int) -> tuple[np.ndarray, np.ndarray]:
 
 def body_meshes(stage, bodies, time: float):
     """io.BodyMesh of every body of every world at ``time`` [s] (the wheel turned by its kinematics)."""
-    from warpdem.engine.clumps import rotation_to_quaternion
-    from warpdem.io.frames import BodyMesh
-
     out = []
     for w, world_bodies in enumerate(bodies):
         for name, verts, faces, rotating in world_bodies:

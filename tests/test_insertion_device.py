@@ -162,11 +162,10 @@ def test_device_feeder_refuses_what_it_cannot_place():
 
 @pytest.mark.skipif(90 not in wp.get_cuda_supported_archs(), reason="this Warp has no NVRTC for sm_90")
 def test_placement_and_sensor_kernels_generate_cuda_code(tmp_path):
-    """The same kernels run on CUDA: the placement, activation and device-sensor modules compile to sm_90 PTX
-    (NVRTC, no GPU needed)."""
-    import warpdem.engine.insertion
+    """The same kernels run on CUDA: the placement and activation module and the device-sensor module compile to
+    sm_90 PTX (NVRTC, no GPU needed)."""
     from warpdem.kernels import insertion, sensors
 
-    for module in (insertion, sensors, warpdem.engine.insertion):
+    for module in (insertion, sensors):
         paths = wp.compile_aot_module(module, arch=90, use_ptx=True, module_dir=tmp_path)
         assert paths and all(Path(p).stat().st_size > 0 for p in paths)

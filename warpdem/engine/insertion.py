@@ -14,26 +14,10 @@ import math
 import numpy as np
 import warp as wp
 
+from warpdem.engine.particles import BoxRegion, CylinderRegion
 from warpdem.errors import CapacityError, ParameterError, check_range
-from warpdem.kernels.insertion import FactoryQueue, PlacementGrid, SphereSlots, write_sphere_slot
-
-wp.set_module_options({"enable_backward": False})
-
-
-@wp.kernel
-def _activate_slots(
-    # Model:
-    density: float,
-    # State in:
-    slot_in: wp.array(dtype=wp.int32),
-    position_in: wp.array(dtype=wp.vec3),
-    velocity_in: wp.array(dtype=wp.vec3),
-    radius_in: wp.array(dtype=float),
-    # State out (and the slots' size and mass in the Model):
-    slots_out: SphereSlots,
-):
-    k = wp.tid()
-    write_sphere_slot(slots_out, slot_in[k], radius_in[k], density, position_in[k], velocity_in[k])
+from warpdem.kernels import insertion as kins
+from warpdem.kernels.insertion import REGION_BOX, REGION_CYLINDER, FactoryQueue, PlacementGrid, SphereSlots
 
 
 def sphere_slots(model, state) -> SphereSlots:
@@ -87,7 +71,7 @@ def activate_particles(model, state, idx, position, velocity, radius, density: f
         raise ParameterError("idx", int(idx[np.flatnonzero(active)[0]]), "inactive (reserved) slots")
     device = model.device
     wp.launch(
-        _activate_slots, k,
+        kins.activate_slots, k,
         inputs=[float(density), wp.array(idx.astype(np.int32), dtype=wp.int32, device=device),
                 wp.array(pos.astype(np.float32), dtype=wp.vec3, device=device),
                 wp.array(np.ascontiguousarray(vel, dtype=np.float32), dtype=wp.vec3, device=device),
@@ -191,8 +175,6 @@ class DeviceFeeder:
     the smallest spheres; a fuller cell blocks placement around it rather than risk an overlap)."""
 
     def __init__(self, model, factories, slots, interval: float, rounds: int = 10):
-        from warpdem.engine.particles import BoxRegion, CylinderRegion
-
         if len(factories) != len(slots):
             raise ParameterError("slots", len(slots), f"one slot array per factory ({len(factories)})")
         self.factories = list(factories)
@@ -202,29 +184,47 @@ class DeviceFeeder:
         self.device = model.device
         self.particle_count = model.particle_count
         self.done_placing = False
-        world = model.particle_world.numpy()
-        W = model.world_count
-        slot_particle, slot_factory, slot_cum, slot_radius = [], [], [], []
+        queues, regions, bounds = self._draw_queues(model.particle_world.numpy())
+        r_model = float(model.particle_radius.numpy().max()) if model.particle_count else 0.0
+        reach = [max(f.size_distribution.diameter_max, 0.5 * f.size_distribution.diameter_max + r_model) + f.gap
+                 for f in self.factories]
+        self.cell_size = max(reach) * (1.0 + 1e-6) if reach else 1.0
+        """Edge of the placement grid's cells [m]."""
+        self.gap = max((float(f.gap) for f in self.factories), default=0.0)
+        """Surface gap kept between a placed sphere and any other [m]: the largest any factory asks for."""
+        grid_lo, grid_dims, grid_start, cells = self._grid_layout(bounds, model.world_count)
+        self.cell_count = cells
+        """Cells of every world's placement grid together."""
+        self._slot_particle_host = _concatenate(queues["particle"], np.int64)
+        self._slot_factory_host = _concatenate(queues["factory"], np.int64)
+        self.queue_length = self._slot_particle_host.size
+        """Particles the factories will deliver, all of them together."""
+        with wp.ScopedDevice(self.device):
+            self.queue = self._device_queue(queues, regions)  # does not change during the run (not checkpointed)
+            self.grid = PlacementGrid()
+            self.grid.world_lo = wp.array(grid_lo.astype(np.float32), dtype=wp.vec3)
+            self.grid.world_dims = wp.array(grid_dims, dtype=wp.vec3i)
+            self.grid.world_start = wp.array(grid_start, dtype=wp.int32)
+            self.grid.inv_cell = 1.0 / self.cell_size
+            self.grid.cell_capacity = self.CELL_CAPACITY
+            self._allocate_placement_state()
+        self._launches = None
+        self._due = np.zeros(len(self.factories), np.int64)
+
+    def _draw_queues(self, particle_world: np.ndarray):
+        """Check every factory (a box or cylinder region, a total, slots of its world, enough of them) and draw
+        its queue (:meth:`_draw_queue`). Returns the queues' slot, factory, cumulative mass [kg] and radius [m]
+        per factory, each factory's region row (kind, a, b, e1, e2, (radius, height)) and per world the bounds
+        (lo, hi) [m] of its factories' regions; keeps each queue's cumulative mass for :meth:`due_counts`."""
+        queues = {"particle": [], "factory": [], "cumulative_mass": [], "radius": []}
+        regions, bounds = [], {}
         self._queue_mass = []  # [factory] host copy of each queue's cumulative mass [kg], to know what is due
-        kinds, a, b, e1, e2, size, bounds = [], [], [], [], [], [], {}
         for f, (factory, s) in enumerate(zip(self.factories, self.slots)):
-            region = factory.region
-            if isinstance(region, BoxRegion):
-                kinds.append(0)
-                a.append(region.lo), b.append(region.hi), e1.append(np.zeros(3)), e2.append(np.zeros(3))
-                size.append((0.0, 0.0))
-            elif isinstance(region, CylinderRegion):
-                kinds.append(1)
-                a.append(region.base), b.append(region.axis), e1.append(region._e1), e2.append(region._e2)
-                size.append((region.radius, region.height))
-            else:
-                raise ParameterError(f"factories[{f}].region", type(region).__name__,
-                                     "BoxRegion or CylinderRegion for placement on the device",
-                                     "place a mesh region on the host with FactoryFeeder")
+            regions.append(_region_row(f, factory.region))
             if factory.total_mass is None and factory.total_count is None:
                 raise ParameterError(f"factories[{f}].total_mass", None,
                                      "a total_mass or total_count (the device queue is drawn in advance)")
-            if s.size and np.any(world[s] != factory.world):
+            if s.size and np.any(particle_world[s] != factory.world):
                 raise ParameterError(f"slots[{f}]", "slots of another world", f"slots of the factory's world {factory.world}")
             diameters = self._draw_queue(factory)
             if diameters.size > s.size:
@@ -234,86 +234,71 @@ class DeviceFeeder:
             cum = np.cumsum(factory.particle_mass(0.5 * diameters))
             self._queue_mass.append(cum)
             k = diameters.size
-            slot_particle.append(s[:k]), slot_factory.append(np.full(k, f)), slot_cum.append(cum)
-            slot_radius.append(0.5 * diameters)
-            lo, hi = (np.asarray(x, float) for x in region.bounds)
+            queues["particle"].append(s[:k])
+            queues["factory"].append(np.full(k, f))
+            queues["cumulative_mass"].append(cum)
+            queues["radius"].append(0.5 * diameters)
+            lo, hi = (np.asarray(x, float) for x in factory.region.bounds)
             if factory.world in bounds:
                 lo, hi = np.minimum(lo, bounds[factory.world][0]), np.maximum(hi, bounds[factory.world][1])
             bounds[factory.world] = (lo, hi)
-        r_model = float(model.particle_radius.numpy().max()) if model.particle_count else 0.0
-        reach = [max(f.size_distribution.diameter_max, 0.5 * f.size_distribution.diameter_max + r_model) + f.gap
-                 for f in self.factories]
-        self.cell_size = max(reach) * (1.0 + 1e-6) if reach else 1.0
-        """Edge of the placement grid's cells [m]."""
-        self.gap = max((float(f.gap) for f in self.factories), default=0.0)
-        """Surface gap kept between a placed sphere and any other [m]: the largest any factory asks for."""
-        grid_lo = np.zeros((W, 3))
-        grid_dims = np.zeros((W, 3), np.int32)
-        grid_start = np.full(W, -1, np.int32)
+        return queues, regions, bounds
+
+    def _grid_layout(self, bounds: dict, world_count: int):
+        """The placement grids over each world's region ``bounds`` (lo, hi) [m], one margin cell on every side:
+        corners [W, 3] m, cell counts [W, 3], first cells [W] (-1: no grid) and the total cell count."""
+        grid_lo = np.zeros((world_count, 3))
+        grid_dims = np.zeros((world_count, 3), np.int32)
+        grid_start = np.full(world_count, -1, np.int32)
         cells = 0
         for w, (lo, hi) in sorted(bounds.items()):
             grid_lo[w] = lo - self.cell_size
             grid_dims[w] = np.ceil((hi - lo) / self.cell_size).astype(np.int32) + 2
             grid_start[w] = cells
             cells += int(np.prod(grid_dims[w]))
-        self.cell_count = cells
-        """Cells of every world's placement grid together."""
-        cat = (lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dt))
-        self._slot_particle_host = cat(slot_particle, np.int64)
-        self._slot_factory_host = cat(slot_factory, np.int64)
-        F = self._slot_particle_host.size
-        self.queue_length = F
-        """Particles the factories will deliver, all of them together."""
-        dev = self.device
+        return grid_lo, grid_dims, grid_start, cells
 
-        def arr(x, dtype):
-            return wp.array(np.asarray(x), dtype=dtype, device=dev)
+    def _device_queue(self, queues: dict, regions: list) -> FactoryQueue:
+        """The :class:`FactoryQueue` on the device: the queued particles [queue] and the factories [factory]."""
+        fac, nf, F = self.factories, len(self.factories), self.queue_length
+        kinds, a, b, e1, e2, size = zip(*regions) if regions else ((),) * 6
+        q = FactoryQueue()
+        q.slot_particle = wp.array(self._slot_particle_host.astype(np.int32), dtype=wp.int32)
+        q.slot_rank = wp.array(np.concatenate([np.arange(c.size) for c in self._queue_mass]).astype(np.int32)
+                               if F else np.zeros(0, np.int32), dtype=wp.int32)
+        q.slot_factory = wp.array(self._slot_factory_host.astype(np.int32), dtype=wp.int32)
+        q.slot_world = wp.array(np.array([fac[f].world for f in self._slot_factory_host], np.int32), dtype=wp.int32)
+        q.slot_cumulative_mass = wp.array(_concatenate(queues["cumulative_mass"], np.float64), dtype=wp.float64)
+        q.slot_radius = wp.array(_concatenate(queues["radius"], np.float32), dtype=float)
+        # the device streams' seed: the factory generator's next draw (follows its seed, not its place in a batch)
+        q.factory_seed = wp.array(np.array([int(f.rng.integers(0, 2**31 - 1)) for f in fac], np.int32), dtype=wp.int32)
+        q.factory_rate = wp.array(np.array([-1.0 if f.rate is None else f.rate for f in fac], np.float64),
+                                  dtype=wp.float64)
+        q.factory_start = wp.array(np.array([f.start_time for f in fac], np.float64), dtype=wp.float64)
+        q.factory_density = wp.array(np.array([f.density for f in fac], np.float32), dtype=float)
+        q.factory_velocity = wp.array(np.array([f.velocity for f in fac], np.float32).reshape(nf, 3), dtype=wp.vec3)
+        q.region_kind = wp.array(np.array(kinds, np.int32), dtype=wp.int32)
+        for name, rows in (("region_a", a), ("region_b", b), ("region_e1", e1), ("region_e2", e2)):
+            setattr(q, name, wp.array(np.array(rows, np.float32).reshape(nf, 3), dtype=wp.vec3))
+        q.region_size = wp.array(np.array(size, np.float32).reshape(nf, 2), dtype=wp.vec2)
+        q.gap = self.gap
+        return q
 
-        fac = self.factories
-        nf = len(fac)
-        cap = self.CELL_CAPACITY
-        with wp.ScopedDevice(dev):
-            # what does not change during the run (rebuilt with the scene, not checkpointed)
-            q = self.queue = FactoryQueue()
-            q.slot_particle = arr(self._slot_particle_host.astype(np.int32), wp.int32)
-            q.slot_rank = arr(np.concatenate([np.arange(c.size) for c in self._queue_mass]).astype(np.int32)
-                              if F else np.zeros(0, np.int32), wp.int32)
-            q.slot_factory = arr(self._slot_factory_host.astype(np.int32), wp.int32)
-            q.slot_world = arr(np.array([fac[f].world for f in self._slot_factory_host], np.int32), wp.int32)
-            q.slot_cumulative_mass = arr(cat(slot_cum, np.float64), wp.float64)
-            q.slot_radius = arr(cat(slot_radius, np.float32), float)
-            # the device streams' seed: the factory generator's next draw (follows its seed, not its place in a batch)
-            q.factory_seed = arr(np.array([int(f.rng.integers(0, 2**31 - 1)) for f in fac], np.int32), wp.int32)
-            q.factory_rate = arr(np.array([-1.0 if f.rate is None else f.rate for f in fac], np.float64), wp.float64)
-            q.factory_start = arr(np.array([f.start_time for f in fac], np.float64), wp.float64)
-            q.factory_density = arr(np.array([f.density for f in fac], np.float32), float)
-            q.factory_velocity = arr(np.array([f.velocity for f in fac], np.float32).reshape(nf, 3), wp.vec3)
-            q.region_kind = arr(np.array(kinds, np.int32), wp.int32)
-            q.region_a = arr(np.array(a, np.float32).reshape(nf, 3), wp.vec3)
-            q.region_b = arr(np.array(b, np.float32).reshape(nf, 3), wp.vec3)
-            q.region_e1 = arr(np.array(e1, np.float32).reshape(nf, 3), wp.vec3)
-            q.region_e2 = arr(np.array(e2, np.float32).reshape(nf, 3), wp.vec3)
-            q.region_size = arr(np.array(size, np.float32).reshape(nf, 2), wp.vec2)
-            q.gap = self.gap
-            g = self.grid = PlacementGrid()
-            g.world_lo = arr(grid_lo.astype(np.float32), wp.vec3)
-            g.world_dims = arr(grid_dims, wp.vec3i)
-            g.world_start = arr(grid_start, wp.int32)
-            g.inv_cell = 1.0 / self.cell_size
-            g.cell_capacity = cap
-            # the placement state (checkpointed)
-            self.slot_placed = wp.zeros(F, dtype=wp.int32)
-            self.slot_attempts = wp.zeros(F, dtype=wp.int32)
-            self.slot_time = wp.full(F, math.nan, dtype=wp.float64)
-            self.factory_placed = wp.zeros(max(nf, 1), dtype=wp.int32)
-            self.candidate_q = wp.zeros(F, dtype=wp.vec3)
-            self.candidate_ok = wp.zeros(F, dtype=wp.int32)
-            self.grid_count = wp.zeros(max(cells, 1), dtype=wp.int32)
-            self.grid_item = wp.zeros(max(cells, 1) * cap, dtype=wp.int32)
-            self.candidate_count = wp.zeros(max(cells, 1), dtype=wp.int32)
-            self.candidate_item = wp.zeros(max(cells, 1) * cap, dtype=wp.int32)
-        self._launches = None
-        self._due = np.zeros(len(self.factories), np.int64)
+    def _allocate_placement_state(self) -> None:
+        """The placement state (checkpointed): per queued particle [queue] whether it is placed, its attempts, when
+        it was placed [s], its candidate centre [m] and whether that was accepted; per factory the count placed;
+        the particle and candidate grids' counts [cells] and items [cells · capacity]."""
+        F, nf, cells, cap = self.queue_length, len(self.factories), self.cell_count, self.CELL_CAPACITY
+        self.slot_placed = wp.zeros(F, dtype=wp.int32)
+        self.slot_attempts = wp.zeros(F, dtype=wp.int32)
+        self.slot_time = wp.full(F, math.nan, dtype=wp.float64)
+        self.factory_placed = wp.zeros(max(nf, 1), dtype=wp.int32)
+        self.candidate_q = wp.zeros(F, dtype=wp.vec3)
+        self.candidate_ok = wp.zeros(F, dtype=wp.int32)
+        self.grid_count = wp.zeros(max(cells, 1), dtype=wp.int32)
+        self.grid_item = wp.zeros(max(cells, 1) * cap, dtype=wp.int32)
+        self.candidate_count = wp.zeros(max(cells, 1), dtype=wp.int32)
+        self.candidate_item = wp.zeros(max(cells, 1) * cap, dtype=wp.int32)
 
     @staticmethod
     def _draw_queue(factory) -> np.ndarray:
@@ -334,8 +319,6 @@ class DeviceFeeder:
 
     def _record(self, model, state):
         """The launches of one call, recorded once (only the times change between calls)."""
-        from warpdem.kernels import insertion as kins
-
         F = self.queue_length
         q, g = self.queue, self.grid
 
@@ -421,6 +404,22 @@ class DeviceFeeder:
         out = np.full(self.particle_count, math.nan)
         out[self._slot_particle_host] = self.slot_time.numpy()
         return out
+
+
+def _concatenate(parts: list, dtype) -> np.ndarray:
+    return np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype)
+
+
+def _region_row(f: int, region) -> tuple:
+    """Factory ``f``'s region as the device queue holds it: (kind, a, b, e1, e2, (radius, height)); a box by its
+    corners, a cylinder by its base, unit axis, radial axes, radius and height."""
+    if isinstance(region, BoxRegion):
+        return (int(REGION_BOX), region.lo, region.hi, np.zeros(3), np.zeros(3), (0.0, 0.0))
+    if isinstance(region, CylinderRegion):
+        return (int(REGION_CYLINDER), region.base, region.axis, region._e1, region._e2, (region.radius, region.height))
+    raise ParameterError(f"factories[{f}].region", type(region).__name__,
+                         "BoxRegion or CylinderRegion for placement on the device",
+                         "place a mesh region on the host with FactoryFeeder")
 
 
 def slot_capacity(size_distribution, total_mass: float, density: float, margin: float = 0.05) -> int:

@@ -212,10 +212,62 @@ def housing_outline(p: MeteringDeviceParams) -> dict:
     validate_fluted_wheel(p.wheel)
     d_min = positive("particle_diameter_min", p.particle_diameter_min)
     d_max = check_range("particle_diameter_max", p.particle_diameter_max, d_min, None)
-    passage = PASSAGE_FACTOR * d_max
     r = p.wheel.outer_diameter / 2
+    walls = _housing_walls(p, r, d_min, d_max)
+    hinge, tip, phi1, lf = _flap_layout(p, r, walls, d_max)
+    baffle, cb = _baffle_layout(p, r, walls, d_min, d_max)
+    w, z_top, rho = walls.inlet_width, walls.z_top, r + walls.seal
+    n_arc = max(4, int(np.ceil((phi1 - walls.brush_angle) / np.radians(5.0))))
+    phi = np.linspace(walls.brush_angle, phi1, n_arc + 1)
+    left = np.concatenate([[[-w / 2, z_top], [walls.wall_minus_y, z_top], walls.brush_out],
+                           np.column_stack([rho * np.cos(phi), rho * np.sin(phi)]), [hinge]])
+    z_foot = min(hinge[1] - lf / 2, tip[1] - 0.005)
+    y_r = walls.wall_plus_y
+    right = np.array([[y_r, z_foot], [y_r, z_top], [w / 2, z_top]])
+    passages = {
+        "inlet": w,
+        "chamber": _segment_clearance(left[1], left[2], r),
+        "top": min(_segment_clearance(left[0], left[1], r), _segment_clearance(right[1], right[2], r)),
+        "right": _segment_clearance(right[0], right[1], r),
+        "flap": _segment_clearance(hinge, tip, r),
+        "outlet": float(y_r - tip[0]),
+        "seal": walls.seal,
+        "baffle": cb,
+    }
+    return {
+        "left": left, "right": right, "chamber": np.concatenate([left, [tip], right]), "hinge": hinge,
+        "flap_tip": tip, "right_wall_foot": right[0], "brush": np.stack([walls.brush_out, left[3]]),
+        "baffle": baffle, "seal_deg": (float(np.degrees(walls.brush_angle)), float(np.degrees(phi1))),
+        "z_top": z_top, "passages": passages,
+    }
+
+
+class _HousingWalls(NamedTuple):
+    """The checked layout of the housing's walls around the tip circle (section (y, z), lengths [m])."""
+
+    passage: float
+    """Narrowest gap allowed on the particle path, ``PASSAGE_FACTOR`` largest diameters."""
+    seal: float
+    """Gap from the tip circle to the brush edge and the housing arc below it (``wheel_clearance``)."""
+    brush_angle: float
+    """Angle of the brush from +y towards +z [rad]."""
+    brush_out: np.ndarray
+    """The brush's wall end (y, z), on the -y wall ``chamber_gap`` from the tip circle."""
+    wall_minus_y: float
+    """y of the -y wall above the brush."""
+    wall_plus_y: float
+    """y of the +y wall, ``right_gap`` from the tip circle."""
+    z_top: float
+    """Height of the housing top, ``inlet_height`` above the tip circle."""
+    inlet_width: float
+    """Width of the inlet slot across the axis."""
+
+
+def _housing_walls(p: MeteringDeviceParams, r: float, d_min: float, d_max: float) -> _HousingWalls:
+    """The seal, the chamber, the brush, the two side walls, the top and the inlet around the tip circle of radius
+    ``r`` [m], each gap checked against the particle diameters ``d_min`` and ``d_max`` [m]."""
+    passage = PASSAGE_FACTOR * d_max
     c = _seal_or_clearance("wheel_clearance", p.wheel_clearance, d_min, d_max)
-    rho = r + c
     g_chamber = check_range("chamber_gap", p.chamber_gap, max(passage, c), None, lo_open=c >= passage)
     g_right = check_range("right_gap", p.right_gap, passage, None)
     phi0 = np.radians(check_range("brush_angle_deg", p.brush_angle_deg, 90.0, 180.0, lo_open=True))
@@ -227,9 +279,18 @@ def housing_outline(p: MeteringDeviceParams) -> dict:
         raise ParameterError("brush_angle_deg", p.brush_angle_deg, f"a value in ({lowest:g}, 180] deg",
                              "the brush's wall end must lie below the housing top")
     w = check_range("inlet_width", p.inlet_width, passage, 2 * min(-y_w, y_r), hi_open=True)
+    return _HousingWalls(passage, c, phi0, brush_out, y_w, y_r, z_top, w)
+
+
+def _flap_layout(p: MeteringDeviceParams, r: float, walls: _HousingWalls, d_max: float):
+    """The flap's hinge and tip (y, z) [m], the end of the seal arc [rad, from +y, past 2 pi] and the flap's
+    length [m]. The flap keeps ``CLEARANCE_FACTOR`` largest diameters from the wheel (else the accepted range of
+    ``flap_angle_deg`` is searched in 0.1 deg steps and named) and leaves an outlet of at least the passage to the
+    +y wall."""
+    c = walls.seal
     g_flap = check_range("flap_gap", p.flap_gap, max(CLEARANCE_FACTOR * d_max, c), None,
                          lo_open=c >= CLEARANCE_FACTOR * d_max)
-    y_h = check_range("hinge_y", p.hinge_y, y_w, 0.0, lo_open=True, hi_open=True)
+    y_h = check_range("hinge_y", p.hinge_y, walls.wall_minus_y, 0.0, lo_open=True, hi_open=True)
     hinge = np.array([y_h, -(r + g_flap)])
     phi1 = np.arctan2(hinge[1], hinge[0]) + 2 * np.pi  # the seal's end, on the radial line through the hinge
     lf = positive("flap_length", p.flap_length)
@@ -249,39 +310,22 @@ def housing_outline(p: MeteringDeviceParams) -> dict:
                              f"the flap must stay {flap_gap_min:g} m ({CLEARANCE_FACTOR:g} x the largest particle) "
                              f"from the wheel with flap_gap = {g_flap:g} m, hinge_y = {y_h:g} m, "
                              f"flap_length = {lf:g} m")
-    if y_r - tip[0] < passage:
-        longest = (y_r - passage - y_h) / np.cos(np.radians(alpha))
+    if walls.wall_plus_y - tip[0] < walls.passage:
+        longest = (walls.wall_plus_y - walls.passage - y_h) / np.cos(np.radians(alpha))
         raise ParameterError("flap_length", lf, f"a value in (0, {longest:g}] m",
-                             f"the outlet between the flap tip and the +y wall must stay >= {passage:g} m")
-    # the baffle: radial, under the inlet's +y edge, its edge baffle_clearance from the tip circle
-    top_edge = np.array([w / 2, z_top])
+                             f"the outlet between the flap tip and the +y wall must stay >= {walls.passage:g} m")
+    return hinge, tip, phi1, lf
+
+
+def _baffle_layout(p: MeteringDeviceParams, r: float, walls: _HousingWalls, d_min: float, d_max: float):
+    """The baffle (its wall end, then its edge by the wheel; (y, z) [m]) and its clearance [m]: radial, under the
+    inlet's +y edge, its edge ``baffle_clearance`` from the tip circle (a second seal)."""
+    top_edge = np.array([walls.inlet_width / 2, walls.z_top])
     cb = _seal_or_clearance("baffle_clearance", p.baffle_clearance, d_min, d_max)
     if r + cb >= np.linalg.norm(top_edge):
         raise ParameterError("baffle_clearance", cb, f"a value below {np.linalg.norm(top_edge) - r:g} m",
                              "the baffle runs from the inlet's +y edge towards the wheel")
-    baffle = np.stack([top_edge, (r + cb) * top_edge / np.linalg.norm(top_edge)])
-    n_arc = max(4, int(np.ceil((phi1 - phi0) / np.radians(5.0))))
-    phi = np.linspace(phi0, phi1, n_arc + 1)
-    left = np.concatenate([[[-w / 2, z_top], [y_w, z_top], brush_out],
-                           np.column_stack([rho * np.cos(phi), rho * np.sin(phi)]), [hinge]])
-    z_foot = min(hinge[1] - lf / 2, tip[1] - 0.005)
-    right = np.array([[y_r, z_foot], [y_r, z_top], [w / 2, z_top]])
-    passages = {
-        "inlet": w,
-        "chamber": _segment_clearance(left[1], left[2], r),
-        "top": min(_segment_clearance(left[0], left[1], r), _segment_clearance(right[1], right[2], r)),
-        "right": _segment_clearance(right[0], right[1], r),
-        "flap": _segment_clearance(hinge, tip, r),
-        "outlet": float(y_r - tip[0]),
-        "seal": c,
-        "baffle": cb,
-    }
-    return {
-        "left": left, "right": right, "chamber": np.concatenate([left, [tip], right]), "hinge": hinge,
-        "flap_tip": tip, "right_wall_foot": right[0], "brush": np.stack([brush_out, left[3]]),
-        "baffle": baffle, "seal_deg": (float(np.degrees(phi0)), float(np.degrees(phi1))), "z_top": z_top,
-        "passages": passages,
-    }
+    return np.stack([top_edge, (r + cb) * top_edge / np.linalg.norm(top_edge)]), cb
 
 
 def flow_passages(params: MeteringDeviceParams | dict | None = None) -> dict:

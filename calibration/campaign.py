@@ -29,7 +29,7 @@ responses (result keys of the scene's ``measure``), seeds per row, preset, devic
     dt = 2e-5
 
 Each batch is ONE :class:`~warpdem.scenes.scene.Simulation` holding one world per (row, seed), built with
-``scene.build(worlds, seeds)``, so a 17-row Box–Behnken design costs about one run (DESIGN.md §6). The device and
+``scene.build(worlds, seeds)``, so a 17-row Box–Behnken design costs about one run. The device and
 the batch size are not part of the campaign's identity (a batch equals its rows run separately, tested), so a
 campaign may be resumed on another device or with other batches; each row's provenance records where it ran.
 

@@ -73,7 +73,7 @@ def _stats(values) -> dict:
 
 def cone_reading_deg(pile_height, base_radius) -> float:
     """The cone reading of a pile [°]: atan(height / base radius), the chord from the pile's edge to its apex
-    (what a line on a side image gives; the reading the study's 22.57° is matched with, issue 14). Below the
+    (what a line on a side image gives; the reading the study's 22.57° is matched with). Below the
     flank fit of :func:`warpdem.scenes.measure.repose_angle` wherever the pile is not a straight cone."""
     return math.degrees(math.atan2(pile_height, base_radius))
 

@@ -11,9 +11,9 @@ recording, 5 repeats; plates of PA, PC and PLA, and fertilizer against fertilize
 0.436, 0.426). Not given, our choices: the drop height (``drop_height_mm`` 200 mm; ``tiny`` 20 mm), what "height"
 refers to (the granule's lowest point, for both l₁ and l₂), the plate for fertilizer–fertilizer (a plate of
 fertilizer, ``material=fertilizer``), and a sphere for the granule (an irregular granule turns part of the
-impact into spin and reads lower). Reading: the first rebound apex (:func:`first_rebound_peak`). At ``small``
-(``warpdem calibrate rigs --preset small``, CPU) e = 0.4202 / 0.4212 / 0.4352 / 0.4252 on fertilizer / PA / PC /
-PLA, −0.2 % of the input each (the explicit step's first-order loss at 100 steps per impact).
+impact into spin and reads lower). Reading: the first rebound apex (:func:`first_rebound_peak`). The explicit
+step loses a little of the impact's energy (first order in dt, about 100 steps per impact); the figures at
+``small`` are in the README's "Calibration rigs".
 """
 
 from __future__ import annotations

@@ -22,30 +22,24 @@ Rig quantities and their source (paper, "Rolling friction coefficients", Fig. 9,
 
 Readings of "100 mm above the horizontal plate" (``release_reading``): ``lowest_point`` — the granule's lowest
 point is h above the plate (the default); ``centre`` — its centre is; ``along_incline`` — its contact point is h
-from the foot along the incline (a 50 mm height). The study's own numbers decide between them as follows
-(``warpdem calibrate rigs --preset small``, CPU; simulation = closed form to 0.3 %): at Table 5's μr and Table
-13's μs the distances are, for PA / PC / PLA, +58.5 / +35.3 / +12.7 % off Table 2 with ``lowest_point``,
-+55.1 / +32.4 / +10.3 % with ``centre`` and −21.0 / −32.6 / −43.8 % with ``along_incline``; the study's inversion
-gives μr 0.189 / 0.179 / none (PLA) with ``lowest_point``. No reading reproduces Table 2 for all three materials,
-and no release height does either: the heights that would give Table 2 at Table 5's μr are 62.9 / 73.8 / 88.7 mm
-(lowest-point reading, Table 13's μs) or 62.8 / 70.9 / 68.9 mm (a μs at which the granule rolls) — they differ
-by 13–41 % between materials. The reason is in the study's tables themselves: Table 5's μr agree within 2 %
-while Table 2's distances differ by 15 % (PC / PA 1.151), and a rolling sphere's distance depends on μr, the
-release and (weakly) e alone (PC / PA 1.02 at any height). With Table 13's μs the materials differ by how much
-they slide (all three slide down: a 30° roll needs μs ≥ (2/7) tan 30° + (5/7) μr = 0.276), in the opposite
-order (PLA shortest). The two plausible readings bracket Table 2 (``lowest_point`` 13–59 % long,
-``along_incline`` 21–44 % short) without deciding between them; we keep ``lowest_point``, the literal one (a
+from the foot along the incline (a 50 mm height). No reading, and no release height, reproduces Table 2 for all
+three materials, and the reason is in the study's tables themselves: Table 5's μr agree within 2 % while Table 2's
+distances differ by 15 % (PC / PA 1.151), and a rolling sphere's distance depends on μr, the release and (weakly)
+e alone. With Table 13's μs the materials differ by how much they slide (all three slide down: a 30° roll needs
+μs ≥ (2/7) tan 30° + (5/7) μr = 0.276), in the opposite order (PLA shortest). ``lowest_point`` and
+``along_incline`` bracket Table 2 without deciding between them; we keep ``lowest_point``, the literal one (a
 position "above the horizontal plate" is a height). What remains is physics, not a reading: the study's granule
-arrives on the plate with about 1/3 less energy than a sphere with its μr (from 100 mm it behaves as a sphere
-from ~67 mm: the scanned shape and the corner are the candidates), and the materials' spread of Table 2.
+arrives on the plate with less energy than a sphere with its μr (the scanned shape and the corner are the
+candidates), and the materials' spread of Table 2. The distances of each reading, the study's inversion and the
+release heights that would give Table 2 (``warpdem calibrate rigs --preset small``) are in the README's
+"Calibration rigs" and in ``calibration/records/README.md``.
 
 PLA: μs = 0.173 is below what rolling needs, so the granule slides down the incline and onto the plate; once
 μr ≥ μs friction cannot spin it up against the rolling torque and it slides to rest at μs g whatever μr is. The
-distance therefore stops falling at ~247 mm (100 mm release), above Table 2's 230.36 mm: no μr reproduces it,
-and the μr sweep of 0.10–0.20 is not monotonic (μr 0.17–0.20 all give 247 mm). The study's 0.157 therefore
-implies that its granule did not slide like this: its rolling-test simulations ran at a higher μs than Table 13's
-0.173 (μs was calibrated after them), and with less energy on the plate (a rolling sphere gives 230 mm at
-0.157 only from ~69 mm).
+distance therefore stops falling as μr grows, above Table 2's 230.36 mm: no μr reproduces it, and the μr sweep
+of 0.10–0.20 is not monotonic. The study's 0.157 therefore implies that its granule did not slide like this:
+its rolling-test simulations ran at a higher μs than Table 13's 0.173 (μs was calibrated after them), and with
+less energy on the plate.
 
 Geometry: both plates are analytic planes of ``material``: the horizontal plate z = 0 and the incline through
 the foot line x = 0, rising towards −x. The infinite incline plane continues below z = 0 for x > 0, where a

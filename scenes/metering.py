@@ -43,12 +43,12 @@ The model, as the study sets it up in EDEM:
   housing, above the outlet gate) at the end; over a window they differ by the change of that hold-up, which
   a steady flow does not have.
 
-Flow (issue 13: which is the outlier, the simulated device or the soil-bin test?): the device meters what its
-grooves carry through the seal (the layout is in the geometry's docstring; no gap on the particle path pinches a
-particle). The study's eq. 1, q = L γ S ψ Z per turn, with the default wheel's flute area measured on its mesh, S =
-2.59 cm² (D 38 mm, tip circle 68 mm, so 15 mm deep grooves; Z 6), L = 3 cm and the bulk density γ = 0.6 × 1580 = 948
-kg/m³ gives 44 ψ g per turn, 25.8 ψ g/s at 35 rpm; ``paper`` delivers 22.1 g/s at the centre point (one H100, 3
-seeds), a filling coefficient ψ ≈ 0.86: the simulated device agrees with the study's own equation. Table 20's
+Flow (the simulated device against the soil-bin test): the device meters what its grooves carry through the seal
+(the layout is in the geometry's docstring; no gap on the particle path pinches a particle). The study's eq. 1,
+q = L γ S ψ Z per turn, with the default wheel's flute area measured on its mesh, S = 2.59 cm² (D 38 mm, tip circle
+68 mm, so 15 mm deep grooves; Z 6), L = 3 cm and the bulk density γ = 0.6 × 1580 = 948 kg/m³ gives 44 ψ g per
+turn, 25.8 ψ g/s at 35 rpm; the filling coefficient ψ the ``paper`` preset reaches is in the README ("The metering
+device at the study's scale"). Table 20's
 soil-bin cells (21.55 g per 200 mm at 1 m/s) imply 108 g/s for its wheel (D 37 mm, Z 7, θ 63°, L 30 mm, 35 rpm),
 185 g a turn: 3.7 × eq. 1 at ψ = 1, more than the whole root–tip annulus and 1.8 × the wheel's whole swept
 cylinder, while the 50 × 29 mm outlet passes about 250 g/s (Beverloo). No parameter of the model, nor any fluted
@@ -59,8 +59,8 @@ say at which stage of the path a measured flow parts from the simulated one.
 Fidelity: ``stiffness_scale`` multiplies the fertilizer's Young's modulus (Table 13: 98 MPa); the time step
 follows its Rayleigh and Hertz times (dt ∝ E^-0.4 to E^-0.5). The ``tiny`` preset softens the fertilizer 100 ×
 and ``small`` 33 × so a CPU can run them (a common DEM shortcut for free-flowing bulk solids; its cost here:
-softer impacts, and particles pinched by the turning wheel overlap more: at 100 × softer and 150 g they reach
-the watchdog's 25 % overlap limit); ``paper`` keeps Table 13. Every preset keeps the size classes and pairs.
+softer impacts, and particles pinched by the turning wheel overlap more, towards the watchdog's 25 % overlap
+limit); ``paper`` keeps Table 13. Every preset keeps the size classes and pairs.
 """
 
 from __future__ import annotations

@@ -41,38 +41,18 @@ axis on ``sector_count`` azimuthal sectors (free-surface profile and robust flan
 the sectors, with their SD ``repose_angle_sd_deg``; also the pile height and base radius, the particles left
 inside the lifted cylinder (should be 0), the final RMS speed, the mass and the particle balance.
 
-What moves the angle (``warpdem calibrate rigs --preset tiny --device cpu --seeds 3 --variants
-table13,verification,standard_rolling,table13_doe_stiffness,verification_doe_stiffness``, CPU, seeds 0–2; tiny is
-a 35 mm cylinder and a pile ~4 granules high, so these are trends, not the study's value): Table 13 at
-stiffness_scale 0.002, EPSD 11.6 ± 0.9°; the study's verification point (Table 12 PA row, e 0.4 / 0.4,
-fertilizer–PA μr 0.3) 16.9 ± 1.7°; Table 13 at the DOE stiffness (0.146) 14.7 ± 1.7°, the verification point
-there 16.8 ± 1.5°; EDEM's standard rolling law 27.6 ± 3.9°; the verification point as the study ran it (DOE
-stiffness, standard law; ``--variants verification_edem``) 29.3 ± 2.1° against its EDEM 22.1–22.8°; lifting at
-50 instead of tiny's 100 mm/s 15.8 ± 1.1°. Every one of them raises the angle: a stiffer granule mobilises
-EPSD's rolling torque sooner (its rolling spring is 2.25 k_n μr² R², so the rotation that reaches the cap
-μr R F_n grows with the overlap, i.e. with softening), the standard law applies the full torque at once, and a
-slower lift lets the column slump less (the study's 16.7 mm/s is slower still).
-At tiny, Table 13's own stiffness (stiffness_scale 1) gives 15.0 ± 1.2°. None closes the gap of ``small``
-(30.3 ± 1.4° at Table 13, stiffness 0.01, issue 14) to 22.57° in the direction needed, and at ``small`` the
-softening does not matter: stiffness_scale 1 gives 30.3 ± 1.5° (CPU, 3 seeds, 3990 s); the study's verification
-point there gives 28.7 ± 1.3°. The cone reading atan(height / base radius) is 0.3–1.5° below the flank fit at
-tiny and 4–5° below it at small (25.5 ± 1.1° at stiffness 1, 24.6 ± 0.7° at the verification point): how the
-angle is read moves it more than the stiffness does. The other factors at ``small`` (CPU, 3 seeds each; records in
-``calibration/records``): two-sphere clumps of the study's sphericity 0.97 30.6 ± 0.8°; half the fill 23.7 ± 0.6°;
-EDEM's standard law 23.9 ± 1.1° (it lowers the angle here, where at tiny it raised it); lifting at 50 mm/s 17.4
-± 0.2°, at half the study's speed (8.3 mm/s) 29.4 ± 1.7°; Table 13 at the DOE stiffness 31.0 ± 1.4°; the
-verification point at the DOE stiffness 29.9 ± 0.4° with EPSD and 29.5 ± 1.0° with the standard law.
-So the rig's procedure (column height, a lift faster than the study's) moves the angle, the softening, a slower
-lift and the granule's shape do not. The study's own rig decides it: its 100 × 200 mm cylinder with 1000 g at
-2000 g/s (``paper_cylinder``, ~15 000 granules a world; CPU, 3 seeds, ~50 min a seed) gives 27.9 ± 0.9° by the
-flank fit and 23.2 ± 0.3° by the cone reading, +0.6° of the measured 22.57° (target 1.5°). The study read its
-angle with AutoCAD's angle tool on an image and does not say which line it drew; its numbers choose the chord
-from the pile's edge to its apex (the cone reading), not the flank's fitted slope, 4.7° steeper (the pile is
-not a straight cone). At the study's verification point in its cylinder the cone reading is 22.5 ± 0.3° (2 seeds)
-against its EDEM runs' 22.10 / 22.34 / 22.77°.
+What moves the angle, and why (the figures, at ``tiny`` and ``small`` with their commands, are in the README's
+"Calibration rigs" and in ``calibration/records/README.md``): a stiffer granule mobilises EPSD's rolling torque
+sooner (its rolling spring is 2.25 k_n μr² R², so the rotation that reaches the cap μr R F_n grows with the
+overlap, i.e. with softening); the standard law applies the full torque at once; a slower lift lets the column
+slump less; a taller column (more fill) piles steeper. How the angle is read matters as much: the cone reading
+atan(height / base radius), nearer to a line drawn from toe to apex, lies below the flank fit because the pile
+is not a straight cone. The study read its angle with AutoCAD's angle tool on an image and does not say which
+line it drew; ``paper_cylinder`` (the study's 100 × 200 mm cylinder with 1000 g at 2000 g/s, ~15 000 granules a
+world) is the rig in which its figure is to be compared.
 
-Rolling friction: EPSD (type C) by default, the law for piles at rest (DESIGN §5); ``rolling_model=standard``
-gives EDEM's default law.
+Rolling friction: EPSD (type C; Ai et al. 2011: a spring–dashpot torque capped at μr R* Fn) by default, the law
+for piles at rest; ``rolling_model=standard`` gives EDEM's default law (a constant directional torque).
 
 Time-scale tricks (the ``paper`` preset uses none):
 
@@ -83,9 +63,9 @@ Time-scale tricks (the ``paper`` preset uses none):
 * scaled-down cylinders: ``small`` 50 × 100 mm with 125 g (~2000 particles: the paper's cylinder at half scale,
   60 % full), ``tiny`` 35 × 70 mm with 27.5 g (~450 particles, a pile only ~4 particles high). The fill rate
   scales with the cross-section (the same pour flux, g/s per mm², as 2000 g/s into 100 mm).
-* ``small`` keeps the study's lift speed (the angle depends on it: a faster lift lets the column slump, e.g.
-  ~19° at 50 mm/s against ~14° at 200 mm/s at the tiny size); ``tiny`` lifts at 100 mm/s, for CI only, where
-  it checks the trends (finite angle, more friction, steeper pile, mass balance), not the value.
+* ``small`` keeps the study's lift speed (the angle depends on it: a faster lift lets the column slump);
+  ``tiny`` lifts at 100 mm/s, for CI only, where it checks the trends (finite angle, more friction, steeper
+  pile, mass balance), not the value.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Particle–mesh contacts against closed forms and the analytic plane (issue 3, items 1–3).
+"""Particle–mesh contacts against closed forms and the analytic plane.
 
 A triangulated plane must act exactly like warpdem's analytic plane (one contact, same Hertz–Mindlin law):
 same restitution and contact duration of an impact wherever it lands (face, edge, vertex), same speed of a

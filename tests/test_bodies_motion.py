@@ -1,4 +1,4 @@
-"""Kinematic mesh bodies (issue 3, items 4 and 9): device poses equal the motion laws, contact velocity
+"""Kinematic mesh bodies: device poses equal the motion laws, contact velocity
 includes the wall's motion, a turntable carries a particle at ω r with the reaction torque of its friction,
 batched worlds with different meshes and speeds equal separate runs, and bad input is refused by name."""
 

@@ -1,4 +1,4 @@
-"""ANOVA as a user reads it (issue 15): every number fits its column, and a fit whose statistics mean nothing
+"""ANOVA as a user reads it: every number fits its column, and a fit whose statistics mean nothing
 says so, as Design-Expert flags it: an exact fit (R² = 1), zero pure error (identical replicates: the 17-row
 Box-Behnken of a deterministic simulation run with one seed), a nearly saturated model."""
 

@@ -1,4 +1,4 @@
-"""A new user's first hour, second pass (issue 26; issue 24 item 4): bad input of every long command refused
+"""A new user's first hour: bad input of every long command refused
 before anything is written, progress and a resume line for long work, a reused run folder cleared of the old
 series, quiet consoles (native stderr and warnings), readable results and provenance in every JSON output.
 

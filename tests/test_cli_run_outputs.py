@@ -1,4 +1,4 @@
-"""A run folder as a new user meets it (issue 15): output paths checked before the first step (exists as a
+"""A run folder as a new user meets it: output paths checked before the first step (exists as a
 file, not writable, no space: one line naming the path, exit code 2, nothing built), a fallback file when the
 summary still cannot be written, frames that stop without ending the run; ``summary.json`` with the values
 used (no null for auto), command line, versions, device name and dt; ``run.log``; the geometry (plates) as its
@@ -265,7 +265,7 @@ def test_plane_patches_meet_where_the_incline_meets_the_floor():
 
 
 def test_a_refused_build_writes_nothing(tmp_path, capsys):
-    """An unstable --set dt is refused at the build, before the run folder or its run.log exists (issue 26)."""
+    """An unstable --set dt is refused at the build, before the run folder or its run.log exists."""
     out = tmp_path / "runs" / "drop"
     assert main(DROP + ["--set", "dt=1e-3", "--out", str(out)]) == 2
     _one_error_line(capsys, "dt = 0.001", "--force-dt")

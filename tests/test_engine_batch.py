@@ -1,5 +1,5 @@
 """Batch equals separate: worlds with different pair parameters that overlap in space give the same
-trajectories as separate runs (DESIGN §6)."""
+trajectories as separate runs (what lets a DOE table of n rows run as one simulation of n worlds)."""
 
 import numpy as np
 

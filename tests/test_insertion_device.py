@@ -1,4 +1,4 @@
-"""Factory placement on the device (warpdem.engine.insertion.DeviceFeeder, issue 13): one set of launches for every world
+"""Factory placement on the device (warpdem.engine.insertion.DeviceFeeder): one set of launches for every world
 places what the host factory (FactoryFeeder) places — the same size distribution, the same delivered mass and
 rate, never an overlap, every sphere inside its region — and a world of a batch places exactly as it does alone.
 Tiny sizes on the CPU (the same kernels run on CUDA)."""

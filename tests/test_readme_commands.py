@@ -1,4 +1,4 @@
-"""Every command in the README's code blocks runs as written (issue 15), at tiny sizes, from an empty folder as
+"""Every command in the README's code blocks runs as written, at tiny sizes, from an empty folder as
 on a fresh clone: ``bash`` blocks line by line (``&&`` chains split), ``python`` blocks executed, a ``toml`` block
 whose first line reads ``# NAME.toml — run with: COMMAND`` (or ``check with:``) written to NAME.toml and its
 command run. A path in a command that exists in the repository (a shipped example) is given from the repository.
@@ -108,7 +108,7 @@ def test_readme_commands_run_in_order(fresh, capsys):
 def test_readme_doe_campaigns_run_in_order(fresh, capsys):
     """The README's DOE commands in order in one folder: the campaign file its TOML block defines, then the same
     file on two Dask workers (each command's store and export appear). The first example's response has real
-    scatter (the seeds of a row differ) and its factors and responses have different names (issue 26)."""
+    scatter (the seeds of a row differ) and its factors and responses have different names."""
     import csv
     import tomllib
 

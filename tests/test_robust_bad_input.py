@@ -1,6 +1,6 @@
 """Bad input through the user-facing entry point (``warpdem run`` via warpdem.cli.main): every case gives one
 clear message naming the field, the value and what is accepted, exit code 2 and no Python traceback, and
-writes nothing (issue 26: every check runs before anything is written).
+writes nothing (every check runs before anything is written).
 
 Configs, parameters, time step and devices go through the drop scene. Meshes, geometry, pairs and capacities go
 through ``probe``, a scene defined here and registered for the test only, whose build calls the same library

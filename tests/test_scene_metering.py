@@ -1,4 +1,4 @@
-"""Metering scene (issue 4): the fluted-wheel device at the ``tiny`` preset as a batch of two worlds that differ
+"""Metering scene: the fluted-wheel device at the ``tiny`` preset as a batch of two worlds that differ
 only in shaft speed — five cell masses, every one of them receiving fertilizer (so a DOE at ``tiny`` has a
 defined CVFU), a finite CVFU, a positive outlet flow, a closing mass balance, more flow from the faster shaft,
 frames with the particle fields and the wheel turned by ω t — plus closed-form checks of the helpers (slot

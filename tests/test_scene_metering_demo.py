@@ -1,4 +1,4 @@
-"""``warpdem demo`` (issue 4): at the metering scene's tiny preset (the hidden ``--preset tiny``; the real demo is
+"""``warpdem demo``: at the metering scene's tiny preset (the hidden ``--preset tiny``; the real demo is
 larger) it writes the summary, the cell and flow tables consistent with it, frames, and headless renders that are
 not blank — the last frame, the wheel section (Fig. 14), one particle's path and speed (Fig. 15), a movie — and
 prints where they are."""
@@ -59,7 +59,7 @@ def test_demo_renders_are_not_blank(demo_dir):
         assert img.std() > 5.0, p.name  # more than a flat background
     assert list(renders.glob("movie.*"))
     assert list(renders.glob("trajectory_*.csv"))
-    listed = json.loads((demo_dir / "summary.json").read_text())["outputs"]  # the pictures are listed too (issue 26)
+    listed = json.loads((demo_dir / "summary.json").read_text())["outputs"]  # the pictures are listed too
     assert {"frame", "section", "movie"} <= set(listed) and all(os.path.isfile(p) for p in listed.values())
 
 

@@ -1,4 +1,4 @@
-"""Sensors accumulated on the device (issue 13): the metering scene's landing recorder, flow gate and shaft-torque
+"""Sensors accumulated on the device: the metering scene's landing recorder, flow gate and shaft-torque
 record keep their histories on the device and are read once, when measured. At the ``tiny`` preset, every hook's
 state is also copied to the host and the same quantities are recomputed there with NumPy (the host versions
 these replaced): the landings (which particles, where, when), the gate's mass per interval and the torque series

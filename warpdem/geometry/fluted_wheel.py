@@ -1,6 +1,6 @@
 """The parametric fluted wheel (helical grooves) of the metering device, and measurement of a wheel mesh.
 
-Definitions (chosen from the study, ../shared/paper, Fig. 2 and Tables 14-15; the paper draws but does not
+Definitions (chosen from the study's Fig. 2 and Tables 14-15; the paper draws but does not
 define them, so they are fixed here and the measuring functions use the same ones):
 
 * **Inscribed-circle diameter D**: the diameter of the largest circle inside the wheel's cross-section, i.e. the

@@ -1,4 +1,4 @@
-"""Scene benchmarks of ``warpdem bench``: ``drum``, ``metering`` and ``batch`` (issue 7). Each writes the fields
+"""Scene benchmarks of ``warpdem bench``: ``drum``, ``metering``, ``batch`` and ``softening``. Each writes the fields
 of ``settle`` (:mod:`warpdem.tools.bench`) plus its own; nothing here is a timed test.
 
 ``drum``: N monodisperse fertilizer spheres (R 2.145 mm, Table 13 fertilizer, EPSD rolling) in a closed drum of

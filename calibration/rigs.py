@@ -31,9 +31,20 @@ import time
 from pathlib import Path
 
 import numpy as np
+import warp as wp
 
+from warpdem.calibration.gap.effects import build_with_effects
 from warpdem.calibration.pipeline import PAPER, REPOSE_TARGET_DEG
+from warpdem.calibration.plots import _pyplot, _save
 from warpdem.errors import ParameterError
+from warpdem.io.provenance import provenance
+from warpdem.scenes import drop, incline, repose
+from warpdem.scenes.incline import (PAPER_TABLE5, RELEASE_READINGS, SWEEP_MU_R, centre_descent, invert_distances,
+                                    measured_rolling_distances, rolling_distance_closed_form)
+from warpdem.scenes.materials import FERTILIZER, MACHINE_MATERIALS, MATERIALS, pair_defaults
+from warpdem.scenes.params import did_you_mean
+from warpdem.scenes.progress import Progress
+from warpdem.scenes.run import advance
 
 DOE_SHEAR_MODULUS = 5.5e6
 """Fertilizer shear modulus of the study's repose DOE and verification runs [Pa] (Table 6 centre, text)."""
@@ -60,8 +71,6 @@ def doe_stiffness_scale() -> float:
     """stiffness_scale of the repose scene that gives the study's DOE fertilizer stiffness: E = 2 G (1 + ν) with
     G 5.5 MPa and ν 0.3 (14.3 MPa), over Table 13's 98 MPa (0.146; our ν stays Table 13's 0.314, which the
     Plackett–Burman design found insignificant)."""
-    from warpdem.scenes.materials import FERTILIZER, MATERIALS
-
     return 2.0 * DOE_SHEAR_MODULUS * (1.0 + DOE_POISSON_RATIO) / MATERIALS[FERTILIZER].E
 
 
@@ -99,9 +108,6 @@ DROP_MATERIALS = ("fertilizer", "PA", "PC", "PLA")
 
 def _advance(sim, label: str, log) -> None:
     """Run a rig's batch, with a progress bar on stderr (compiling kernels, then the time left) when it logs."""
-    from warpdem.scenes.progress import Progress
-    from warpdem.scenes.run import advance
-
     bar = Progress(label, enabled=log is not None)
     try:
         advance(sim, progress=bar)
@@ -113,16 +119,13 @@ def _advance(sim, label: str, log) -> None:
 def drop_rig(preset: str = "small", device=None, seeds=(0, 1, 2), log=None) -> dict:
     """Restitution from the rebound height on each plate material, one batch of worlds (material × seed);
     ``log``: a function for progress lines (None: silent)."""
-    from warpdem.scenes.drop import SCENE
-    from warpdem.scenes.materials import FERTILIZER, pair_defaults
-
     seeds = _check_seeds(seeds)
-    worlds = [SCENE.resolve({"material": m}, (), preset) for m in DROP_MATERIALS for _ in seeds]
+    worlds = [drop.SCENE.resolve({"material": m}, (), preset) for m in DROP_MATERIALS for _ in seeds]
     if log:
         log(f"drop rig: {len(DROP_MATERIALS)} plates x {len(seeds)} seeds, one batch of {len(worlds)} worlds")
-    sim = SCENE.build(worlds, seeds * len(DROP_MATERIALS), device)
+    sim = drop.SCENE.build(worlds, seeds * len(DROP_MATERIALS), device)
     _advance(sim, "drop rig", log)
-    results = SCENE.measure(sim)
+    results = drop.SCENE.measure(sim)
     rows = []
     for i, m in enumerate(DROP_MATERIALS):
         mine = results[i * len(seeds):(i + 1) * len(seeds)]
@@ -141,8 +144,6 @@ def _release_height_for(measured_mm: float, mu_r: float, mu_s: float, radius: fl
                         descent_of) -> float:
     """Release height [mm] (as read by ``descent_of(h_mm)`` -> centre descent [m]) whose closed-form distance
     equals ``measured_mm``, by bisection on 5–1000 mm (distance grows with the height); NaN if none."""
-    from warpdem.scenes.incline import rolling_distance_closed_form
-
     def excess(h_mm):
         d = rolling_distance_closed_form(descent_of(h_mm), radius, mu_r, mu_s, incline_deg)["distance"]
         return 1e3 * d - measured_mm
@@ -165,22 +166,18 @@ def incline_readings(preset: str = "small") -> list[dict]:
     """Closed form of every (release reading, μs choice, material) at Table 5's μr: distance against Table 2 and
     the release height that would reproduce Table 2 (the simulation matches the closed form to ~0.3 %,
     tests/test_scene_incline.py)."""
-    from warpdem.scenes.incline import (PAPER_TABLE5, RELEASE_READINGS, SCENE, centre_descent,
-                                        measured_rolling_distances, rolling_distance_closed_form)
-    from warpdem.scenes.materials import FERTILIZER, MACHINE_MATERIALS, pair_defaults
-
     measured = measured_rolling_distances()
     rows = []
     for reading in RELEASE_READINGS:
         for mu_s_label in ("table13", "rolls"):
             for m in MACHINE_MATERIALS:
-                p = SCENE.resolve({"material": m, "release_reading": reading}, (), preset)
+                p = incline.SCENE.resolve({"material": m, "release_reading": reading}, (), preset)
                 r = 0.5e-3 * p["particle_diameter_mm"]
                 mu_s = pair_defaults(FERTILIZER, m)["sliding_friction"] if mu_s_label == "table13" else ROLLING_MU_S
                 cf = rolling_distance_closed_form(centre_descent(p), r, PAPER_TABLE5[m], mu_s, p["incline_deg"])
 
                 def descent_of(h_mm, m=m, reading=reading):
-                    return centre_descent(SCENE.resolve({"material": m, "release_reading": reading,
+                    return centre_descent(incline.SCENE.resolve({"material": m, "release_reading": reading,
                                                          "release_height_mm": h_mm}, (), preset))
 
                 rows.append(dict(reading=reading, mu_s_choice=mu_s_label, mu_s=mu_s, material=m,
@@ -196,10 +193,6 @@ def incline_rig(preset: str = "small", device=None, seeds=(0, 1, 2), readings=No
     """One batch: every reading × material × seed at Table 5's μr (Table 13 defaults), and the study's μr sweep
     (Table 3's 0.10–0.20) of every reading × material, inverted as the study did (Tables 4–5); ``log``: a
     function for progress lines (None: silent)."""
-    from warpdem.scenes.incline import (PAPER_TABLE5, RELEASE_READINGS, SCENE, SWEEP_MU_R, invert_distances,
-                                        measured_rolling_distances)
-    from warpdem.scenes.materials import MACHINE_MATERIALS
-
     seeds = _check_seeds(seeds)
     readings = list(RELEASE_READINGS if readings is None else readings)
     measured = measured_rolling_distances()
@@ -208,19 +201,19 @@ def incline_rig(preset: str = "small", device=None, seeds=(0, 1, 2), readings=No
         for m in MACHINE_MATERIALS:
             for seed in seeds:
                 keys.append(("study", reading, m, PAPER_TABLE5[m]))
-                worlds.append(SCENE.resolve({"material": m, "release_reading": reading}, (), preset))
+                worlds.append(incline.SCENE.resolve({"material": m, "release_reading": reading}, (), preset))
                 world_seeds.append(seed)
             for mu in SWEEP_MU_R:
                 keys.append(("sweep", reading, m, mu))
-                worlds.append(SCENE.resolve({"material": m, "release_reading": reading, "rolling_friction": mu},
+                worlds.append(incline.SCENE.resolve({"material": m, "release_reading": reading, "rolling_friction": mu},
                                             (), preset))
                 world_seeds.append(seeds[0])
     if log:
         log(f"incline rig: {len(readings)} readings x {len(MACHINE_MATERIALS)} plates (seeds and the μr sweep), one "
             f"batch of {len(worlds)} worlds")
-    sim = SCENE.build(worlds, world_seeds, device)
+    sim = incline.SCENE.build(worlds, world_seeds, device)
     _advance(sim, "incline rig", log)
-    results = SCENE.measure(sim)
+    results = incline.SCENE.measure(sim)
     distance = [r["rolling_distance_mm"].value for r in results]
     rows = []
     for reading in readings:
@@ -274,30 +267,24 @@ RIG_VARIANTS = ("table13", "verification", "verification_doe_stiffness", "verifi
 
 
 def _variant_values(name: str, preset: str) -> dict:
-    from warpdem.scenes.repose import SCENE
-
     if name not in REPOSE_VARIANTS:
-        from warpdem.scenes.params import did_you_mean
-
         raise ParameterError("variant", name, ", ".join(REPOSE_VARIANTS), did_you_mean(name, REPOSE_VARIANTS))
     values = dict(REPOSE_VARIANTS[name][1])
     values.pop("effects", None)
     if values.get("stiffness_scale") == "doe":
         values["stiffness_scale"] = doe_stiffness_scale()
     if "fill_mass_fraction" in values:
-        values["fill_mass_g"] = values.pop("fill_mass_fraction") * SCENE.resolve({}, (), preset)["fill_mass_g"]
+        values["fill_mass_g"] = values.pop("fill_mass_fraction") * repose.SCENE.resolve({}, (), preset)["fill_mass_g"]
     return values
 
 
 def plan_repose_batches(variants, preset: str = "small") -> tuple[dict, list[tuple[tuple, list[str]]]]:
     """The resolved scene parameters of every variant and the batches they run in: neighbours in ``variants``
     that share (stiffness_scale, rolling_model) form one batch (those must be equal within a batch)."""
-    from warpdem.scenes.repose import SCENE
-
     variants = list(variants)
     if not variants or len(set(variants)) != len(variants):
         raise ParameterError("variants", variants, "one or more distinct names of " + ", ".join(REPOSE_VARIANTS))
-    worlds_of = {name: SCENE.resolve(_variant_values(name, preset), (), preset) for name in variants}
+    worlds_of = {name: repose.SCENE.resolve(_variant_values(name, preset), (), preset) for name in variants}
     batches: list[tuple[tuple, list[str]]] = []
     for name, p in worlds_of.items():
         key = (p["stiffness_scale"], p["rolling_model"])
@@ -315,17 +302,12 @@ def repose_factors(variants=tuple(REPOSE_VARIANTS), preset: str = "small", devic
     short keeps the batches it finished. Each row: ``angle_deg`` (flank fit, :func:`repose_angle`) and
     ``cone_angle_deg`` (atan of pile height over base radius, a silhouette-like reading) as seed statistics,
     the error against 22.57°, the batch's dt and wall time."""
-    from warpdem.calibration.gap.effects import build_with_effects
-    from warpdem.scenes.repose import SCENE
-
     seeds = _check_seeds(seeds)
     worlds_of, batches = plan_repose_batches(variants, preset)
     out = {"rig": "repose", "preset": preset, "seeds": seeds, "target_deg": REPOSE_TARGET_DEG,
            "edem_verification_deg": list(PAPER["verification_deg"]), "tolerance_deg": REPOSE_TOLERANCE_DEG,
            "device": None, "wall_time_s": 0.0, "rows": []}
     if command:
-        from warpdem.io.provenance import provenance
-
         out.update(provenance(command))
     for (scale, law), names in batches:
         t0 = time.perf_counter()
@@ -334,9 +316,9 @@ def repose_factors(variants=tuple(REPOSE_VARIANTS), preset: str = "small", devic
         if log:
             log(f"repose batch stiffness_scale {scale:.4g}, {law}: {', '.join(names)} x {len(seeds)} seeds, "
                 f"{len(worlds)} worlds")
-        sim = build_with_effects(SCENE, worlds, seeds * len(names), device, shapes)
+        sim = build_with_effects(repose.SCENE, worlds, seeds * len(names), device, shapes)
         _advance(sim, "repose rig", log)
-        results = SCENE.measure(sim)
+        results = repose.SCENE.measure(sim)
         wall = time.perf_counter() - t0
         out["device"] = str(sim.model.device)
         out["wall_time_s"] += wall
@@ -426,9 +408,6 @@ def run_rigs(preset: str = "small", device=None, seeds=(0, 1, 2), out="rigs_repo
              log=print, command: str | None = None) -> dict:
     """Every rig of ``rigs`` at ``preset``; writes ``out/rigs.json``, ``out/rigs.md`` and ``out/<rig>.png``
     (``command``: how the report was made, for its header)."""
-    from warpdem.io.provenance import provenance
-    from warpdem.scenes.params import did_you_mean
-
     out = Path(out)
     for r in rigs:
         if r not in RIGS:
@@ -442,8 +421,6 @@ def run_rigs(preset: str = "small", device=None, seeds=(0, 1, 2), out="rigs_repo
         result["rigs"]["incline"] = incline_rig(preset, device, seeds, log=log)
     if "repose" in rigs:
         result["rigs"]["repose"] = repose_factors(RIG_VARIANTS, preset, device, seeds, log=log)
-    import warp as wp
-
     result["device"] = str(wp.get_device(device))
     result["wall_time_s"] = time.perf_counter() - t0
     (out / "rigs.json").write_text(json.dumps(result, indent=2))
@@ -533,8 +510,6 @@ def report_markdown(result: dict, plots: dict | None = None) -> str:
 def rig_plots(result: dict, out: Path) -> dict:
     """One PNG per rig (matplotlib, lazily; skipped without it); returns {rig: file name}."""
     try:
-        from warpdem.calibration.plots import _pyplot, _save
-
         plt = _pyplot()
     except ImportError:
         return {}

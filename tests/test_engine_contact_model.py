@@ -31,8 +31,9 @@ def test_linear_damping_inverts_the_oscillator_restitution():
 
 
 def test_hertz_damping_is_the_clamped_law_mapping():
-    """Hertz: |β| solves the clamped impact (the normal force never pulls: max(0, Fn)): EDEM's ln e / sqrt(ln² e + π²) near e = 1, twice as
-    large at e = 0.1 (the clamp drops the attractive tail, so more damping is needed)."""
+    """Hertz: |β| solves the clamped impact (the normal force never pulls: max(0, Fn)): EDEM's
+    ln e / sqrt(ln² e + π²) near e = 1, twice as large at e = 0.1 (the clamp drops the attractive tail, so more
+    damping is needed)."""
     hertz = ContactModel()
     assert hertz.damping(0.5) == hertz_damping_ratio(0.5)
     assert hertz.damping(1.0) == 0.0

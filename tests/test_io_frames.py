@@ -1,5 +1,6 @@
-"""warpdem.io.frames, vtk, geometry and tables: VTP/PVD frames, npz and CSV. Checks exact round trips, the pose transform of body meshes against
-the axis-angle rotation formula, and that pyvista (VTK's own XML reader) opens the frames with every field."""
+"""warpdem.io.frames, vtk, geometry and tables: VTP/PVD frames, npz and CSV. Checks exact round trips, the pose
+transform of body meshes against the axis-angle rotation formula, and that pyvista (VTK's own XML reader) opens
+the frames with every field."""
 
 import math
 

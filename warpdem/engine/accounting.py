@@ -20,7 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from warpdem.engine.watchdog import find_watchdog
 from warpdem.errors import ParameterError, WarpDEMError
+
 
 class AccountingError(WarpDEMError):
     """The particle balance of a world does not close."""
@@ -135,8 +137,6 @@ def mass_balance(sim, check: bool = True) -> dict:
     ``active``, ``left_domain``, ``removed``, ``failed``, ``unaccounted`` (= generated − the four) and the active
     mass [kg]; ``closed`` is True when every world's ``unaccounted`` is 0. With ``check``, an open balance raises
     :class:`AccountingError` naming the world and the numbers."""
-    from warpdem.engine.watchdog import find_watchdog
-
     ledger = _ledger(sim)
     model, state = sim.model, sim.state
     active, mass = active_counts(model, state)

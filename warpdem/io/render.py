@@ -1,5 +1,5 @@
-"""Off-screen pictures of a run directory (layout in :mod:`warpdem.io.run_folder`): particles as spheres coloured by speed
-with a colour bar, bodies translucent; a cut-away section through the fluted wheel (the study's Fig. 14); the
+"""Off-screen pictures of a run directory (layout in :mod:`warpdem.io.run_folder`): particles as spheres coloured by
+speed with a colour bar, bodies translucent; a cut-away section through the fluted wheel (the study's Fig. 14); the
 trajectory of one particle coloured by speed with its speed over time (Fig. 15); an MP4 (or GIF) of the series.
 
 pyvista and matplotlib are imported inside the functions. Rendering is headless: with no X display VTK is asked

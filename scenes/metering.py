@@ -408,7 +408,7 @@ class MeteringScene(Scene):
         def record_torque(s):
             stage.record(s.solver)
 
-        sim.hooks += [feeder, landing, sample_stage_gates, record_torque]
+        sim.hooks += [feeder, landing, sample_gate, record_torque]
         bodies = [x.bodies for x in built]
         sim.bodies = lambda: body_meshes(stage, bodies, state.time)
         return sim
@@ -558,7 +558,7 @@ def outlet_gate(outlets: list, world_count: int, device=None) -> tuple[PlaneGate
     return gate, gate_z
 
 
-def sample_stage_gates(sim) -> None:
+def sample_gate(sim) -> None:
     """The hook sampling every stage gate of ``sim``, including those an effect adds after the build."""
     for g in sim.outputs.stage_gates.values():
         g.gate.sample(sim.state.time, sim.state.particle_q, particle_mass=sim.model.particle_mass,

@@ -1,4 +1,4 @@
-"""Triangle lists of the particle–mesh contacts (issue 25): a Verlet list for triangles must find exactly the
+"""Triangle lists of the particle–mesh contacts: a Verlet list for triangles must find exactly the
 contacts a test of every triangle finds, on moving and rotating bodies, and inactive particles must do nothing.
 
 - Against brute force in the kernel: the same scene with a skin so large that every triangle of every body is in

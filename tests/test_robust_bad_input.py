@@ -1,6 +1,6 @@
 """Bad input through the user-facing entry point (``warpdem run`` via warpdem.cli.main): every case gives one
 clear message naming the field, the value and what is accepted, exit code 2 and no Python traceback, and
-writes nothing (issue 26: every check runs before anything is written).
+writes nothing (every check runs before anything is written).
 
 Configs, parameters, time step and devices go through the drop scene. Meshes, geometry, pairs and capacities go
 through ``probe``, a scene defined here and registered for the test only, whose build calls the same library
@@ -12,8 +12,7 @@ from warpdem.engine.builder import ModelBuilder
 from warpdem.cli import main
 from warpdem.geometry import hopper, load_mesh, tube
 from warpdem.scenes.params import ParamSet, ParamSpec
-from warpdem.scenes import base
-from warpdem.scenes.base import Measurement, Scene, Simulation
+from warpdem.scenes.scene import SCENES, Measurement, Scene, Simulation
 from warpdem.engine.solver import Solver
 
 PROBE = ParamSet("probe", (
@@ -183,7 +182,7 @@ CASES = [
 
 @pytest.fixture
 def probe_scene(monkeypatch):
-    monkeypatch.setitem(base.SCENES, "probe", __name__)
+    monkeypatch.setitem(SCENES, "probe", __name__)
 
 
 def _expand(items, tmp_path):

@@ -1,4 +1,4 @@
-"""Sensors accumulated on the device (issue 13): the metering scene's landing recorder, flow gate and shaft-torque
+"""Sensors accumulated on the device: the metering scene's landing recorder, flow gate and shaft-torque
 record keep their histories on the device and are read once, when measured. At the ``tiny`` preset, every hook's
 state is also copied to the host and the same quantities are recomputed there with NumPy (the host versions
 these replaced): the landings (which particles, where, when), the gate's mass per interval and the torque series
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from warpdem.scenes import metering
-from warpdem.scenes.base import advance
+from warpdem.scenes.run import advance
 
 def _published(sim, key):
     """An object the scene publishes for its hooks and measure (its typed outputs: ``mesh_stage``,

@@ -9,7 +9,7 @@ and raises :class:`AccountingError` when it does not close: a particle lost or c
 A "particle" here is a unit that moves on its own: a free sphere, or a clump (its member spheres count once,
 as the solver counts a clump that leaves the domain). Generated = active at :func:`start_accounting` plus what
 the factories delivered since: every object among the fields of ``sim.outputs`` (the scene's typed outputs,
-:class:`warpdem.scenes.base.SceneOutputs`: directly, or inside a list, tuple or dict) with ``delivered_count``
+:class:`warpdem.scenes.scene.SceneOutputs`: directly, or inside a list, tuple or dict) with ``delivered_count``
 and ``world`` attributes (:class:`warpdem.engine.particles.Factory`) is a source. Sensors or
 sinks that take particles out call :func:`remove_particles`, which deactivates and counts them.
 """
@@ -20,7 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from warpdem.engine.watchdog import find_watchdog
 from warpdem.errors import ParameterError, WarpDEMError
+
 
 class AccountingError(WarpDEMError):
     """The particle balance of a world does not close."""
@@ -135,8 +137,6 @@ def mass_balance(sim, check: bool = True) -> dict:
     ``active``, ``left_domain``, ``removed``, ``failed``, ``unaccounted`` (= generated − the four) and the active
     mass [kg]; ``closed`` is True when every world's ``unaccounted`` is 0. With ``check``, an open balance raises
     :class:`AccountingError` naming the world and the numbers."""
-    from warpdem.engine.watchdog import find_watchdog
-
     ledger = _ledger(sim)
     model, state = sim.model, sim.state
     active, mass = active_counts(model, state)

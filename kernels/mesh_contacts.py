@@ -74,6 +74,14 @@ SURVIVOR_CAPACITY = 8
 # that returns more is stopped and counted as an overflow (an error on the host), so a broken tree cannot hang
 # the device
 MAX_QUERY_TRIANGLES = 4096
+REBUILD_THREADS = 8192
+"""Threads of a rebuild launch (at most one per particle): they stride over the rebuild list. A step rebuilds a
+few particles' lists (6e-5 per particle on the H100 batch of 17 worlds: ~34 of 544 k), so a launch of one thread
+per particle spent 0.37 ms per step scheduling empty blocks of a kernel that reserves shared memory for its BVH
+traversal stack; a few thousand threads cover the burst of a factory's new particles in a step or two passes."""
+CONTACT_THREADS = 65536
+"""Threads of a contact launch (at most one per particle): they stride over the contact list (the particles that
+hold a triangle list, ~20 % at paper). About one full wave of this kernel on an H100 (136 registers a thread)."""
 vec_survivor = wp.types.vector(SURVIVOR_CAPACITY, dtype=float)
 vec_survivor_i = wp.types.vector(SURVIVOR_CAPACITY, dtype=wp.int32)
 
@@ -309,29 +317,11 @@ def find_mesh_work(
         append_work(work_out.count, 1, work_out.contact, i)
 
 
-@wp.kernel
-def rebuild_mesh_candidates(
-    # Model:
-    particles: ParticleModel,
-    bodies: MeshBodyModel,
-    # State in:
-    particle_state_in: ParticleState,
-    body_state_in: MeshBodyState,
-    # Contacts in/out (the lists; the mesh slots, freed where a list becomes empty):
-    candidates: MeshCandidates,
-    slots: ContactSlots,
-    # State out (the contact list gains the rebuilt lists that are not empty):
-    work_out: MeshWork,
-    overflow_out: wp.array(dtype=wp.int32),
-):
-    """Rebuild the triangle list of the k-th particle of the rebuild list: per body of its world, the triangles
-    within R + skin, or none where it lies farther than R + skin outside the body's bounding sphere."""
-    k = wp.tid()
-    if k == 0:
-        work_out.tally[0] = work_out.tally[0] + wp.int64(work_out.count[0])
-    if k >= wp.min(work_out.count[0], work_out.rebuild.shape[0]):
-        return
-    i = work_out.rebuild[k]
+@wp.func
+def rebuild_particle(particles: ParticleModel, bodies: MeshBodyModel, particle_state_in: ParticleState,
+                     body_state_in: MeshBodyState, candidates: MeshCandidates, slots: ContactSlots,
+                     work_out: MeshWork, overflow_out: wp.array(dtype=wp.int32), i: int):
+    """Rebuild particle i's triangle lists (:func:`rebuild_mesh_candidates`)."""
     n = candidates.particle_count
     world = particles.world[i]
     first_body = bodies.world_body_start[world]
@@ -356,6 +346,38 @@ def rebuild_mesh_candidates(
         append_work(work_out.count, 1, work_out.contact, i)
     else:
         release_untouched_slots(slots, i, 0)  # no triangle in reach: no mesh contact can go on
+
+
+@wp.kernel
+def rebuild_mesh_candidates(
+    # Model:
+    particles: ParticleModel,
+    bodies: MeshBodyModel,
+    # State in:
+    particle_state_in: ParticleState,
+    body_state_in: MeshBodyState,
+    # Contacts in/out (the lists; the mesh slots, freed where a list becomes empty):
+    candidates: MeshCandidates,
+    slots: ContactSlots,
+    # State out (the contact list gains the rebuilt lists that are not empty):
+    work_out: MeshWork,
+    overflow_out: wp.array(dtype=wp.int32),
+    # Model (launch: the threads of this launch, which stride over the rebuild list):
+    threads: int,
+):
+    """Rebuild the triangle lists of the particles of the rebuild list, thread k taking entries k, k + threads,
+    …: per body of its world, the triangles within R + skin, or none where it lies farther than R + skin
+    outside the body's bounding sphere. A few particles rebuild in a step, so the launch is a few thousand
+    threads, not one per particle (see :data:`REBUILD_THREADS`)."""
+    k = wp.tid()
+    if k == 0:
+        work_out.tally[0] = work_out.tally[0] + wp.int64(work_out.count[0])
+    entries = wp.min(work_out.count[0], work_out.rebuild.shape[0])
+    j = k
+    while j < entries:
+        rebuild_particle(particles, bodies, particle_state_in, body_state_in, candidates, slots, work_out,
+                         overflow_out, work_out.rebuild[j])
+        j += threads
 
 
 @wp.func
@@ -441,42 +463,17 @@ def find_surface_slot(slots: ContactSlots, slot_normal: wp.array(dtype=wp.vec3),
     return slot, free
 
 
-@wp.kernel
-def particle_mesh_contacts(
-    # Model:
-    particles: ParticleModel,
-    contact: ContactTables,
-    bodies: MeshBodyModel,
-    # State in:
-    particle_state_in: ParticleState,
-    body_state_in: MeshBodyState,
-    # Contacts in/out (triangle lists, the particles with one; slots keyed by body, springs in its frame):
-    candidates: MeshCandidates,
-    work: MeshWork,
-    slots: ContactSlots,
-    slot_normal: wp.array(dtype=wp.vec3),
-    # State out (added to the particles' result; the bodies' reaction, per step and integrated over time):
-    particle_force_out: wp.array(dtype=wp.vec3),
-    particle_torque_out: wp.array(dtype=wp.vec3),
-    particle_contact_count_out: wp.array(dtype=wp.int32),
-    body_force_out: wp.array(dtype=wp.vec3),
-    body_torque_out: wp.array(dtype=wp.vec3),
-    body_impulse_out: wp.array(dtype=wp.vec3d),
-    body_angular_impulse_out: wp.array(dtype=wp.vec3d),
-    overflow_out: wp.array(dtype=wp.int32),
-):
-    """Adds the force and torque of every mesh contact of particle i (one thread per particle, no atomics on
-    particles) and the reaction on each body (atomics per particle and body). The normal passed to
-    ``contact_response`` points from the particle to the wall; the wall's velocity at the contact point
-    v + ω × (p − c) enters the relative velocity; EPSD rolling sees ω_i − ω_body. Thread k takes the k-th
-    particle of the contact list and tests only the triangles of its list (:func:`find_mesh_work` and
-    :func:`rebuild_mesh_candidates` ran before in the step); a particle with no list holds no mesh slot."""
-    k = wp.tid()
-    if k == 0:
-        work.tally[1] = work.tally[1] + wp.int64(work.count[1])
-    if k >= wp.min(work.count[1], work.contact.shape[0]):
-        return
-    i = work.contact[k]
+@wp.func
+def particle_mesh_contact(particles: ParticleModel, contact: ContactTables, bodies: MeshBodyModel,
+                          particle_state_in: ParticleState, body_state_in: MeshBodyState,
+                          candidates: MeshCandidates, slots: ContactSlots, slot_normal: wp.array(dtype=wp.vec3),
+                          particle_force_out: wp.array(dtype=wp.vec3), particle_torque_out: wp.array(dtype=wp.vec3),
+                          particle_contact_count_out: wp.array(dtype=wp.int32),
+                          body_force_out: wp.array(dtype=wp.vec3), body_torque_out: wp.array(dtype=wp.vec3),
+                          body_impulse_out: wp.array(dtype=wp.vec3d),
+                          body_angular_impulse_out: wp.array(dtype=wp.vec3d), overflow_out: wp.array(dtype=wp.int32),
+                          i: int):
+    """The mesh contacts of particle i, which holds a triangle list (:func:`particle_mesh_contacts`)."""
     world = particles.world[i]
     first_body = bodies.world_body_start[world]
     last_body = bodies.world_body_start[world + 1]
@@ -545,6 +542,51 @@ def particle_mesh_contacts(
             wp.atomic_add(body_angular_impulse_out, b, wp.vec3d(body_t) * wp.float64(dt))
     add_particle_result(particle_force_out, particle_torque_out, particle_contact_count_out, i, force, torque, count)
     release_untouched_slots(slots, i, touched)
+
+
+@wp.kernel
+def particle_mesh_contacts(
+    # Model:
+    particles: ParticleModel,
+    contact: ContactTables,
+    bodies: MeshBodyModel,
+    # State in:
+    particle_state_in: ParticleState,
+    body_state_in: MeshBodyState,
+    # Contacts in/out (triangle lists, the particles with one; slots keyed by body, springs in its frame):
+    candidates: MeshCandidates,
+    work: MeshWork,
+    slots: ContactSlots,
+    slot_normal: wp.array(dtype=wp.vec3),
+    # State out (added to the particles' result; the bodies' reaction, per step and integrated over time):
+    particle_force_out: wp.array(dtype=wp.vec3),
+    particle_torque_out: wp.array(dtype=wp.vec3),
+    particle_contact_count_out: wp.array(dtype=wp.int32),
+    body_force_out: wp.array(dtype=wp.vec3),
+    body_torque_out: wp.array(dtype=wp.vec3),
+    body_impulse_out: wp.array(dtype=wp.vec3d),
+    body_angular_impulse_out: wp.array(dtype=wp.vec3d),
+    overflow_out: wp.array(dtype=wp.int32),
+    # Model (launch: the threads of this launch, which stride over the contact list):
+    threads: int,
+):
+    """Adds the force and torque of every mesh contact of particle i (one thread per listed particle at a time, no
+    atomics on particles) and the reaction on each body (atomics per particle and body). The normal passed to
+    ``contact_response`` points from the particle to the wall; the wall's velocity at the contact point
+    v + ω × (p − c) enters the relative velocity; EPSD rolling sees ω_i − ω_body. Thread k takes entries k, k +
+    threads, … of the contact list and tests only the triangles of its list (:func:`find_mesh_work` and
+    :func:`rebuild_mesh_candidates` ran before in the step); a particle with no list holds no mesh slot."""
+    k = wp.tid()
+    if k == 0:
+        work.tally[1] = work.tally[1] + wp.int64(work.count[1])
+    entries = wp.min(work.count[1], work.contact.shape[0])
+    j = k
+    while j < entries:
+        particle_mesh_contact(particles, contact, bodies, particle_state_in, body_state_in, candidates, slots,
+                              slot_normal, particle_force_out, particle_torque_out, particle_contact_count_out,
+                              body_force_out, body_torque_out, body_impulse_out, body_angular_impulse_out,
+                              overflow_out, work.contact[j])
+        j += threads
 
 
 @wp.kernel

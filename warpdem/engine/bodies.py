@@ -34,8 +34,9 @@ from warpdem.geometry.mesh_io import warp_mesh_arrays
 from warpdem.geometry.primitives import unit_vector, vector3
 from warpdem.kernels.kinematics import update_body_poses
 from warpdem.kernels.contact_slots import ContactSlots
-from warpdem.kernels.mesh_contacts import (MeshBodyModel, MeshBodyState, MeshCandidates, MeshWork, find_mesh_work,
-                                           finish_mesh_step, particle_mesh_contacts, rebuild_mesh_candidates)
+from warpdem.kernels.mesh_contacts import (CONTACT_THREADS, REBUILD_THREADS, MeshBodyModel, MeshBodyState,
+                                           MeshCandidates, MeshWork, find_mesh_work, finish_mesh_step,
+                                           particle_mesh_contacts, rebuild_mesh_candidates)
 from warpdem.engine.solver import Stage, warp_struct
 
 ZERO3 = (0.0, 0.0, 0.0)
@@ -485,17 +486,19 @@ class MeshBodiesStage(Stage):
         solver.launch(f"{label}_work", find_mesh_work, n,
                       inputs=[solver.particle_model, bodies, solver.particle_state, body_state, candidates, slots],
                       outputs=[work])
-        solver.launch(f"{label}_rebuild", rebuild_mesh_candidates, n,
+        rebuild_threads = min(n, REBUILD_THREADS)  # the threads stride over the work lists
+        solver.launch(f"{label}_rebuild", rebuild_mesh_candidates, rebuild_threads,
                       inputs=[solver.particle_model, bodies, solver.particle_state, body_state, candidates, slots],
-                      outputs=[work, self.candidate_overflow])
+                      outputs=[work, self.candidate_overflow, rebuild_threads])
+        contact_threads = min(n, CONTACT_THREADS)
         solver.launch(
             f"{label}_contacts",
             particle_mesh_contacts,
-            n,
+            contact_threads,
             inputs=[solver.particle_model, solver.contact_tables, bodies, solver.particle_state, body_state,
                     candidates, work, slots, self.slot_normal],
             outputs=[s.particle_force, s.particle_torque, s.particle_contact_count, self.body_force, self.body_torque,
-                     self.body_impulse, self.body_angular_impulse, self.overflow],
+                     self.body_impulse, self.body_angular_impulse, self.overflow, contact_threads],
         )
 
     def after_integrate(self, solver) -> None:

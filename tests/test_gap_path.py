@@ -62,7 +62,8 @@ def test_section_for_table20_has_the_stage_ledger_bounds_and_split():
     text = "\n".join(path_markdown(section))
     for part in ("## The device's path", "| groove discharge at the wheel | conveying |", "| ground cells | ground |",
                  "mean cell mass · V / ℓ", "beyond the swept cylinder", "A set-up or data question",
-                 "wheels (or rows) discharging into one strip", "flow level", "uniformity", "counting CV"):
+                 "wheels (or rows) discharging into one strip", "flow level", "uniformity", "counting CV",
+                 "one alias group", "tachometer", "groove-passing frequency"):
         assert part in text, part
     assert path_section("drop", "tiny", conditions, [seeds], real) is None and path_markdown(None) == []
 

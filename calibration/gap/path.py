@@ -151,6 +151,15 @@ def _ms(s: dict | None, digits: int = 3) -> str:
     return f"{_num(s['mean'], digits)}{sd} (n={s['n']})"
 
 
+SETUP_ALIASES = (
+    "These set-up values scale every cell mass alike, so the cell masses cannot tell them apart (one alias "
+    "group). What separates them: the mass a revolution caught under the outlet in a static test (the device "
+    "side — shaft speed or wheels into one strip — against the ground side — forward speed or cell length); the "
+    "shaft's speed on a tachometer (shaft speed against wheels); the groove-passing frequency Z·n/60 in the strip "
+    "or the outlet flow (it moves with the shaft speed, not with the number of wheels).")
+"""The alias group of the set-up values that reconcile a flow no parameter can reach, and what separates them."""
+
+
 def path_markdown(section: dict | None) -> list[str]:
     """The section's markdown lines ([] without a section: another scene, or a report.json written before)."""
     if not section:
@@ -209,7 +218,8 @@ def path_markdown(section: dict | None) -> list[str]:
                 if "forward_speed_m_per_s" in rec:
                     parts.append(f"a forward speed of {rec['forward_speed_m_per_s']:.2g} m/s")
                 lines += ["", "**A set-up or data question**, not a parameter of the model: the "
-                              f"{m['reference']} flow gives the measured cells with " + ", or ".join(parts) + "."]
+                              f"{m['reference']} flow gives the measured cells with " + ", or ".join(parts) + ".",
+                          "", SETUP_ALIASES]
         cv = c["cv"]
         lines += ["", "**CVFU beside counting noise** (the CV independent granule arrivals give a cell of that "
                       "mass):", "", "| | CVFU [%] | mean cell mass [g] | counting CV [%] |", "|---|---|---|---|",

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from warpdem.engine.builder import ModelBuilder
+from warpdem.engine.checkpoint_state import HostArray, Rows
 from warpdem.scenes.params import ParamSet, ParamSpec, contact_specs, register_params, time_step_spec
 from warpdem.scenes.readings import world_lowest_point
 from warpdem.scenes.scene import Measurement, Scene, SceneOutputs, Simulation
@@ -48,6 +49,11 @@ class DropOutputs(SceneOutputs):
 
     drop_height: np.ndarray = field(default_factory=lambda: np.zeros(0))
     lowest_point: list = field(default_factory=list)
+
+    checkpoint_static = SceneOutputs.checkpoint_static + ("drop_height",)
+
+    def checkpoint_state(self) -> dict:
+        return {**super().checkpoint_state(), "lowest_point": Rows(HostArray(np.float64, self.drop_height.shape))}
 
 
 class DropScene(Scene):

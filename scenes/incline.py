@@ -64,6 +64,7 @@ from importlib import resources
 import numpy as np
 
 from warpdem.engine.builder import ModelBuilder
+from warpdem.engine.checkpoint_state import HostArray, ListOf, Rows
 from warpdem.engine.contact_model import ROLLING_MODELS
 from warpdem.errors import ParameterError
 from warpdem.scenes.params import ParamSet, ParamSpec, contact_specs, register_params, time_step_spec
@@ -194,6 +195,13 @@ class InclineOutputs(SceneOutputs):
     position: list = field(default_factory=list)
     velocity: list = field(default_factory=list)
     angular_velocity: list = field(default_factory=list)
+
+    checkpoint_static = SceneOutputs.checkpoint_static + ("closed_form",)
+
+    def checkpoint_state(self) -> dict:
+        per_world = Rows(HostArray(np.float64, (len(self.closed_form), 3)))
+        return {**super().checkpoint_state(), "time": ListOf(float), "position": per_world, "velocity": per_world,
+                "angular_velocity": per_world}
 
 
 class InclineScene(Scene):

@@ -74,6 +74,7 @@ import warp as wp
 
 from warpdem.engine.bodies import Kinematics, add_mesh_body
 from warpdem.engine.builder import ModelBuilder
+from warpdem.engine.checkpoint_state import DictOf, Maybe, Part, warp_arrays
 from warpdem.engine.clumps import rotation_to_quaternion
 from warpdem.engine.contact_model import ContactModel
 from warpdem.engine.insertion import DeviceFeeder, slot_capacity
@@ -277,6 +278,12 @@ class LandingRecorder:
         wp.copy(self._prev_active, active)
         self._prev_t, self._has_prev = float(t), 1
 
+    def checkpoint_state(self) -> dict:
+        """What a checkpoint saves (:mod:`warpdem.engine.checkpoint_state`): the per-slot records and the previous
+        sample (positions [m], active flags, time [s], whether there was one)."""
+        return {**warp_arrays(self, "_ever_active", "_mass", "_landed", "_landing_time", "_landing_s",
+                              "_landing_mass", "_prev_q", "_prev_active"), "_prev_t": float, "_has_prev": int}
+
     @property
     def landed(self) -> np.ndarray:
         return self._landed.numpy().astype(bool)
@@ -315,6 +322,11 @@ class StageGate:
     height: list
     worlds: frozenset | None = None
 
+    checkpoint_static = ("height", "worlds")
+
+    def checkpoint_state(self) -> dict:
+        return {"gate": Part()}
+
 
 @dataclass
 class MeteringOutputs(SceneOutputs):
@@ -328,6 +340,12 @@ class MeteringOutputs(SceneOutputs):
     geometries: list = field(default_factory=list)
     gate_z: float = 0.0
     stage_gates: dict = field(default_factory=dict)
+
+    checkpoint_static = SceneOutputs.checkpoint_static + ("geometries", "gate_z")
+
+    def checkpoint_state(self) -> dict:
+        return {**super().checkpoint_state(), "landing": Maybe(Part()), "gate": Maybe(Part()),
+                "stage_gates": DictOf(Part())}
 
 
 class MeteringScene(Scene):

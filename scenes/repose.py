@@ -77,6 +77,7 @@ import numpy as np
 
 from warpdem.engine.bodies import Kinematics, add_mesh_body
 from warpdem.engine.builder import ModelBuilder
+from warpdem.engine.checkpoint_state import ListOf
 from warpdem.engine.contact_model import ROLLING_MODELS
 from warpdem.errors import ParameterError
 from warpdem.geometry import tube
@@ -164,6 +165,11 @@ class ReposeOutputs(SceneOutputs):
 
     timeline: list = field(default_factory=list)
     fill_top: list = field(default_factory=list)
+
+    checkpoint_static = SceneOutputs.checkpoint_static + ("timeline",)
+
+    def checkpoint_state(self) -> dict:
+        return {**super().checkpoint_state(), "fill_top": ListOf(float)}
 
 
 class ReposeScene(Scene):

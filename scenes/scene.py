@@ -24,6 +24,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from warpdem.engine.checkpoint_state import ListOf, Maybe, Part
 from warpdem.errors import ParameterError
 from warpdem.scenes.params import ParamSet, ResolvedParams, did_you_mean
 
@@ -63,7 +64,9 @@ class SceneOutputs:
     """What a built scene publishes for its hooks, its ``measure``, sensors, effects and tools — typed fields
     in place of string keys. A scene with more to record subclasses it in its own module (a dataclass).
 
-    Checkpoints carry it (:mod:`warpdem.engine.checkpoint`), and the particle accounting finds the factories in it."""
+    Checkpoints carry what :meth:`checkpoint_state` declares (:mod:`warpdem.engine.checkpoint_state`); a subclass
+    adds its records there and its build-time fields to ``checkpoint_static``. The particle accounting finds the
+    factories in it."""
 
     factories: list = field(default_factory=list)
     """The factories (:class:`warpdem.engine.particles.Factory`) filling the worlds, any number per world."""
@@ -83,6 +86,15 @@ class SceneOutputs:
     """Per world, the gap effects it was built with (``build_with_effects``), or None."""
     accounting: Any = None
     """The particle ledger of :func:`warpdem.engine.accounting.start_accounting` (None before it starts)."""
+
+    checkpoint_static = ("rotating_bodies", "outlets", "ground_height", "advice", "effects")
+    """The fields the build fixes (a checkpoint does not save them)."""
+
+    def checkpoint_state(self) -> dict:
+        """What a checkpoint saves: the factories, their feeder, the mesh stage (saved once, as a stage) and the
+        particle ledger."""
+        return {"factories": ListOf(Part()), "feeder": Maybe(Part()), "mesh_stage": Maybe(Part()),
+                "accounting": Maybe(Part())}
 
 
 @dataclass

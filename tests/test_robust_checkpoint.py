@@ -11,6 +11,7 @@ import pytest
 from test_robust_helpers import assert_same_state, box_sim, state_of
 
 from warpdem.engine.accounting import mass_balance, start_accounting
+from warpdem.engine.checkpoint_state import HostArray, Record, Rng, Rows
 from warpdem.engine.checkpoint import (CheckpointError, Checkpointer, checkpoint_files, latest_checkpoint,
                                 load_checkpoint, save_checkpoint)
 from warpdem.cli import main
@@ -144,6 +145,10 @@ class HostOutputs(SceneOutputs):
     marker: Marker = None
     history: list = None
     rng: np.random.Generator = None
+
+    def checkpoint_state(self) -> dict:  # what a checkpoint saves of them: declared, never looked up from the file
+        return {**super().checkpoint_state(), "marker": Record(Marker, name=str, center=HostArray(np.float64, (2,))),
+                "history": Rows(HostArray(np.int64, (3,))), "rng": Rng()}
 
 
 def test_host_objects_come_back_with_their_types(tmp_path):

@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from warpdem.engine.builder import ModelBuilder
+from warpdem.engine.checkpoint_state import ListOf
 from warpdem.engine.particles import BoxRegion, Factory, SizeClass, SizeDistribution
 from warpdem.scenes.scene import SceneOutputs, Simulation
 from warpdem.engine.solver import Solver
@@ -20,6 +21,9 @@ class BoxOutputs(SceneOutputs):
     """The box's factories fill these slots, in order (the test's own insertion hook)."""
 
     free_slots: list = field(default_factory=list)
+
+    def checkpoint_state(self) -> dict:
+        return {**super().checkpoint_state(), "free_slots": ListOf(ListOf(int))}
 
 
 def box_sim(seed=0, materials=("f",), dt=8e-6, duration=0.02, factory=True, launch_one=False, force_dt=False,

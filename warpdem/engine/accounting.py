@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from warpdem.engine.checkpoint_state import HostArray
 from warpdem.engine.watchdog import find_watchdog
 from warpdem.errors import ParameterError, WarpDEMError
 
@@ -41,6 +42,12 @@ class ParticleLedger:
     """Particles removed on purpose by :func:`remove_particles`."""
     initial_mass: np.ndarray
     """Mass of the initially active particles [kg], float64."""
+
+    def checkpoint_state(self) -> dict:
+        """What a checkpoint saves (:mod:`warpdem.engine.checkpoint_state`): all four, [world_count] each."""
+        counts = HostArray(np.int64, self.removed.shape)
+        return {"initial_active": counts, "initial_factory_count": counts, "removed": counts,
+                "initial_mass": HostArray(np.float64, self.removed.shape)}
 
 
 def _clump_stages(model):

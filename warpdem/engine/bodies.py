@@ -36,6 +36,7 @@ from warpdem.kernels.kinematics import update_body_poses
 from warpdem.kernels.contact_slots import ContactSlots
 from warpdem.kernels.mesh_contacts import (MeshBodyModel, MeshBodyState, MeshCandidates, MeshWork, find_mesh_work,
                                            finish_mesh_step, particle_mesh_contacts, rebuild_mesh_candidates)
+from warpdem.engine.checkpoint_state import HostArray, Rows, warp_arrays
 from warpdem.engine.solver import Stage, warp_struct
 
 ZERO3 = (0.0, 0.0, 0.0)
@@ -605,6 +606,19 @@ class MeshBodiesStage(Stage):
         """Set the device clock to ``state.step_count`` (after restoring a checkpoint into ``state``)."""
         self.step_count = int(state.step_count)
         self.step_counter.assign(np.array([self.step_count], np.int32))
+
+    def checkpoint_state(self) -> dict:
+        """What a checkpoint saves (:mod:`warpdem.engine.checkpoint_state`): the poses, reactions and their
+        integrals, the contact slots, the particles' triangle lists and the work counters, the clocks and the
+        reaction samples of :meth:`record` (time [s]; impulse, angular impulse, force, torque [B, 3]). The meshes and
+        kinematic laws are the build's."""
+        per_body = HostArray(np.float64, (max(self.body_count, 1), 3))
+        return {**warp_arrays(self, "body_transform", "body_center", "body_linear_velocity", "body_angular_velocity",
+                              "body_force", "body_torque", "body_impulse", "body_angular_impulse", "slot_body",
+                              "slot_normal", "slot_tangential_spring", "slot_rolling_spring", "overflow",
+                              "candidate_face", "candidate_end", "candidate_reference", "candidate_overflow",
+                              "work_count", "work_rebuild", "work_contact", "work_tally", "step_counter"),
+                "step_count": int, "_dt": float, "_samples": Rows(float, per_body, per_body, per_body, per_body)}
 
 
 __all__ = ["Kinematics", "MeshBody", "MeshBodies", "MeshBodiesStage", "add_mesh_body"]

@@ -1,28 +1,34 @@
-"""Checkpoint and restart: the whole dynamic state of a simulation in one ``.npz``, written atomically.
+"""Checkpoint and restart: the whole dynamic state of a simulation in one ``.npz``, written atomically, holding
+data only.
 
 A checkpoint holds
 - ``state/<name>``: every array of :class:`warpdem.engine.types.State` (positions, velocities, spins, contact history
   of particle–particle and particle–wall slots, per-world domain-exit counts), its time and step count;
 - ``model/<name>``: every per-particle / per-pair / per-plane array of the Model (a factory changes a reserved
   slot's radius and mass when it activates it, so these are state too);
-- ``stage<k>/<name>``: the Warp arrays of every extra stage (clump poses and momenta, mesh-body step counter,
-  mesh contact history, reaction impulses, the watchdog's per-world flags);
 - ``solver/overflow``: the solver's overflow counter;
-- ``host``: a pickle of the host-side objects — ``sim.outputs`` (sensors' histories, factories' RNG, queues and
-  counters, particle accounting), the stages' host attributes (mesh-body samples, clocks) and the run loop's
-  position (start time, next frame time, frames written);
-- ``meta``: JSON (format, warpdem version, device, particle/world counts, dt, time, step, and the run's
-  identity: scene, parameters of every world, seeds) checked before a restart;
+- what every stage of the model and the scene's outputs declare as their state
+  (:mod:`warpdem.engine.checkpoint_state`): their arrays under ``stage<k>.<name>`` and ``outputs.<name>…`` (mesh
+  contact history and triangle lists, clump poses, the watchdog's flags, the device factory's placement, sensor
+  histories), and in ``manifest`` (JSON) their host fields (counters, clocks, factory RNG states, sample times)
+  with each array's dtype and shape, the run loop's position and the solver's check counter;
+- ``meta``: JSON (format, warpdem version, device, particle/world counts, the stages' classes, dt, time, step,
+  and the run's identity: scene, parameters of every world, seeds) checked before a restart;
 - ``checksum``: SHA-256 over every other entry's name, dtype, shape and bytes.
 
 The file is written to ``<name>.tmp`` in the same folder, flushed to disk and renamed over the final name
 (``os.replace``, atomic on POSIX and Windows), so a kill leaves either the previous file or the new one. A file
 that is nevertheless cut short or altered fails the zip or checksum test and is refused with
-:class:`CheckpointError`, never loaded.
+:class:`CheckpointError`, never loaded. The checksum finds accidents; anyone can recompute it. What makes a file
+received from elsewhere safe to resume from is that it holds data only: it is read with
+``numpy.load(allow_pickle=False)``, its manifest is JSON, and its values go only into the stages and outputs the
+rebuilt simulation already has, checked against their declarations (a mismatch is refused naming the field);
+no class or module is ever looked up from a name in the file.
 
 Restoring needs a simulation rebuilt the same way (same scene, parameters, seeds, device kind): the static
 arrays (meshes, kinematic laws) come from the build, the dynamic ones from the file. Warp object ids (``uint64``
-arrays such as mesh ids) are process-specific and never saved.
+arrays such as mesh ids) are process-specific and never saved. Files of the earlier format
+(``warpdem-checkpoint-1``, whose host objects were a pickle) are refused unread, with how to start again.
 """
 
 from __future__ import annotations
@@ -31,148 +37,70 @@ import hashlib
 import io
 import json
 import os
-import pickle
 import re
-import types
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import warp as wp
 
-from warpdem.errors import ParameterError, WarpDEMError
+from warpdem.engine.checkpoint_state import (CheckpointError, ListOf, Maybe, Part, Record, Row, WarpArray,
+                                             declared_objects, decode_state, encode_state, field_error)
+from warpdem.errors import ParameterError
 
-FORMAT = "warpdem-checkpoint-1"
+FORMAT = "warpdem-checkpoint-2"
+EARLIER_FORMATS = ("warpdem-checkpoint-1",)
+"""Formats of earlier warpdem versions, refused unread (their host objects were a pickle, which runs code)."""
 FILE_PATTERN = "checkpoint_{step:010d}.npz"
 _FILE_RE = re.compile(r"^checkpoint_(\d{10})\.npz$")
 CHECKPOINT_DIR = "checkpoints"
 
-
-class CheckpointError(WarpDEMError):
-    """A checkpoint that cannot be used: missing, cut short, corrupt, or from another run."""
-
-
-# -- host object trees -------------------------------------------------------------------------------------------
-# A captured object is a tree of tagged tuples so it can be written back into the objects of a rebuilt
-# simulation in place (other objects may hold references to them).
-_SKIP = ("skip",)
-
-
-def _warp_dtype_name(dtype) -> str:
-    return getattr(dtype, "__name__", str(dtype))
-
-
-def _capture(value, seen: set, skip_ids: set, path: str, arrays: dict):
-    if id(value) in skip_ids:
-        return _SKIP
-    if isinstance(value, wp.array):
-        if value.dtype == wp.uint64:  # ids of Warp meshes / BVHs: valid only in the process that made them
-            return _SKIP
-        key = f"host/{len(arrays)}"
-        arrays[key] = np.array(value.numpy(), copy=True)
-        return ("wp", key, _warp_dtype_name(value.dtype))
-    if value is None or isinstance(value, (bool, int, float, complex, str, bytes, np.generic)):
-        return ("value", value)
-    if isinstance(value, np.ndarray):
-        return ("value", np.array(value, copy=True))
-    if isinstance(value, np.random.Generator):
-        return ("rng", value.bit_generator.state)
-    if isinstance(value, (wp.Mesh, wp.Device, types.FunctionType, types.MethodType,
-                          types.BuiltinFunctionType, types.ModuleType, type)) or callable(value) and not hasattr(value, "__dict__"):
-        return _SKIP
-    if id(value) in seen:  # a shared object is restored where it is first met
-        return _SKIP
-    seen.add(id(value))
-    if isinstance(value, dict):
-        return ("dict", {k: _capture(v, seen, skip_ids, f"{path}[{k!r}]", arrays) for k, v in value.items()})
-    if isinstance(value, (list, tuple)):
-        items = [_capture(v, seen, skip_ids, f"{path}[{i}]", arrays) for i, v in enumerate(value)]
-        if isinstance(value, list):
-            return ("list", items)
-        return ("tuple", items, type(value).__module__, type(value).__qualname__)  # keeps named tuples
-    if hasattr(value, "state_dict") and hasattr(value, "load_state_dict"):
-        return ("state_dict", _capture(value.state_dict(), seen, skip_ids, path, arrays))
-    params = getattr(type(value), "__dataclass_params__", None)
-    if params is not None and params.frozen:  # immutable: the rebuilt simulation has the same one
-        return _SKIP
-    if hasattr(value, "__dict__") and (type(value).__module__.startswith("warpdem") or params is not None):
-        attrs = {k: _capture(v, seen, skip_ids, f"{path}.{k}", arrays) for k, v in vars(value).items()}
-        return ("obj", attrs, type(value).__module__, type(value).__qualname__)
-    try:  # a plain picklable object of another library (restored by value)
-        pickle.dumps(value)
-    except Exception:
-        return _SKIP
-    return ("value", value)
-
-
-def _class(module: str, qualname: str) -> type:
-    import importlib
-
-    cls = importlib.import_module(module)
-    for part in qualname.split("."):
-        cls = getattr(cls, part)
-    return cls
-
-
-def _restore(target, node, arrays, device):
-    tag = node[0]
-    if tag == "skip":
-        return target
-    if tag == "value":
-        v = node[1]
-        return np.array(v, copy=True) if isinstance(v, np.ndarray) else v
-    if tag == "rng":
-        rng = target if isinstance(target, np.random.Generator) else np.random.default_rng()
-        rng.bit_generator.state = node[1]
-        return rng
-    if tag == "wp":
-        data = arrays[node[1]]
-        if isinstance(target, wp.array) and tuple(target.numpy().shape) == data.shape:
-            target.assign(data)
-            return target
-        dtype = getattr(wp, node[2], None) or getattr(wp.types, node[2])
-        return wp.array(data, dtype=dtype, device=getattr(target, "device", None) or device)
-    if tag == "dict":
-        out = target if isinstance(target, dict) else {}
-        for k, sub in node[1].items():
-            out[k] = _restore(out.get(k), sub, arrays, device)
-        return out
-    if tag in ("list", "tuple"):
-        old = list(target) if isinstance(target, (list, tuple)) and len(target) == len(node[1]) else [None] * len(node[1])
-        items = [_restore(t, sub, arrays, device) for t, sub in zip(old, node[1])]
-        if tag == "tuple":
-            cls = type(target) if isinstance(target, tuple) else _class(node[2], node[3])
-            return cls(*items) if hasattr(cls, "_fields") else cls(items)
-        if isinstance(target, list):
-            target[:] = items  # keep the list object: a hook may hold it
-            return target
-        return items
-    if tag == "state_dict":
-        target.load_state_dict(_restore(None, node[1], arrays, device))
-        return target
-    if tag == "obj":
-        if target is None:  # an object created during the run (e.g. a failure record): make it anew
-            cls = _class(node[2], node[3])
-            target = cls.__new__(cls)
-        dev = getattr(target, "device", None) or device
-        for k, sub in node[1].items():
-            setattr(target, k, _restore(getattr(target, k, None), sub, arrays, dev))
-        return target
-    raise CheckpointError(f"unknown entry {tag!r} in the checkpoint's host objects")
+LOOP = Maybe(Record(start=float, next_frame=float, next_checkpoint=Maybe(float),
+                    frames=Row(ListOf(Row(float, str)), ListOf(Row(float, str)))))
+"""The run loop's position (:func:`warpdem.scenes.run.advance`): its start [s], next frame time [s], next
+checkpoint time [s], and the frames written so far (time [s], file name), particles and bodies."""
 
 
 # -- what a checkpoint holds -------------------------------------------------------------------------------------
-def _model_arrays(model) -> dict[str, wp.array]:
-    return {k: v for k, v in vars(model).items() if isinstance(v, wp.array) and v.dtype != wp.uint64}
-
-
 SLOT_ARRAYS = ("contact_partner", "contact_tangential_spring", "contact_rolling_spring")
+_SLOT_KEYS = tuple(f"state/{name}" for name in SLOT_ARRAYS)
 
 
-def _state_arrays(state) -> dict[str, wp.array]:
-    return {k: v for k, v in vars(state).items() if isinstance(v, wp.array)}
+def _core_arrays(sim) -> dict[str, wp.array]:
+    """The arrays of the State, the Model and the solver's overflow counter by checkpoint key (not Warp object
+    ids, ``uint64``, which are valid only in the process that made them)."""
+    arrays = {f"state/{k}": v for k, v in vars(sim.state).items() if isinstance(v, wp.array)}
+    arrays.update({f"model/{k}": v for k, v in vars(sim.model).items()
+                   if isinstance(v, wp.array) and v.dtype != wp.uint64})
+    arrays["solver/overflow"] = sim.solver.overflow
+    return arrays
+
+
+_CORE_SCALARS = ("state/time", "state/step_count")
+_RECORDS = ("meta", "manifest", "checksum")
+
+
+def _roots(sim) -> dict[str, object]:
+    """The stages of ``sim`` and its outputs (None: none), by the key a checkpoint saves them under."""
+    roots = {f"stage{k}": ext for k, ext in enumerate(sim.model.extensions)}
+    roots["outputs"] = getattr(sim, "outputs", None)
+    return roots
+
+
+def _host_declarations(sim, loop) -> dict[str, tuple]:
+    """The declared host-side state {name: (declaration, value)}: every stage, the outputs, the loop position."""
+    values = {key: (Maybe(Part()), obj) for key, obj in _roots(sim).items()}
+    values["loop"] = (LOOP, loop or None)
+    values["solver_since_check"] = (int, sim.solver._since_check)
+    return values
+
+
+def saved_objects(sim) -> dict[str, object]:
+    """Every object a checkpoint of ``sim`` saves (its stages, its outputs and the parts they hold), by key, each
+    declaration checked (a :class:`CheckpointError` names the first object without one): run before a run that
+    may write checkpoints, so it fails at the start, not at its first checkpoint."""
+    return declared_objects(_roots(sim))
 
 
 def snapshot(sim, run: dict | None = None, loop: dict | None = None) -> dict[str, np.ndarray]:
@@ -181,25 +109,16 @@ def snapshot(sim, run: dict | None = None, loop: dict | None = None) -> dict[str
     loop's position; both are stored and handed back by :func:`restore`."""
     model, state, solver = sim.model, sim.state, sim.solver
     out: dict[str, np.ndarray] = {}
-    for name, arr in _state_arrays(state).items():
+    for key, arr in _core_arrays(sim).items():
         values = arr.numpy()
-        if name in SLOT_ARRAYS:  # stored particle-major, so a checkpoint moves between devices
+        if key in _SLOT_KEYS:  # stored particle-major, so a checkpoint moves between devices
             values = model.contact_slot_table(values).reshape(values.shape)
-        out[f"state/{name}"] = np.array(values, copy=True)  # on the CPU .numpy() is a live view
+        out[key] = np.array(values, copy=True)  # on the CPU .numpy() is a live view
     out["state/time"] = np.array(float(state.time))
     out["state/step_count"] = np.array(int(state.step_count), dtype=np.int64)
-    for name, arr in _model_arrays(model).items():
-        out[f"model/{name}"] = np.array(arr.numpy(), copy=True)
-    out["solver/overflow"] = np.array(solver.overflow.numpy(), copy=True)
-    skip = {id(model), id(state), id(solver), id(sim)}
-    host_arrays: dict[str, np.ndarray] = {}
-    seen: set = set()
-    stages = [_capture(ext, seen, skip, f"stage{k}", host_arrays) for k, ext in enumerate(model.extensions)]
-    outputs = _capture(getattr(sim, "outputs", None), seen, skip | {id(ext) for ext in model.extensions},
-                       "outputs", host_arrays)
-    host = {"stages": stages, "outputs": outputs, "loop": loop or {}, "solver_since_check": solver._since_check}
-    out.update(host_arrays)
-    out["host"] = np.frombuffer(pickle.dumps(host, protocol=pickle.HIGHEST_PROTOCOL), dtype=np.uint8)
+    manifest, arrays = encode_state(_host_declarations(sim, loop))
+    out.update(arrays)
+    out["manifest"] = _json_bytes(manifest)
     meta = {
         "format": FORMAT,
         "warpdem_version": _version(),
@@ -212,8 +131,12 @@ def snapshot(sim, run: dict | None = None, loop: dict | None = None) -> dict[str
         "step_count": int(state.step_count),
         "run": run or {},
     }
-    out["meta"] = np.frombuffer(json.dumps(meta, default=_json_default).encode(), dtype=np.uint8)
+    out["meta"] = _json_bytes(meta, default=_json_default)
     return out
+
+
+def _json_bytes(value, default=None) -> np.ndarray:
+    return np.frombuffer(json.dumps(value, default=default).encode(), dtype=np.uint8)
 
 
 def _json_default(v):
@@ -265,11 +188,12 @@ def save_checkpoint(sim, path, run: dict | None = None, loop: dict | None = None
 
 @dataclass
 class Checkpoint:
-    """A verified checkpoint file: its entries and decoded metadata."""
+    """A verified checkpoint file: its entries, decoded metadata and manifest."""
 
     path: Path
     entries: dict[str, np.ndarray]
     meta: dict = field(default_factory=dict)
+    manifest: dict = field(default_factory=dict)
 
     @property
     def time(self) -> float:
@@ -280,30 +204,57 @@ class Checkpoint:
         return int(self.meta["step_count"])
 
 
-def load_checkpoint(path) -> Checkpoint:
-    """Read and verify a checkpoint. A missing, truncated or altered file is a :class:`CheckpointError`."""
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"checkpoint {str(path)!r} not found")
+def _read_entries(path: Path) -> dict[str, np.ndarray]:
+    """The arrays of a checkpoint file, read as data only (object arrays, which need a pickle, are refused)."""
     advice = ("it was probably cut short while being written (a killed run) or altered; it is not loaded — "
               "resume from an earlier checkpoint")
     try:
-        raw = path.read_bytes()
-        with np.load(io.BytesIO(raw), allow_pickle=False) as npz:
+        with np.load(io.BytesIO(path.read_bytes()), allow_pickle=False) as npz:
             entries = {name: npz[name] for name in npz.files}
     except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError, zipfile.LargeZipFile) as err:
         raise CheckpointError(f"checkpoint {str(path)!r} is incomplete or corrupt ({type(err).__name__}: {err}): "
                               f"{advice}") from None
-    stored = entries.pop("checksum", None)
-    if stored is None or "meta" not in entries or "host" not in entries:
+    if "checksum" not in entries or "meta" not in entries:
         raise CheckpointError(f"checkpoint {str(path)!r} has no checksum or metadata (not a complete warpdem "
                               f"checkpoint): {advice}")
-    if bytes(stored).decode(errors="replace") != _checksum(entries):
+    stored = entries.pop("checksum")
+    if stored.dtype != np.uint8 or bytes(stored).decode(errors="replace") != _checksum(entries):
         raise CheckpointError(f"checkpoint {str(path)!r} fails its checksum: {advice}")
-    meta = json.loads(bytes(entries["meta"]).decode())
-    if meta.get("format") != FORMAT:
-        raise CheckpointError(f"checkpoint {str(path)!r} has format {meta.get('format')!r}: accepted {FORMAT!r}")
-    return Checkpoint(path, entries, meta)
+    return entries
+
+
+def _json_entry(path: Path, entries: dict, name: str):
+    try:
+        if entries[name].dtype != np.uint8:
+            raise ValueError(f"dtype {entries[name].dtype}")
+        return json.loads(bytes(entries[name]).decode())
+    except (ValueError, UnicodeDecodeError) as err:
+        raise CheckpointError(f"checkpoint {str(path)!r}: its {name} is not JSON ({err}); it is not read") from None
+
+
+def load_checkpoint(path) -> Checkpoint:
+    """Read and verify a checkpoint: a missing, truncated or altered file, or one of an earlier format, is a
+    :class:`CheckpointError`. Nothing in the file is unpickled or imported."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {str(path)!r} not found")
+    entries = _read_entries(path)
+    meta = _json_entry(path, entries, "meta")
+    found = meta.get("format") if isinstance(meta, dict) else None
+    if found in EARLIER_FORMATS or "host" in entries:
+        raise CheckpointError(
+            f"checkpoint {str(path)!r} was written by an earlier warpdem (format {found!r}: its host objects are a "
+            f"pickle, which would run code when read), so it is not read. Start the run again without --resume "
+            f"after removing {str(path.parent)!r} (a DOE campaign's stopped batch: remove that folder and run the "
+            f"same command; the batch starts again from t = 0)")
+    if found != FORMAT:
+        raise CheckpointError(f"checkpoint {str(path)!r} has format {found!r}: accepted {FORMAT!r}")
+    for name, kind in (("time", float), ("step_count", int), ("run", dict), ("stage_types", list)):
+        if type(meta.get(name)) is not kind:
+            raise field_error(f"meta.{name}", f"a {kind.__name__}", repr(meta.get(name))[:60])
+    if "manifest" not in entries:
+        raise CheckpointError(f"checkpoint {str(path)!r} has no manifest (not a complete warpdem checkpoint)")
+    return Checkpoint(path, entries, meta, _json_entry(path, entries, "manifest"))
 
 
 def _mismatch(field: str, here, there, path) -> CheckpointError:
@@ -311,12 +262,10 @@ def _mismatch(field: str, here, there, path) -> CheckpointError:
                            f"the checkpoint; resume with the same scene, parameters, seeds and dt")
 
 
-def restore(sim, checkpoint: Checkpoint | str | Path, run: dict | None = None) -> dict:
-    """Write a checkpoint back into ``sim`` (rebuilt the same way). ``run`` (scene, params, seeds) must equal
-    the checkpoint's where given. Returns the stored run-loop position."""
-    ck = checkpoint if isinstance(checkpoint, Checkpoint) else load_checkpoint(checkpoint)
-    model, state, solver = sim.model, sim.state, sim.solver
-    meta, e = ck.meta, ck.entries
+def _check_identity(sim, ck: Checkpoint, run: dict | None) -> None:
+    """The checkpoint is of this run: ``run`` (scene, params, seeds, where given), particle and world counts, the
+    stages' classes and dt as this rebuilt simulation has them."""
+    meta = ck.meta
     for key, value in (run or {}).items():
         stored = meta["run"].get(key)
         if json.loads(json.dumps(value, default=_json_default)) != stored:
@@ -326,28 +275,51 @@ def restore(sim, checkpoint: Checkpoint | str | Path, run: dict | None = None) -
                         if json.loads(json.dumps(a.get(name), default=_json_default)) != b.get(name):
                             raise _mismatch(f"world {w} parameter {name}", a.get(name), b.get(name), ck.path)
             raise _mismatch(key, value, stored, ck.path)
+    model = sim.model
     for name, here in (("particle_count", model.particle_count), ("world_count", model.world_count),
-                       ("stage_types", [type(x).__name__ for x in model.extensions]), ("dt", float(solver.dt))):
-        if meta[name] != here:
-            raise _mismatch(name, here, meta[name], ck.path)
-    for name, arr in _state_arrays(state).items():
-        values = e[f"state/{name}"]
-        if name in SLOT_ARRAYS:
+                       ("stage_types", [type(x).__name__ for x in model.extensions]), ("dt", float(sim.solver.dt))):
+        if meta.get(name) != here:
+            raise _mismatch(name, here, meta.get(name), ck.path)
+
+
+def _check_core(core: dict[str, wp.array], entries: dict[str, np.ndarray]) -> None:
+    """Every State / Model / solver array of this run is in the file with its dtype and shape, and no other."""
+    for key, arr in core.items():
+        spec = WarpArray(arr.dtype, arr.shape)
+        data = entries.get(key)
+        if data is None or data.dtype != spec.stored_dtype or data.shape != spec.stored_shape:
+            found = "no such array" if data is None else f"dtype {data.dtype}, shape {data.shape}"
+            raise field_error(key, f"an array of dtype {spec.stored_dtype} and shape {spec.stored_shape}", found)
+    for key in _CORE_SCALARS:
+        if key not in entries or entries[key].shape != ():
+            raise field_error(key, "a number", "no such entry" if key not in entries else f"shape {entries[key].shape}")
+    extra = sorted(k for k in entries if k.split("/")[0] in ("state", "model", "solver") and k not in core
+                   and k not in _CORE_SCALARS)
+    if extra:
+        raise field_error(extra[0], "no array (this run has none there)", "an extra array")
+
+
+def restore(sim, checkpoint: Checkpoint | str | Path, run: dict | None = None) -> dict:
+    """Write a checkpoint back into ``sim`` (rebuilt the same way). ``run`` (scene, params, seeds) must equal
+    the checkpoint's where given; every array and field must be what the rebuilt simulation declares. Returns the
+    stored run-loop position."""
+    ck = checkpoint if isinstance(checkpoint, Checkpoint) else load_checkpoint(checkpoint)
+    model, state, e = sim.model, sim.state, ck.entries
+    _check_identity(sim, ck, run)
+    core = _core_arrays(sim)
+    _check_core(core, e)
+    host = {k: v for k, v in e.items() if k not in core and k not in _CORE_SCALARS and k not in _RECORDS}
+    decoded = decode_state(ck.manifest, _host_declarations(sim, None), host, model.device)
+    for key, arr in core.items():
+        values = e[key]
+        if key in _SLOT_KEYS:
             values = model.contact_slot_values(values.reshape((model.particle_count, model.contact_slot_count)
                                                               + values.shape[1:]))
         arr.assign(values)
     state.time = float(e["state/time"])
     state.step_count = int(e["state/step_count"])
-    for name, arr in _model_arrays(model).items():
-        arr.assign(e[f"model/{name}"])
-    solver.overflow.assign(e["solver/overflow"])
-    host = pickle.loads(bytes(e["host"]))
-    for ext, node in zip(model.extensions, host["stages"]):
-        _restore(ext, node, e, model.device)
-    if getattr(sim, "outputs", None) is not None:
-        _restore(sim.outputs, host["outputs"], e, model.device)
-    solver._since_check = int(host["solver_since_check"])
-    return host["loop"]
+    sim.solver._since_check = decoded["solver_since_check"]
+    return decoded["loop"] or {}
 
 
 # -- checkpoint folders ------------------------------------------------------------------------------------------
@@ -411,7 +383,10 @@ class Checkpointer:
         self._next = None
 
     def resume(self, sim) -> dict | None:
-        """Restore the checkpoint given as ``resume_from`` (if any); returns the loop position or None."""
+        """Check that what a checkpoint saves is declared (when checkpoints may be written) and restore the
+        checkpoint given as ``resume_from`` (if any); returns the loop position or None."""
+        if self.directory is not None:
+            saved_objects(sim)
         if self.resume_from is None:
             return None
         loop = restore(sim, self.resume_from, self.run)
@@ -462,6 +437,7 @@ __all__ = [
     "load_checkpoint",
     "restore",
     "save_checkpoint",
+    "saved_objects",
     "snapshot",
     "write_checkpoint",
 ]

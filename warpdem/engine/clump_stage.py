@@ -34,6 +34,7 @@ from warpdem.engine.clumps import Clump, rotation_to_quaternion
 from warpdem.errors import ParameterError
 from warpdem.engine.clumps import quaternion_to_matrix
 from warpdem.kernels.clump_dynamics import integrate_clumps
+from warpdem.engine.checkpoint_state import host_arrays, warp_arrays
 from warpdem.engine.solver import Stage
 
 
@@ -149,6 +150,14 @@ class ClumpStage(Stage):
             "clump_angular_momentum": self.clump_angular_momentum,
             "clump_active": self.clump_active,
         }
+
+    def checkpoint_state(self) -> dict:
+        """What a checkpoint saves (:mod:`warpdem.engine.checkpoint_state`): the clumps' state
+        (:meth:`state_arrays`) and what a host hook sets when it places a reserved clump during the run (member
+        offsets, inverse mass and moments on the device, mass and moments on the host)."""
+        return {**warp_arrays(self, *self.state_arrays(), "clump_member_offset", "clump_inv_mass",
+                              "clump_inv_moments"),
+                **host_arrays(self, "clump_mass", "clump_principal_moments")}
 
     def rotation_matrices(self) -> np.ndarray:
         """R(q) body → world of every clump, shape [C, 3, 3] (host)."""

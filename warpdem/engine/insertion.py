@@ -14,6 +14,7 @@ import math
 import numpy as np
 import warp as wp
 
+from warpdem.engine.checkpoint_state import HostArray, host_arrays, warp_arrays
 from warpdem.engine.particles import BoxRegion, CylinderRegion
 from warpdem.errors import CapacityError, ParameterError, check_range
 from warpdem.kernels import insertion as kins
@@ -145,6 +146,11 @@ class FactoryFeeder:
             self.used[k] += pos.shape[0]
             total += pos.shape[0]
         return total
+
+    def checkpoint_state(self) -> dict:
+        """What a checkpoint saves (:mod:`warpdem.engine.checkpoint_state`): the slots used per factory and when
+        each slot was activated [s] (the factories are saved with the scene's outputs)."""
+        return host_arrays(self, "used", "activation_time")
 
 
 class DeviceFeeder:
@@ -404,6 +410,14 @@ class DeviceFeeder:
         out = np.full(self.particle_count, math.nan)
         out[self._slot_particle_host] = self.slot_time.numpy()
         return out
+
+    def checkpoint_state(self) -> dict:
+        """What a checkpoint saves (:mod:`warpdem.engine.checkpoint_state`): the placement state on the device
+        (:meth:`_allocate_placement_state`), the counts last due per factory and whether all is placed; the queue
+        and the grids' layout are the build's."""
+        return {**warp_arrays(self, "slot_placed", "slot_attempts", "slot_time", "factory_placed", "candidate_q",
+                              "candidate_ok", "grid_count", "grid_item", "candidate_count", "candidate_item"),
+                "_due": HostArray(np.int64, (len(self.factories),)), "done_placing": bool}
 
 
 def _concatenate(parts: list, dtype) -> np.ndarray:

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from warpdem.engine.checkpoint_state import HostArray, Rng
 from warpdem.errors import ParameterError, check_range
 
 _CDF_POINTS = 1025  # tabulation of the in-class cumulative distribution (truncated normal / log-normal)
@@ -602,3 +603,9 @@ class Factory:
     def initial_velocities(self, count: int) -> np.ndarray:
         """Initial velocities [count, 3] in m/s for ``count`` inserted particles."""
         return np.tile(self.velocity, (int(count), 1))
+
+    def checkpoint_state(self) -> dict:
+        """What a checkpoint saves (:mod:`warpdem.engine.checkpoint_state`): the generator, the counters and the
+        queue of drawn diameters [m]; region, sizes and rate are the build's."""
+        return {"rng": Rng(), "delivered_mass": float, "delivered_count": int, "deferred_count": int,
+                "deferral_events": int, "_queue": HostArray(np.float64, (None,)), "_due": int}

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from warpdem.engine.checkpoint_state import HostArray, ListOf, Maybe, Rows, WarpArray, warp_arrays
 from warpdem.errors import ParameterError, check_range
 
 
@@ -78,6 +79,17 @@ class _Sensor:
         w = self._array("particle_world", world, wp.int32, n)
         a = self._array("particle_active", active, wp.int32, n)
         return pos, m, int(inv_mass is not None), w, a
+
+    def checkpoint_state(self) -> dict:
+        """What a checkpoint saves (:mod:`warpdem.engine.checkpoint_state`): the sample times [s] and, for a
+        sensor with a device history, that history (it grows) and the last sample's totals."""
+        import warp as wp
+
+        spec = {"times": ListOf(float)}
+        if hasattr(self, "_history_mass"):
+            spec.update(warp_arrays(self, "_mass", "_count"), _rows_used=int,
+                        _history_mass=WarpArray(wp.float64, (None,)), _history_count=WarpArray(wp.int32, (None,)))
+        return spec
 
 
 def _frame(sensor: str, name: str, direction, u_axis=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -227,6 +239,15 @@ class _Gate(_Sensor):
         self._prev_time = float(t)
         return result
 
+    def checkpoint_state(self) -> dict:
+        """What a checkpoint saves: the sensor's, and the previous sample (positions [m], active flags, time [s];
+        none before the first sample) with the intervals' starts [s]."""
+        import warp as wp
+
+        return {**super().checkpoint_state(), "_prev_position": Maybe(WarpArray(wp.vec3, (None,))),
+                "_prev_active": Maybe(WarpArray(wp.int32, (None,))), "_prev_time": Maybe(float),
+                "interval_start": ListOf(float)}
+
     def _side(self, history, side: int) -> np.ndarray:
         return self._history_rows(history).reshape(-1, self.world_count, 2)[:, :, side]
 
@@ -375,6 +396,13 @@ class ParticleProbe(_Sensor):
         self.times.append(float(t))
         self._rows.append(row)
         return row[0], row[1]
+
+    def checkpoint_state(self) -> dict:
+        """What a checkpoint saves: the sample times [s] and the samples (position [k, 3] m, velocity [k, 3] m/s,
+        active [k])."""
+        k = self.particle_ids.size
+        vec = HostArray(np.float32, (k, 3))
+        return {**super().checkpoint_state(), "_rows": Rows(vec, vec, HostArray(np.int32, (k,)))}
 
     @property
     def position(self) -> np.ndarray:

@@ -38,6 +38,7 @@ from warpdem.errors import ParameterError, SimulationError, check_range
 from warpdem.kernels.integrate import find_invalid_particles
 from warpdem.kernels.watchdog import (deactivate_failed_clumps, deactivate_failed_worlds, watchdog_scan,
                                       watchdog_track)
+from warpdem.engine.checkpoint_state import HostArray, ListOf, Record, WarpArray, warp_arrays
 from warpdem.engine.solver import Stage
 from warpdem.engine.timestep import MAX_HERTZ_FRACTION, MAX_RAYLEIGH_FRACTION
 
@@ -258,6 +259,17 @@ class Watchdog(Stage):
         for ext in m.extensions:
             if ext is not self and hasattr(ext, "overflow"):
                 ext.overflow.zero_()
+
+    def checkpoint_state(self) -> dict:
+        """What a checkpoint saves (:mod:`warpdem.engine.checkpoint_state`): the per-world flags and scan arrays,
+        the failures so far, the scan clock and the last scan's energies [J] and time [s]."""
+        W = self.model.world_count
+        return {**warp_arrays(self, "world_failed", "world_failed_count", "_max_speed", "particle_was_active",
+                              "_energy", "_mass"),
+                "_first": ListOf(WarpArray(wp.int32, (W,)), length=len(self._first)),
+                "failures": ListOf(Record(WorldFailure, world=int, particle=int, time=float, kind=str, message=str)),
+                "failed_worlds": ListOf(int), "scan_count": int, "_since": int, "_last_scan_step": int,
+                "_prev_energy": HostArray(np.float64, (W,)), "_prev_time": float}
 
     def _say(self, text: str) -> None:
         if self.log is not None:

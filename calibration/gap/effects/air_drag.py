@@ -52,6 +52,10 @@ class DragStage(Stage):
         self.world_drag_coefficient = wp.array(drag_coefficient, dtype=float, device=model.device)
         self.air_density = float(air_density)
 
+    def checkpoint_state(self) -> dict:
+        """Nothing changes during a run (the coefficients are the build's)."""
+        return {}
+
     def contacts(self, solver):
         from warpdem.kernels.drag import add_air_drag
 

@@ -8,6 +8,7 @@ import math
 import numpy as np
 
 from warpdem.calibration.gap.effects.base import Effect, EffectParam
+from warpdem.engine.checkpoint_state import host_arrays
 from warpdem.engine.solver import Stage
 
 
@@ -55,6 +56,11 @@ class ClumpFill(Stage):
         self.template_radius = np.concatenate([np.full(len(s), r) for r, s in zip(built.radius, built.sphere_slots)])
         self.density = np.concatenate([np.full(len(s), d) for d, s in zip(built.density, built.sphere_slots)])
         self.converted = np.zeros(self.sphere_slots.size, bool)
+
+    def checkpoint_state(self) -> dict:
+        """What a checkpoint saves: which factory spheres are clumps already (the clumps' own state is the clump
+        stage's)."""
+        return host_arrays(self, "converted")
 
     def __call__(self, sim) -> None:
         from warpdem.engine.clumps import rotation_to_quaternion

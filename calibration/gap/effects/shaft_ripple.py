@@ -75,6 +75,11 @@ class RippleStage(Stage):
         self.amplitude = wp.array(amplitude, dtype=float, device=bodies.device)
         self.frequency = wp.array(frequency, dtype=float, device=bodies.device)
 
+    def checkpoint_state(self) -> dict:
+        """Nothing changes during a run (amplitudes and frequencies are the build's; the poses are the mesh
+        stage's)."""
+        return {}
+
     def before_contacts(self, solver):
         from warpdem.kernels.shaft_ripple import apply_shaft_ripple
 

@@ -105,7 +105,8 @@ class Spec:
 
 
 class _Scalar(Spec):
-    """An ``int``, ``float``, ``bool`` or ``str`` (NumPy scalars are saved as Python numbers)."""
+    """An ``int``, ``float``, ``bool`` or ``str`` (NumPy integers, float64 and bools are saved as Python values; a
+    float32 is not a ``float`` here: restored as one, it would change the arithmetic that follows)."""
 
     def __init__(self, kind: type):
         self.kind = kind
@@ -113,7 +114,7 @@ class _Scalar(Spec):
     def encode(self, value, key, out):
         number = not isinstance(value, (bool, np.bool_))
         ok = {int: number and isinstance(value, (int, np.integer)),
-              float: number and isinstance(value, (int, float, np.integer, np.floating)),
+              float: number and isinstance(value, (int, float, np.integer)),
               bool: isinstance(value, (bool, np.bool_)), str: isinstance(value, str)}[self.kind]
         if not ok:
             raise CheckpointError(f"{key} holds {_what(value)}, not the {self.kind.__name__} its declaration says")

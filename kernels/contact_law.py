@@ -165,6 +165,18 @@ class ParticleState:
 
 
 @wp.struct
+class ParticleResult:
+    """What the contact stages add up per particle, shape [particle_count] each (:func:`add_particle_result`)."""
+
+    force: wp.array(dtype=wp.vec3)
+    """Contact force [N]."""
+    torque: wp.array(dtype=wp.vec3)
+    """Contact torque about the centre [N m]."""
+    contact_count: wp.array(dtype=wp.int32)
+    """Contacts of the step [1]."""
+
+
+@wp.struct
 class Sphere:
     """One particle as a contact sees it (read by :func:`read_sphere`)."""
 

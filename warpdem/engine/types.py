@@ -13,6 +13,8 @@ import warp as wp
 
 from warpdem.engine.contact_model import ContactModel
 from warpdem.engine.materials import MaterialTable
+from warpdem.kernels.contact_slots import ContactSlots
+from warpdem.kernels.plane_contacts import Planes
 
 CONTACT_SLOTS = 16
 """Default particle–particle contact slots per particle (``ModelBuilder.finalize(contact_slots=…)``): a dense
@@ -130,6 +132,36 @@ class Model:
         if self.contact_slot_major:
             return np.swapaxes(values.reshape((self.contact_slot_count, n) + values.shape[1:]), 0, 1)
         return values.reshape((n, self.contact_slot_count) + values.shape[1:])
+
+    def contact_slots(self, state: "State") -> ContactSlots:
+        """The particle–particle contact slots of ``state`` (keyed by partner) as the kernels index them."""
+        slots = ContactSlots()
+        slots.count = self.contact_slot_count
+        slots.particle_stride, slots.slot_stride = self.contact_strides
+        slots.key = state.contact_partner
+        slots.tangential_spring = state.contact_tangential_spring
+        slots.rolling_spring = state.contact_rolling_spring
+        return slots
+
+    def wall_slots(self, state: "State") -> ContactSlots:
+        """The particle–plane contact slots of ``state`` (keyed by plane index), particle-major."""
+        slots = ContactSlots()
+        slots.count = slots.particle_stride = self.wall_slot_count
+        slots.slot_stride = 1
+        slots.key = state.wall_key
+        slots.tangential_spring = state.wall_tangential_spring
+        slots.rolling_spring = state.wall_rolling_spring
+        return slots
+
+    def planes(self) -> Planes:
+        """The analytic planes as the kernels read them."""
+        planes = Planes()
+        planes.world_plane_start = self.world_plane_start
+        planes.point = self.plane_point
+        planes.normal = self.plane_normal
+        planes.velocity = self.plane_velocity
+        planes.material = self.plane_material
+        return planes
 
     def contact_slot_values(self, table: np.ndarray) -> np.ndarray:
         """Inverse of :meth:`contact_slot_table`: a [particle, slot(, 3)] table as the flat array values."""

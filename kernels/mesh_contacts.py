@@ -52,7 +52,9 @@ import warp as wp
 from warpdem.kernels.contact_law import (
     ContactTables,
     ParticleModel,
+    ParticleResult,
     ParticleState,
+    Sphere,
     add_particle_result,
     contact_response,
     pair_parameters,
@@ -177,6 +179,18 @@ class MeshBodyState:
 
 
 @wp.struct
+class MeshBodyReaction:
+    """The particles' reaction on each body, shape [body_count] each: the last step's force [N] and torque [N m]
+    about the body's reference point (world axes; cleared by ``update_body_poses``), and their time integrals
+    since the start [N s], [N m s] in float64 (for means over any interval)."""
+
+    force: wp.array(dtype=wp.vec3)
+    torque: wp.array(dtype=wp.vec3)
+    impulse: wp.array(dtype=wp.vec3d)
+    angular_impulse: wp.array(dtype=wp.vec3d)
+
+
+@wp.struct
 class MeshCandidates:
     """The triangle lists of the particles. Particle i owns entries i·capacity … (i+1)·capacity − 1 of ``face``
     and, for the k-th body of its world, entry k·particle_count + i of ``end`` and ``reference`` (body-major:
@@ -212,6 +226,10 @@ class MeshWork:
     """Particle index of each particle with a list, shape [particle_count]."""
     tally: wp.array(dtype=wp.int64)
     """The counts summed over all steps since the start, shape [2] (for benchmarks)."""
+    rebuild_threads: int
+    """Threads of the rebuild launch, which stride over the rebuild list (:data:`REBUILD_THREADS` at most)."""
+    contact_threads: int
+    """Threads of the contact launch, which stride over the contact list (:data:`CONTACT_THREADS` at most)."""
 
 
 @wp.func
@@ -362,11 +380,9 @@ def rebuild_mesh_candidates(
     # State out (the contact list gains the rebuilt lists that are not empty):
     work_out: MeshWork,
     overflow_out: wp.array(dtype=wp.int32),
-    # Model (launch: the threads of this launch, which stride over the rebuild list):
-    threads: int,
 ):
-    """Rebuild the triangle lists of the particles of the rebuild list, thread k taking entries k, k + threads,
-    …: per body of its world, the triangles within R + skin, or none where it lies farther than R + skin
+    """Rebuild the triangle lists of the particles of the rebuild list, thread k of ``work_out.rebuild_threads``
+    taking entries k, k + threads, …: per body of its world, the triangles within R + skin, or none where it lies farther than R + skin
     outside the body's bounding sphere. A few particles rebuild in a step, so the launch is a few thousand
     threads, not one per particle (see :data:`REBUILD_THREADS`)."""
     k = wp.tid()
@@ -377,7 +393,7 @@ def rebuild_mesh_candidates(
     while j < entries:
         rebuild_particle(particles, bodies, particle_state_in, body_state_in, candidates, slots, work_out,
                          overflow_out, work_out.rebuild[j])
-        j += threads
+        j += work_out.rebuild_threads
 
 
 @wp.func
@@ -464,83 +480,93 @@ def find_surface_slot(slots: ContactSlots, slot_normal: wp.array(dtype=wp.vec3),
 
 
 @wp.func
-def particle_mesh_contact(particles: ParticleModel, contact: ContactTables, bodies: MeshBodyModel,
-                          particle_state_in: ParticleState, body_state_in: MeshBodyState,
-                          candidates: MeshCandidates, slots: ContactSlots, slot_normal: wp.array(dtype=wp.vec3),
-                          particle_force_out: wp.array(dtype=wp.vec3), particle_torque_out: wp.array(dtype=wp.vec3),
-                          particle_contact_count_out: wp.array(dtype=wp.int32),
-                          body_force_out: wp.array(dtype=wp.vec3), body_torque_out: wp.array(dtype=wp.vec3),
-                          body_impulse_out: wp.array(dtype=wp.vec3d),
-                          body_angular_impulse_out: wp.array(dtype=wp.vec3d), overflow_out: wp.array(dtype=wp.int32),
-                          i: int):
-    """The mesh contacts of particle i, which holds a triangle list (:func:`particle_mesh_contacts`)."""
-    world = particles.world[i]
-    first_body = bodies.world_body_start[world]
-    last_body = bodies.world_body_start[world + 1]
-    particle_count = candidates.particle_count
-    sphere = read_sphere(particles, particle_state_in, i)
+def body_surface_contacts(contact: ContactTables, bodies: MeshBodyModel, body_state_in: MeshBodyState,
+                          faces: wp.array(dtype=wp.int32), slots: ContactSlots,
+                          slot_normal_out: wp.array(dtype=wp.vec3), reaction_out: MeshBodyReaction,
+                          overflow_out: wp.array(dtype=wp.int32), sphere: Sphere, i: int, b: int, start: int,
+                          stop: int, force: wp.vec3, torque: wp.vec3, count: int, touched: int):
+    """The contacts of particle i (``sphere``) with body b among its listed ``faces[start:stop]``: returns
+    ``force`` [N], ``torque`` [N m] and ``count`` with this body's contacts added and the ``touched`` slot bits;
+    adds the reaction to body b (:func:`particle_mesh_contacts`)."""
     x_i = sphere.position
     r_i = sphere.radius
+    pose = body_state_in.transform[b]
+    x = wp.transform_point(wp.transform_inverse(pose), x_i)
+    mesh = bodies.mesh[b]
+    tol = 2.0e-6 * (wp.length(x) + r_i)
+    survivor_face, survivor_dist, survivors = touched_surfaces(mesh, faces, start, stop, x, r_i, tol, overflow_out)
+    body_f = wp.vec3(0.0)
+    body_t = wp.vec3(0.0)
+    ref = wp.transform_point(pose, bodies.reference_point[b])
+    params = pair_parameters(contact, sphere.world, sphere.material, bodies.material[b])
+    rotation = wp.transform_get_rotation(pose)
+    for s in range(survivors):
+        dist = survivor_dist[s]
+        point, n_s = surface_contact(mesh, survivor_face[s], x, dist, tol)
+        if merged_away(mesh, x, tol, survivor_face, survivor_dist, survivors, s, n_s, bodies.merge_cos):
+            continue
+        slot, free = find_surface_slot(slots, slot_normal_out, i, b, n_s, bodies.merge_cos, touched)
+        slot = acquire_slot(slots, i, slot, free, b, overflow_out)
+        if slot < 0:
+            continue
+        touched = touched | (1 << slot)
+        address = slot_address(slots, i, slot)
+        slot_normal_out[address] = n_s
+        count += 1
+        n = wp.transform_vector(pose, n_s)
+        p_world = wp.transform_point(pose, point)
+        w_body = body_state_in.angular_velocity[b]
+        v_wall = body_state_in.linear_velocity[b] + wp.cross(w_body, p_world - body_state_in.center[b])
+        v_rel = sphere.velocity + wp.cross(sphere.angular_velocity, n * r_i) - v_wall
+        geometry = wall_geometry(n, r_i - dist, v_rel, sphere, w_body)
+        history = read_history(slots, address)  # springs stored in the body frame
+        history.tangential_spring = wp.transform_vector(pose, history.tangential_spring)
+        history.rolling_spring = wp.transform_vector(pose, history.rolling_spring)
+        f, t, history = contact_response(geometry, params, history)
+        slots.tangential_spring[address] = wp.quat_rotate_inv(rotation, history.tangential_spring)
+        slots.rolling_spring[address] = wp.quat_rotate_inv(rotation, history.rolling_spring)
+        force = force + f
+        torque = torque + t
+        # reaction: −f at the particle's contact point and −(rolling couple); about ref that is
+        # −[(x − ref) × f + t] with t the torque on the particle about its centre
+        body_f = body_f - f
+        body_t = body_t - (wp.cross(x_i - ref, f) + t)
+    if wp.length_sq(body_f) + wp.length_sq(body_t) > 0.0:
+        dt = contact.laws.dt
+        wp.atomic_add(reaction_out.force, b, body_f)
+        wp.atomic_add(reaction_out.torque, b, body_t)
+        wp.atomic_add(reaction_out.impulse, b, wp.vec3d(body_f) * wp.float64(dt))
+        wp.atomic_add(reaction_out.angular_impulse, b, wp.vec3d(body_t) * wp.float64(dt))
+    return force, torque, count, touched
+
+
+@wp.func
+def particle_mesh_contact(particles: ParticleModel, contact: ContactTables, bodies: MeshBodyModel,
+                          particle_state_in: ParticleState, body_state_in: MeshBodyState,
+                          candidates: MeshCandidates, slots: ContactSlots, slot_normal_out: wp.array(dtype=wp.vec3),
+                          particle_result_out: ParticleResult, reaction_out: MeshBodyReaction,
+                          overflow_out: wp.array(dtype=wp.int32), i: int):
+    """The mesh contacts of particle i, which holds a triangle list, body by body of its world
+    (:func:`particle_mesh_contacts`)."""
+    world = particles.world[i]
+    first_body = bodies.world_body_start[world]
+    sphere = read_sphere(particles, particle_state_in, i)
     force = wp.vec3(0.0)
     torque = wp.vec3(0.0)
     count = int(0)
     touched = int(0)
-    dt = contact.laws.dt
     first = i * candidates.capacity
     start = first
-    for b in range(first_body, last_body):
-        stop = first + candidates.end[(b - first_body) * particle_count + i]
+    for b in range(first_body, bodies.world_body_start[world + 1]):
+        stop = first + candidates.end[(b - first_body) * candidates.particle_count + i]
         if stop == start:
             continue
-        pose = body_state_in.transform[b]
-        x = wp.transform_point(wp.transform_inverse(pose), x_i)
-        mesh = bodies.mesh[b]
-        tol = 2.0e-6 * (wp.length(x) + r_i)
-        survivor_face, survivor_dist, survivors = touched_surfaces(mesh, candidates.face, start, stop, x, r_i, tol,
-                                                                   overflow_out)
+        force, torque, count, touched = body_surface_contacts(contact, bodies, body_state_in, candidates.face, slots,
+                                                              slot_normal_out, reaction_out, overflow_out, sphere, i,
+                                                              b, start, stop, force, torque, count, touched)
         start = stop
-        body_f = wp.vec3(0.0)
-        body_t = wp.vec3(0.0)
-        ref = wp.transform_point(pose, bodies.reference_point[b])
-        params = pair_parameters(contact, sphere.world, sphere.material, bodies.material[b])
-        rotation = wp.transform_get_rotation(pose)
-        for s in range(survivors):
-            dist = survivor_dist[s]
-            point, n_s = surface_contact(mesh, survivor_face[s], x, dist, tol)
-            if merged_away(mesh, x, tol, survivor_face, survivor_dist, survivors, s, n_s, bodies.merge_cos):
-                continue
-            slot, free = find_surface_slot(slots, slot_normal, i, b, n_s, bodies.merge_cos, touched)
-            slot = acquire_slot(slots, i, slot, free, b, overflow_out)
-            if slot < 0:
-                continue
-            touched = touched | (1 << slot)
-            address = slot_address(slots, i, slot)
-            slot_normal[address] = n_s
-            count += 1
-            n = wp.transform_vector(pose, n_s)
-            p_world = wp.transform_point(pose, point)
-            w_body = body_state_in.angular_velocity[b]
-            v_wall = body_state_in.linear_velocity[b] + wp.cross(w_body, p_world - body_state_in.center[b])
-            v_rel = sphere.velocity + wp.cross(sphere.angular_velocity, n * r_i) - v_wall
-            geometry = wall_geometry(n, r_i - dist, v_rel, sphere, w_body)
-            history = read_history(slots, address)  # springs stored in the body frame
-            history.tangential_spring = wp.transform_vector(pose, history.tangential_spring)
-            history.rolling_spring = wp.transform_vector(pose, history.rolling_spring)
-            f, t, history = contact_response(geometry, params, history)
-            slots.tangential_spring[address] = wp.quat_rotate_inv(rotation, history.tangential_spring)
-            slots.rolling_spring[address] = wp.quat_rotate_inv(rotation, history.rolling_spring)
-            force = force + f
-            torque = torque + t
-            # reaction: −f at the particle's contact point and −(rolling couple); about ref that is
-            # −[(x − ref) × f + t] with t the torque on the particle about its centre
-            body_f = body_f - f
-            body_t = body_t - (wp.cross(x_i - ref, f) + t)
-        if wp.length_sq(body_f) + wp.length_sq(body_t) > 0.0:
-            wp.atomic_add(body_force_out, b, body_f)
-            wp.atomic_add(body_torque_out, b, body_t)
-            wp.atomic_add(body_impulse_out, b, wp.vec3d(body_f) * wp.float64(dt))
-            wp.atomic_add(body_angular_impulse_out, b, wp.vec3d(body_t) * wp.float64(dt))
-    add_particle_result(particle_force_out, particle_torque_out, particle_contact_count_out, i, force, torque, count)
+    add_particle_result(particle_result_out.force, particle_result_out.torque, particle_result_out.contact_count, i,
+                        force, torque, count)
     release_untouched_slots(slots, i, touched)
 
 
@@ -557,25 +583,19 @@ def particle_mesh_contacts(
     candidates: MeshCandidates,
     work: MeshWork,
     slots: ContactSlots,
-    slot_normal: wp.array(dtype=wp.vec3),
+    slot_normal_out: wp.array(dtype=wp.vec3),
     # State out (added to the particles' result; the bodies' reaction, per step and integrated over time):
-    particle_force_out: wp.array(dtype=wp.vec3),
-    particle_torque_out: wp.array(dtype=wp.vec3),
-    particle_contact_count_out: wp.array(dtype=wp.int32),
-    body_force_out: wp.array(dtype=wp.vec3),
-    body_torque_out: wp.array(dtype=wp.vec3),
-    body_impulse_out: wp.array(dtype=wp.vec3d),
-    body_angular_impulse_out: wp.array(dtype=wp.vec3d),
+    particle_result_out: ParticleResult,
+    reaction_out: MeshBodyReaction,
     overflow_out: wp.array(dtype=wp.int32),
-    # Model (launch: the threads of this launch, which stride over the contact list):
-    threads: int,
 ):
     """Adds the force and torque of every mesh contact of particle i (one thread per listed particle at a time, no
     atomics on particles) and the reaction on each body (atomics per particle and body). The normal passed to
     ``contact_response`` points from the particle to the wall; the wall's velocity at the contact point
     v + ω × (p − c) enters the relative velocity; EPSD rolling sees ω_i − ω_body. Thread k takes entries k, k +
-    threads, … of the contact list and tests only the triangles of its list (:func:`find_mesh_work` and
-    :func:`rebuild_mesh_candidates` ran before in the step); a particle with no list holds no mesh slot."""
+    threads, … of the contact list (``work.contact_threads`` threads) and tests only the triangles of its list
+    (:func:`find_mesh_work` and :func:`rebuild_mesh_candidates` ran before in the step); a particle with no list
+    holds no mesh slot."""
     k = wp.tid()
     if k == 0:
         work.tally[1] = work.tally[1] + wp.int64(work.count[1])
@@ -583,20 +603,54 @@ def particle_mesh_contacts(
     j = k
     while j < entries:
         particle_mesh_contact(particles, contact, bodies, particle_state_in, body_state_in, candidates, slots,
-                              slot_normal, particle_force_out, particle_torque_out, particle_contact_count_out,
-                              body_force_out, body_torque_out, body_impulse_out, body_angular_impulse_out,
-                              overflow_out, work.contact[j])
-        j += threads
+                              slot_normal_out, particle_result_out, reaction_out, overflow_out, work.contact[j])
+        j += work.contact_threads
 
 
 @wp.kernel
 def finish_mesh_step(
     # State in/out (the bodies' clock; the work lists, emptied for the next step):
-    step_counter: wp.array(dtype=wp.int32),
+    step_counter_out: wp.array(dtype=wp.int32),
     work: MeshWork,
 ):
     """End of a step, one thread: step ← step + 1 (the device clock of the kinematic bodies,
     :func:`warpdem.kernels.kinematics.update_body_poses`) and both work lists emptied (one launch for both)."""
-    step_counter[0] = step_counter[0] + 1
+    step_counter_out[0] = step_counter_out[0] + 1
     work.count[0] = 0
     work.count[1] = 0
+
+
+# -- the launches of the mesh stage (warpdem.engine.bodies.MeshBodiesStage), each recorded by the solver --------
+def launch_find_mesh_work(solver, key: str, *, particles: ParticleModel, bodies: MeshBodyModel,
+                          particle_state_in: ParticleState, body_state_in: MeshBodyState,
+                          candidates: MeshCandidates, slots: ContactSlots, work_out: MeshWork) -> None:
+    """:func:`find_mesh_work`, one thread per particle, as the step's stage ``key`` (``solver.launch``)."""
+    solver.launch(key, find_mesh_work, candidates.particle_count,
+                  inputs=[particles, bodies, particle_state_in, body_state_in, candidates, slots, work_out])
+
+
+def launch_rebuild_mesh_candidates(solver, key: str, *, particles: ParticleModel, bodies: MeshBodyModel,
+                                   particle_state_in: ParticleState, body_state_in: MeshBodyState,
+                                   candidates: MeshCandidates, slots: ContactSlots, work_out: MeshWork,
+                                   overflow_out: wp.array) -> None:
+    """:func:`rebuild_mesh_candidates`, ``work_out.rebuild_threads`` threads, as the step's stage ``key``."""
+    solver.launch(key, rebuild_mesh_candidates, work_out.rebuild_threads,
+                  inputs=[particles, bodies, particle_state_in, body_state_in, candidates, slots, work_out,
+                          overflow_out])
+
+
+def launch_particle_mesh_contacts(solver, key: str, *, particles: ParticleModel, contact: ContactTables,
+                                  bodies: MeshBodyModel, particle_state_in: ParticleState,
+                                  body_state_in: MeshBodyState, candidates: MeshCandidates, work: MeshWork,
+                                  slots: ContactSlots, slot_normal_out: wp.array,
+                                  particle_result_out: ParticleResult, reaction_out: MeshBodyReaction,
+                                  overflow_out: wp.array) -> None:
+    """:func:`particle_mesh_contacts`, ``work.contact_threads`` threads, as the step's stage ``key``."""
+    solver.launch(key, particle_mesh_contacts, work.contact_threads,
+                  inputs=[particles, contact, bodies, particle_state_in, body_state_in, candidates, work, slots,
+                          slot_normal_out, particle_result_out, reaction_out, overflow_out])
+
+
+def launch_finish_mesh_step(solver, key: str, *, step_counter_out: wp.array, work: MeshWork) -> None:
+    """:func:`finish_mesh_step`, one thread, as the step's stage ``key``."""
+    solver.launch(key, finish_mesh_step, 1, inputs=[step_counter_out, work])

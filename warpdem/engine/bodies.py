@@ -32,11 +32,13 @@ import warp as wp
 from warpdem.errors import CapacityError, ParameterError, check_range
 from warpdem.geometry.mesh_io import warp_mesh_arrays
 from warpdem.geometry.primitives import unit_vector, vector3
-from warpdem.kernels.kinematics import update_body_poses
+from warpdem.kernels.contact_law import ParticleResult
 from warpdem.kernels.contact_slots import ContactSlots
-from warpdem.kernels.mesh_contacts import (CONTACT_THREADS, REBUILD_THREADS, MeshBodyModel, MeshBodyState,
-                                           MeshCandidates, MeshWork, find_mesh_work, finish_mesh_step,
-                                           particle_mesh_contacts, rebuild_mesh_candidates)
+from warpdem.kernels.kinematics import BodyKinematics, launch_update_body_poses
+from warpdem.kernels.mesh_contacts import (CONTACT_THREADS, REBUILD_THREADS, MeshBodyModel, MeshBodyReaction,
+                                           MeshBodyState, MeshCandidates, MeshWork, launch_find_mesh_work,
+                                           launch_finish_mesh_step, launch_particle_mesh_contacts,
+                                           launch_rebuild_mesh_candidates)
 from warpdem.engine.solver import Stage, warp_struct
 
 ZERO3 = (0.0, 0.0, 0.0)
@@ -310,8 +312,39 @@ class MeshBodiesStage(Stage):
 
     def __init__(self, model, state, specs: list[MeshBody], merge_angle_deg: float, slot_count: int,
                  candidate_capacity: int = 64, skin: float | None = None):
+        entries = self._place_bodies(model, specs)
+        self.model = model
+        self.device = model.device
+        self.specs = specs
+        self.body_count = len(entries)
+        self.body_world = np.array([e[0] for e in entries], np.int32)
+        self.body_names = [specs[e[1]].name for e in entries]
+        self.kinematics = [specs[e[1]].kinematics for e in entries]
+        self.merge_cos = math.cos(math.radians(merge_angle_deg))
+        self.slot_count = slot_count
+        self.candidate_capacity = int(candidate_capacity)
+        self.skin = skin
+        """Margin of the triangle lists [m] (None: the solver's skin, read at the first step)."""
+        counts = np.bincount(self.body_world, minlength=model.world_count) if entries else \
+            np.zeros(model.world_count, int)
+        self._upload_meshes(entries, counts)
+        self._upload_kinematics()
+        self._allocate_body_state()
+        self._allocate_particle_lists(model.particle_count, counts)
+        self._launch_args = None  # (solver, the kernels' structs), built at the first step of a solver
+        self.step_counter = wp.array([int(state.step_count)], dtype=wp.int32, device=self.device)
+        self.step_count = int(state.step_count)
+        """Host mirror of the device step counter."""
+        self._samples: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        self._sample_origin = (float(state.time), np.zeros((self._rows, 3)), np.zeros((self._rows, 3)))
+
+    # -- construction, in named steps --------------------------------------------------------------------------
+    @staticmethod
+    def _place_bodies(model, specs: list[MeshBody]) -> list[tuple[int, int, int]]:
+        """(world, spec index, material) of every body, by world then in the order added; a body of every world
+        is one entry per world. A world index out of range, or a pair missing between the body's material and a
+        particle material of its world, is a ParameterError naming it."""
         W = model.world_count
-        device = model.device
         particle_world = model.particle_world.numpy()
         particle_material = model.particle_material.numpy()
         entries = []
@@ -324,20 +357,19 @@ class MeshBodiesStage(Stage):
                     model.materials.pair(int(m), mat, w)  # a missing pair is a ParameterError naming it
                 entries.append((w, k, mat))
         entries.sort(key=lambda e: (e[0], e[1]))
-        self.model = model
-        self.device = device
-        self.specs = specs
-        self.body_count = len(entries)
-        self.body_world = np.array([e[0] for e in entries], np.int32)
-        self.body_names = [specs[e[1]].name for e in entries]
-        self.kinematics = [specs[e[1]].kinematics for e in entries]
-        self.merge_cos = math.cos(math.radians(merge_angle_deg))
-        self.slot_count = slot_count
-        self.candidate_capacity = int(candidate_capacity)
-        self.skin = skin
-        """Margin of the triangle lists [m] (None: the solver's skin, read at the first step)."""
+        return entries
 
-        # one wp.Mesh per distinct geometry, shared by every body and world that uses it
+    def _vec(self, rows) -> wp.array:
+        return wp.array(np.asarray(rows, np.float32).reshape(-1, 3), dtype=wp.vec3, device=self.device)
+
+    def _f32(self, rows) -> wp.array:
+        return wp.array(np.asarray(rows, np.float32).reshape(-1), dtype=float, device=self.device)
+
+    def _upload_meshes(self, entries: list[tuple[int, int, int]], counts: np.ndarray) -> None:
+        """The static body arrays (:class:`MeshBodyModel`): one wp.Mesh per distinct geometry, shared by every body
+        and world that uses it, each body's bounding sphere, material and reference point, and each world's first
+        body."""
+        device, specs = self.device, self.specs
         self.meshes: dict[str, wp.Mesh] = {}
         mesh_ids, centers, radii = [], [], []
         for w, k, _ in entries:
@@ -353,126 +385,131 @@ class MeshBodiesStage(Stage):
             lo, hi = v.min(axis=0).astype(np.float64), v.max(axis=0).astype(np.float64)
             centers.append((lo + hi) / 2)
             radii.append(float(np.linalg.norm(v - (lo + hi) / 2, axis=1).max()) * (1 + 1e-5) + 1e-9)
-        counts = np.bincount(self.body_world, minlength=W) if entries else np.zeros(W, int)
-
-        table_start, times, vels, disps = [0], [], [], []
-        for kin in self.kinematics:
-            times += list(kin.table_times)
-            vels += list(kin.table_velocities)
-            disps += kin.table_displacements().tolist()
-            table_start.append(table_start[-1] + len(kin.table_times))
-
-        def vec(rows):
-            return wp.array(np.asarray(rows, np.float32).reshape(-1, 3), dtype=wp.vec3, device=device)
-
-        def f32(rows):
-            return wp.array(np.asarray(rows, np.float32).reshape(-1), dtype=float, device=device)
-
-        kin = self.kinematics
         self.world_body_start = wp.array(np.concatenate([[0], np.cumsum(counts)]).astype(np.int32), dtype=wp.int32,
                                          device=device)
         self.body_mesh = wp.array(np.array(mesh_ids, np.uint64), dtype=wp.uint64, device=device)
         self.body_material = wp.array(np.array([e[2] for e in entries], np.int32), dtype=wp.int32, device=device)
-        self.body_bound_center = vec(centers)
-        self.body_bound_radius = f32(radii)
+        self.body_bound_center = self._vec(centers)
+        self.body_bound_radius = self._f32(radii)
         refs = [specs[e[1]].reference_point or specs[e[1]].kinematics.axis_point for e in entries]
-        self.body_reference_point = vec(refs)
-        self.body_axis_point = vec([k.axis_point for k in kin])
-        self.body_axis_direction = vec([k.axis_direction for k in kin])
-        self.body_angular_speed = f32([k.angular_speed for k in kin])
-        self.body_ramp_time = f32([k.ramp_time for k in kin])
-        self.body_velocity = vec([k.velocity for k in kin])
-        self.body_oscillation_amplitude = vec([np.multiply(k.oscillation_amplitude, k.oscillation_direction)
-                                               for k in kin])
-        self.body_oscillation_frequency = f32([k.oscillation_frequency for k in kin])
-        self.body_oscillation_phase = f32([k.oscillation_phase for k in kin])
-        self.body_table_start = wp.array(np.array(table_start, np.int32), dtype=wp.int32, device=device)
-        self.table_time = f32(times if times else [0.0])
-        self.table_velocity = vec(vels if vels else [ZERO3])
-        self.table_displacement = vec(disps if disps else [ZERO3])
+        self.body_reference_point = self._vec(refs)
+        self.body_stride = max(int(counts.max()) if len(counts) else 0, 1)
+        """The most bodies any world has."""
 
-        B = max(self.body_count, 1)
-        zeros3 = lambda: wp.zeros(B, dtype=wp.vec3, device=device)  # noqa: E731
+    def _upload_kinematics(self) -> None:
+        """The motion law of every body (:class:`warpdem.kernels.kinematics.BodyKinematics`): axis, speeds, ramp,
+        oscillation, and the velocity tables of all bodies concatenated."""
+        kin = self.kinematics
+        table_start, times, vels, disps = [0], [], [], []
+        for k in kin:
+            times += list(k.table_times)
+            vels += list(k.table_velocities)
+            disps += k.table_displacements().tolist()
+            table_start.append(table_start[-1] + len(k.table_times))
+        self.body_axis_point = self._vec([k.axis_point for k in kin])
+        self.body_axis_direction = self._vec([k.axis_direction for k in kin])
+        self.body_angular_speed = self._f32([k.angular_speed for k in kin])
+        self.body_ramp_time = self._f32([k.ramp_time for k in kin])
+        self.body_velocity = self._vec([k.velocity for k in kin])
+        self.body_oscillation_amplitude = self._vec([np.multiply(k.oscillation_amplitude, k.oscillation_direction)
+                                                     for k in kin])
+        self.body_oscillation_frequency = self._f32([k.oscillation_frequency for k in kin])
+        self.body_oscillation_phase = self._f32([k.oscillation_phase for k in kin])
+        self.body_table_start = wp.array(np.array(table_start, np.int32), dtype=wp.int32, device=self.device)
+        self.table_time = self._f32(times if times else [0.0])
+        self.table_velocity = self._vec(vels if vels else [ZERO3])
+        self.table_displacement = self._vec(disps if disps else [ZERO3])
+
+    def _allocate_body_state(self) -> None:
+        """Pose and twist of each body this step (:class:`MeshBodyState`) and the particles' reaction on it
+        (:class:`MeshBodyReaction`), one row per body (at least one)."""
+        device = self.device
+        self._rows = B = max(self.body_count, 1)
         self.body_transform = wp.zeros(B, dtype=wp.transform, device=device)
-        self.body_center = zeros3()
-        self.body_linear_velocity = zeros3()
-        self.body_angular_velocity = zeros3()
-        self.body_force = zeros3()
-        self.body_torque = zeros3()
+        self.body_center = wp.zeros(B, dtype=wp.vec3, device=device)
+        self.body_linear_velocity = wp.zeros(B, dtype=wp.vec3, device=device)
+        self.body_angular_velocity = wp.zeros(B, dtype=wp.vec3, device=device)
+        self.body_force = wp.zeros(B, dtype=wp.vec3, device=device)
+        self.body_torque = wp.zeros(B, dtype=wp.vec3, device=device)
         self.body_impulse = wp.zeros(B, dtype=wp.vec3d, device=device)
         self.body_angular_impulse = wp.zeros(B, dtype=wp.vec3d, device=device)
-        n = model.particle_count
+
+    def _allocate_particle_lists(self, n: int, counts: np.ndarray) -> None:
+        """Per particle: the mesh contact slots (keyed by body, with the contact normal), the triangle list
+        (kernels.mesh_contacts.MeshCandidates: faces, each body's end, and the body-frame reference position and
+        allowance per body of its world, w < 0: none yet) and the step's work lists (MeshWork)."""
+        device, slot_count = self.device, self.slot_count
         self.slot_body = wp.full(n * slot_count, -1, dtype=wp.int32, device=device)
         self.slot_normal = wp.zeros(n * slot_count, dtype=wp.vec3, device=device)
         self.slot_tangential_spring = wp.zeros(n * slot_count, dtype=wp.vec3, device=device)
         self.slot_rolling_spring = wp.zeros(n * slot_count, dtype=wp.vec3, device=device)
         self.overflow = wp.zeros(1, dtype=wp.int32, device=device)
-        # the triangle list of each particle (kernels.mesh_contacts.MeshCandidates): faces, each body's end, and
-        # the body-frame reference position and allowance per body of its world and particle (w < 0: none yet)
-        self.body_stride = max(int(counts.max()) if len(counts) else 0, 1)
         self.candidate_face = wp.zeros(n * self.candidate_capacity, dtype=wp.int32, device=device)
         self.candidate_end = wp.zeros(n * self.body_stride, dtype=wp.int32, device=device)
         self.candidate_reference = wp.full(n * self.body_stride, wp.vec4(0.0, 0.0, 0.0, -1.0), dtype=wp.vec4,
                                            device=device)
         self.candidate_overflow = wp.zeros(1, dtype=wp.int32, device=device)
-        # the step's work lists (kernels.mesh_contacts.MeshWork): rebuilds, particles with a list
         self.work_count = wp.zeros(2, dtype=wp.int32, device=device)
         self.work_rebuild = wp.zeros(n, dtype=wp.int32, device=device)
         self.work_contact = wp.zeros(n, dtype=wp.int32, device=device)
         self.work_tally = wp.zeros(2, dtype=wp.int64, device=device)
         """Rebuilt lists and particle-steps with a list, summed since the start, shape [2] (:meth:`work_done`)."""
-        self._launch_args = None  # (solver, the kernels' structs), built at the first step of a solver
-        self.step_counter = wp.array([int(state.step_count)], dtype=wp.int32, device=device)
-        self.step_count = int(state.step_count)
-        """Host mirror of the device step counter."""
-        self._samples: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
-        self._sample_origin = (float(state.time), np.zeros((B, 3)), np.zeros((B, 3)))
 
     # -- stage protocol -------------------------------------------------------------------------------------------
-    def _structs(self, solver):
-        """(label, body model, body state, slots, candidates, work) of the launches, built once per solver; the label
-        prefixes this stage's launches in the solver's profile ("mesh_contacts"; a second mesh stage of the
-        model: "mesh2_contacts")."""
+    def _structs(self, solver) -> SimpleNamespace:
+        """The kernels' structs (label, bodies, kinematics, body_state, reaction, slots, candidates, work, and the
+        particles' contact result of the solver's state: particle_result), built
+        once per solver; the label prefixes this stage's launches in the solver's profile ("mesh_contacts"; a
+        second mesh stage of the model: "mesh2_contacts")."""
         if self._launch_args is None or self._launch_args[0] is not solver:
             same = [e for e in solver.model.extensions if isinstance(e, MeshBodiesStage)]
             k = next((j for j, e in enumerate(same) if e is self), len(same))
-            label = "mesh" + (str(k + 1) if k else "")
-            bodies = warp_struct(MeshBodyModel, world_body_start=self.world_body_start, mesh=self.body_mesh,
-                                 material=self.body_material, bound_center=self.body_bound_center,
-                                 bound_radius=self.body_bound_radius, reference_point=self.body_reference_point,
-                                 merge_cos=self.merge_cos)
-            body_state = warp_struct(MeshBodyState, transform=self.body_transform, center=self.body_center,
-                                     linear_velocity=self.body_linear_velocity,
-                                     angular_velocity=self.body_angular_velocity)
-            slots = warp_struct(ContactSlots, count=self.slot_count, particle_stride=self.slot_count, slot_stride=1,
-                                key=self.slot_body, tangential_spring=self.slot_tangential_spring,
-                                rolling_spring=self.slot_rolling_spring)
+            n = self.model.particle_count
             skin = solver.skin if self.skin is None else self.skin
-            candidates = warp_struct(MeshCandidates, capacity=self.candidate_capacity, body_stride=self.body_stride,
-                                     particle_count=self.model.particle_count, skin=float(skin),
-                                     face=self.candidate_face, end=self.candidate_end,
-                                     reference=self.candidate_reference)
-            work = warp_struct(MeshWork, count=self.work_count, rebuild=self.work_rebuild, contact=self.work_contact,
-                               tally=self.work_tally)
-            self._launch_args = (solver, label, bodies, body_state, slots, candidates, work)
-        return self._launch_args[1:]
+            structs = SimpleNamespace(
+                label="mesh" + (str(k + 1) if k else ""),
+                bodies=warp_struct(MeshBodyModel, world_body_start=self.world_body_start, mesh=self.body_mesh,
+                                   material=self.body_material, bound_center=self.body_bound_center,
+                                   bound_radius=self.body_bound_radius, reference_point=self.body_reference_point,
+                                   merge_cos=self.merge_cos),
+                kinematics=warp_struct(BodyKinematics, axis_point=self.body_axis_point,
+                                       axis_direction=self.body_axis_direction, angular_speed=self.body_angular_speed,
+                                       ramp_time=self.body_ramp_time, velocity=self.body_velocity,
+                                       oscillation_amplitude=self.body_oscillation_amplitude,
+                                       oscillation_frequency=self.body_oscillation_frequency,
+                                       oscillation_phase=self.body_oscillation_phase,
+                                       table_start=self.body_table_start, table_time=self.table_time,
+                                       table_velocity=self.table_velocity, table_displacement=self.table_displacement),
+                body_state=warp_struct(MeshBodyState, transform=self.body_transform, center=self.body_center,
+                                       linear_velocity=self.body_linear_velocity,
+                                       angular_velocity=self.body_angular_velocity),
+                reaction=warp_struct(MeshBodyReaction, force=self.body_force, torque=self.body_torque,
+                                     impulse=self.body_impulse, angular_impulse=self.body_angular_impulse),
+                particle_result=warp_struct(ParticleResult, force=solver.state.particle_force,
+                                            torque=solver.state.particle_torque,
+                                            contact_count=solver.state.particle_contact_count),
+                slots=warp_struct(ContactSlots, count=self.slot_count, particle_stride=self.slot_count, slot_stride=1,
+                                  key=self.slot_body, tangential_spring=self.slot_tangential_spring,
+                                  rolling_spring=self.slot_rolling_spring),
+                candidates=warp_struct(MeshCandidates, capacity=self.candidate_capacity, body_stride=self.body_stride,
+                                       particle_count=n, skin=float(skin), face=self.candidate_face,
+                                       end=self.candidate_end, reference=self.candidate_reference),
+                # the rebuild and contact launches stride over the work lists with at most this many threads
+                work=warp_struct(MeshWork, count=self.work_count, rebuild=self.work_rebuild, contact=self.work_contact,
+                                 tally=self.work_tally, rebuild_threads=min(n, REBUILD_THREADS),
+                                 contact_threads=min(n, CONTACT_THREADS)),
+            )
+            self._launch_args = (solver, structs)
+        return self._launch_args[1]
 
     def before_contacts(self, solver) -> None:
         self._dt = solver.dt
         if self.body_count == 0:
             return
-        label = self._structs(solver)[0]
-        solver.launch(
-            f"{label}_poses",
-            update_body_poses,
-            self.body_count,
-            inputs=[wp.float64(solver.dt), self.body_axis_point, self.body_axis_direction, self.body_angular_speed,
-                    self.body_ramp_time, self.body_velocity, self.body_oscillation_amplitude,
-                    self.body_oscillation_frequency, self.body_oscillation_phase, self.body_table_start,
-                    self.table_time, self.table_velocity, self.table_displacement, self.step_counter],
-            outputs=[self.body_transform, self.body_center, self.body_linear_velocity, self.body_angular_velocity,
-                     self.body_force, self.body_torque],
-        )
+        k = self._structs(solver)
+        launch_update_body_poses(solver, f"{k.label}_poses", dt=solver.dt, kinematics=k.kinematics,
+                                 step_counter_in=self.step_counter, body_state_out=k.body_state,
+                                 reaction_out=k.reaction)
 
     def contacts(self, solver) -> None:
         """The work of the step (stale lists, particles with a list), the rebuilds, then the contacts; here
@@ -480,30 +517,24 @@ class MeshBodiesStage(Stage):
         turn a body after the poses)."""
         if self.body_count == 0:
             return
-        m, s = self.model, solver.state
-        label, bodies, body_state, slots, candidates, work = self._structs(solver)
-        n = m.particle_count
-        solver.launch(f"{label}_work", find_mesh_work, n,
-                      inputs=[solver.particle_model, bodies, solver.particle_state, body_state, candidates, slots],
-                      outputs=[work])
-        rebuild_threads = min(n, REBUILD_THREADS)  # the threads stride over the work lists
-        solver.launch(f"{label}_rebuild", rebuild_mesh_candidates, rebuild_threads,
-                      inputs=[solver.particle_model, bodies, solver.particle_state, body_state, candidates, slots],
-                      outputs=[work, self.candidate_overflow, rebuild_threads])
-        contact_threads = min(n, CONTACT_THREADS)
-        solver.launch(
-            f"{label}_contacts",
-            particle_mesh_contacts,
-            contact_threads,
-            inputs=[solver.particle_model, solver.contact_tables, bodies, solver.particle_state, body_state,
-                    candidates, work, slots, self.slot_normal],
-            outputs=[s.particle_force, s.particle_torque, s.particle_contact_count, self.body_force, self.body_torque,
-                     self.body_impulse, self.body_angular_impulse, self.overflow, contact_threads],
-        )
+        k = self._structs(solver)
+        launch_find_mesh_work(solver, f"{k.label}_work", particles=solver.particle_model, bodies=k.bodies,
+                              particle_state_in=solver.particle_state, body_state_in=k.body_state,
+                              candidates=k.candidates, slots=k.slots, work_out=k.work)
+        launch_rebuild_mesh_candidates(solver, f"{k.label}_rebuild", particles=solver.particle_model, bodies=k.bodies,
+                                       particle_state_in=solver.particle_state, body_state_in=k.body_state,
+                                       candidates=k.candidates, slots=k.slots, work_out=k.work,
+                                       overflow_out=self.candidate_overflow)
+        launch_particle_mesh_contacts(solver, f"{k.label}_contacts", particles=solver.particle_model,
+                                      contact=solver.contact_tables, bodies=k.bodies,
+                                      particle_state_in=solver.particle_state, body_state_in=k.body_state,
+                                      candidates=k.candidates, work=k.work, slots=k.slots,
+                                      slot_normal_out=self.slot_normal, particle_result_out=k.particle_result,
+                                      reaction_out=k.reaction, overflow_out=self.overflow)
 
     def after_integrate(self, solver) -> None:
-        label, *_, work = self._structs(solver)
-        solver.launch(f"{label}_finish", finish_mesh_step, 1, inputs=[self.step_counter, work])
+        k = self._structs(solver)
+        launch_finish_mesh_step(solver, f"{k.label}_finish", step_counter_out=self.step_counter, work=k.work)
 
     def advance_clock(self, solver, steps: int) -> None:
         self.step_count += steps
@@ -514,7 +545,7 @@ class MeshBodiesStage(Stage):
             raise CapacityError(
                 f"particle-mesh triangle lists overflowed {listed} times by t = {solver.state.time:.6g} s: a "
                 f"particle had more than candidate_capacity = {self.candidate_capacity} triangles within its radius "
-                f"+ skin ({self._structs(solver)[4].skin:.3g} m) on the bodies of its world; raise "
+                f"+ skin ({self._structs(solver).candidates.skin:.3g} m) on the bodies of its world; raise "
                 f"MeshBodies(candidate_capacity=...) (add_mesh_body(..., candidate_capacity=...)) or lower its "
                 f"skin, or check the mesh (a broken tree: more than 4096 triangles met by one query)"
             )

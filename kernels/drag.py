@@ -19,19 +19,29 @@ def add_air_drag(
     world_drag_coefficient: wp.array(dtype=float),
     air_density: float,
     # State in:
-    particle_qd: wp.array(dtype=wp.vec3),
-    particle_active: wp.array(dtype=wp.int32),
+    particle_qd_in: wp.array(dtype=wp.vec3),
+    particle_active_in: wp.array(dtype=wp.int32),
     # State in/out:
-    particle_force: wp.array(dtype=wp.vec3),
+    particle_force_out: wp.array(dtype=wp.vec3),
 ):
     """particle_force += −½ ρ_air C_d[world] π R² |v| v  [N]; shapes [particle_count] (C_d: [world_count]).
     Clump members each feel the drag of their own sphere (the clump stage sums the member forces)."""
     i = wp.tid()
-    if particle_active[i] == 0:
+    if particle_active_in[i] == 0:
         return
     cd = world_drag_coefficient[particle_world[i]]
     if cd <= 0.0:
         return
-    v = particle_qd[i]
+    v = particle_qd_in[i]
     r = particle_radius[i]
-    particle_force[i] = particle_force[i] - (0.5 * air_density * cd * 3.141592653589793 * r * r * wp.length(v)) * v
+    particle_force_out[i] = particle_force_out[i] - (0.5 * air_density * cd * 3.141592653589793 * r * r * wp.length(v)) * v
+
+
+def launch_add_air_drag(solver, key: str, *, particle_radius: wp.array, particle_world: wp.array,
+                        world_drag_coefficient: wp.array, air_density: float, particle_qd_in: wp.array,
+                        particle_active_in: wp.array, particle_force_out: wp.array) -> None:
+    """:func:`add_air_drag`, one thread per particle, as the step's stage ``key`` (``solver.launch``: recorded,
+    graph capturable); ``air_density`` [kg/m³]."""
+    solver.launch(key, add_air_drag, particle_radius.shape[0],
+                  inputs=[particle_radius, particle_world, world_drag_coefficient, float(air_density),
+                          particle_qd_in, particle_active_in, particle_force_out])

@@ -19,11 +19,11 @@ def apply_shaft_ripple(
     body_ripple_amplitude: wp.array(dtype=float),
     body_ripple_frequency: wp.array(dtype=float),
     # State in:
-    step_counter: wp.array(dtype=wp.int32),
-    body_center: wp.array(dtype=wp.vec3),
+    step_counter_in: wp.array(dtype=wp.int32),
+    body_center_in: wp.array(dtype=wp.vec3),
     # State in/out:
-    body_transform: wp.array(dtype=wp.transform),
-    body_angular_velocity: wp.array(dtype=wp.vec3),
+    body_transform_out: wp.array(dtype=wp.transform),
+    body_angular_velocity_out: wp.array(dtype=wp.vec3),
 ):
     """Rotate body b's pose by δ(t) about its axis through its centre and add ε ω₀ cos(2π f t) to its
     angular velocity (shapes [body_count]; amplitude ε [-], frequency f [Hz]; ε = 0 leaves the body as is)."""
@@ -32,18 +32,30 @@ def apply_shaft_ripple(
     f = body_ripple_frequency[b]
     if eps == 0.0 or f <= 0.0:
         return
-    t = wp.float64(step_counter[0]) * dt
+    t = wp.float64(step_counter_in[0]) * dt
     arg = wp.float64(6.283185307179586) * wp.float64(f) * t
     arg = arg - wp.float64(6.283185307179586) * wp.floor(arg / wp.float64(6.283185307179586))
     omega0 = body_angular_speed[b]
     axis = body_axis_direction[b]
     delta = eps * omega0 * float(wp.sin(arg)) / (2.0 * wp.pi * f)
     turn = wp.quat_from_axis_angle(axis, delta)
-    old = body_transform[b]
+    old = body_transform_out[b]
     rotation = turn * wp.transform_get_rotation(old)
-    c = body_center[b]
+    c = body_center_in[b]
     # the pose maps a body point X to R (X − c0) + c; with c = R c0 + p, turning about c keeps c fixed
     p = wp.transform_get_translation(old)
     c0 = wp.quat_rotate_inv(wp.transform_get_rotation(old), c - p)
-    body_transform[b] = wp.transform(c - wp.quat_rotate(rotation, c0), rotation)
-    body_angular_velocity[b] = body_angular_velocity[b] + axis * (eps * omega0 * float(wp.cos(arg)))
+    body_transform_out[b] = wp.transform(c - wp.quat_rotate(rotation, c0), rotation)
+    body_angular_velocity_out[b] = body_angular_velocity_out[b] + axis * (eps * omega0 * float(wp.cos(arg)))
+
+
+def launch_apply_shaft_ripple(solver, key: str, *, dt: float, body_axis_direction: wp.array,
+                              body_angular_speed: wp.array, body_ripple_amplitude: wp.array,
+                              body_ripple_frequency: wp.array, step_counter_in: wp.array, body_center_in: wp.array,
+                              body_transform_out: wp.array, body_angular_velocity_out: wp.array) -> None:
+    """:func:`apply_shaft_ripple`, one thread per body of ``body_angular_speed``, as the step's stage ``key``
+    (``solver.launch``: recorded, graph capturable); ``dt`` [s]."""
+    solver.launch(key, apply_shaft_ripple, body_angular_speed.shape[0],
+                  inputs=[wp.float64(dt), body_axis_direction, body_angular_speed, body_ripple_amplitude,
+                          body_ripple_frequency, step_counter_in, body_center_in, body_transform_out,
+                          body_angular_velocity_out])

@@ -7,6 +7,7 @@ import warp as wp
 
 from warpdem.calibration.gap.effects.base import Effect, EffectParam
 from warpdem.engine.solver import Stage
+from warpdem.kernels.drag import launch_add_air_drag
 
 
 class AirDrag(Effect):
@@ -53,9 +54,8 @@ class DragStage(Stage):
         self.air_density = float(air_density)
 
     def contacts(self, solver):
-        from warpdem.kernels.drag import add_air_drag
-
         m, s = solver.model, solver.state
-        wp.launch(add_air_drag, m.particle_count,
-                  inputs=[m.particle_radius, m.particle_world, self.world_drag_coefficient, self.air_density,
-                          s.particle_qd, s.particle_active, s.particle_force], device=solver.device)
+        launch_add_air_drag(solver, "air_drag", particle_radius=m.particle_radius, particle_world=m.particle_world,
+                            world_drag_coefficient=self.world_drag_coefficient, air_density=self.air_density,
+                            particle_qd_in=s.particle_qd, particle_active_in=s.particle_active,
+                            particle_force_out=s.particle_force)

@@ -10,6 +10,7 @@ import warp as wp
 from warpdem.calibration.gap.effects.base import Effect, EffectParam, rotating
 from warpdem.errors import ParameterError
 from warpdem.engine.solver import Stage
+from warpdem.kernels.shaft_ripple import launch_apply_shaft_ripple
 
 
 class ShaftRipple(Effect):
@@ -76,12 +77,11 @@ class RippleStage(Stage):
         self.frequency = wp.array(frequency, dtype=float, device=bodies.device)
 
     def before_contacts(self, solver):
-        from warpdem.kernels.shaft_ripple import apply_shaft_ripple
-
         b = self.bodies
         if b.body_count == 0:
             return
-        wp.launch(apply_shaft_ripple, b.body_count,
-                  inputs=[wp.float64(solver.dt), b.body_axis_direction, b.body_angular_speed, self.amplitude,
-                          self.frequency, b.step_counter, b.body_center, b.body_transform, b.body_angular_velocity],
-                  device=solver.device)
+        launch_apply_shaft_ripple(solver, "shaft_ripple", dt=solver.dt, body_axis_direction=b.body_axis_direction,
+                                  body_angular_speed=b.body_angular_speed, body_ripple_amplitude=self.amplitude,
+                                  body_ripple_frequency=self.frequency, step_counter_in=b.step_counter,
+                                  body_center_in=b.body_center, body_transform_out=b.body_transform,
+                                  body_angular_velocity_out=b.body_angular_velocity)

@@ -23,6 +23,7 @@ is the same splitting in quaternion momenta).
 
 import warp as wp
 
+from warpdem.kernels.contact_law import ParticleState
 from warpdem.kernels.integrate import outside_domain
 
 wp.set_module_options({"enable_backward": False})
@@ -76,15 +77,46 @@ def free_rotor_step(q: wp.quat, momentum: wp.vec3, inv_moments: wp.vec3, h: floa
     return wp.normalize(q), momentum
 
 
+@wp.struct
+class ClumpModel:
+    """The static clump arrays (C = clump_count): clump c's members are the contiguous particles member_first[c]
+    … member_first[c] + offset_start[c + 1] − offset_start[c] − 1, their body-frame offsets start at
+    offset_start[c]."""
+
+    member_first: wp.array(dtype=wp.int32)
+    """Index of the first member particle, shape [C]."""
+    offset_start: wp.array(dtype=wp.int32)
+    """First member offset of each clump, shape [C + 1]."""
+    member_offset: wp.array(dtype=wp.vec3)
+    """Member centres in the principal body frame [m], shape [members]."""
+    inv_mass: wp.array(dtype=float)
+    """1 / M [1/kg], shape [C]."""
+    inv_moments: wp.array(dtype=wp.vec3)
+    """Inverse principal moments [1/(kg m²)], shape [C]."""
+    world: wp.array(dtype=wp.int32)
+    """World of each clump, shape [C]."""
+
+
+@wp.struct
+class ClumpState:
+    """The dynamic clump arrays, shape [C] each."""
+
+    position: wp.array(dtype=wp.vec3)
+    """Centre of mass [m]."""
+    orientation: wp.array(dtype=wp.quat)
+    """Rotation principal body frame → world (x, y, z, w)."""
+    velocity: wp.array(dtype=wp.vec3)
+    """Velocity of the centre of mass [m/s]."""
+    angular_momentum: wp.array(dtype=wp.vec3)
+    """Angular momentum π in the body frame [kg m²/s]."""
+    active: wp.array(dtype=wp.int32)
+    """1 while the clump is in the domain."""
+
+
 @wp.kernel
 def integrate_clumps(
     # Model:
-    clump_member_first: wp.array(dtype=wp.int32),
-    clump_offset_start: wp.array(dtype=wp.int32),
-    clump_member_offset: wp.array(dtype=wp.vec3),
-    clump_inv_mass: wp.array(dtype=float),
-    clump_inv_moments: wp.array(dtype=wp.vec3),
-    clump_world: wp.array(dtype=wp.int32),
+    clumps: ClumpModel,
     gravity: wp.vec3,
     domain_lower: wp.vec3,
     domain_upper: wp.vec3,
@@ -92,31 +124,23 @@ def integrate_clumps(
     # State in:
     particle_force_in: wp.array(dtype=wp.vec3),
     particle_torque_in: wp.array(dtype=wp.vec3),
-    # Clump state in/out:
-    clump_position: wp.array(dtype=wp.vec3),
-    clump_orientation: wp.array(dtype=wp.quat),
-    clump_velocity: wp.array(dtype=wp.vec3),
-    clump_angular_momentum: wp.array(dtype=wp.vec3),
-    clump_active: wp.array(dtype=wp.int32),
-    # State in/out (members):
-    particle_q: wp.array(dtype=wp.vec3),
-    particle_qd: wp.array(dtype=wp.vec3),
-    particle_omega: wp.array(dtype=wp.vec3),
-    particle_active: wp.array(dtype=wp.int32),
-    # Out:
+    # State in/out (the clumps, and their members' motion and active flags):
+    clump_state_out: ClumpState,
+    member_state_out: ParticleState,
+    # State out:
     world_left_domain_out: wp.array(dtype=wp.int32),
 ):
     """Advance every active clump by dt [s] (scheme in the module docstring) and put its members at
     x + R(q) b_k with velocity v + ω × R(q) b_k and spin ω. A clump with any member centre outside the box
     [domain_lower, domain_upper] is deactivated with all its members and counted once for its world."""
     c = wp.tid()
-    if clump_active[c] == 0:
+    if clump_state_out.active[c] == 0:
         return
-    first = clump_member_first[c]
-    o0 = clump_offset_start[c]
-    count = clump_offset_start[c + 1] - o0
-    x = clump_position[c]
-    q = clump_orientation[c]
+    first = clumps.member_first[c]
+    o0 = clumps.offset_start[c]
+    count = clumps.offset_start[c + 1] - o0
+    x = clump_state_out.position[c]
+    q = clump_state_out.orientation[c]
 
     # gather: total force, and torque about the centre of mass Σ (r_k − x) × F_k + τ_k
     force = wp.vec3(0.0)
@@ -125,32 +149,44 @@ def integrate_clumps(
         i = first + k
         f = particle_force_in[i]
         force = force + f
-        torque = torque + wp.cross(particle_q[i] - x, f) + particle_torque_in[i]
+        torque = torque + wp.cross(member_state_out.q[i] - x, f) + particle_torque_in[i]
 
-    v = clump_velocity[c] + (force * clump_inv_mass[c] + gravity) * dt
+    v = clump_state_out.velocity[c] + (force * clumps.inv_mass[c] + gravity) * dt
     x = x + v * dt
-    inv_moments = clump_inv_moments[c]
-    momentum = clump_angular_momentum[c] + wp.quat_rotate_inv(q, torque) * dt
+    inv_moments = clumps.inv_moments[c]
+    momentum = clump_state_out.angular_momentum[c] + wp.quat_rotate_inv(q, torque) * dt
     q, momentum = free_rotor_step(q, momentum, inv_moments, dt)
     omega = wp.quat_rotate(q, wp.cw_mul(momentum, inv_moments))
 
-    clump_position[c] = x
-    clump_velocity[c] = v
-    clump_orientation[c] = q
-    clump_angular_momentum[c] = momentum
+    clump_state_out.position[c] = x
+    clump_state_out.velocity[c] = v
+    clump_state_out.orientation[c] = q
+    clump_state_out.angular_momentum[c] = momentum
 
     outside = bool(False)
     for k in range(count):
         i = first + k
-        r = wp.quat_rotate(q, clump_member_offset[o0 + k])
+        r = wp.quat_rotate(q, clumps.member_offset[o0 + k])
         p = x + r
-        particle_q[i] = p
-        particle_qd[i] = v + wp.cross(omega, r)
-        particle_omega[i] = omega
+        member_state_out.q[i] = p
+        member_state_out.qd[i] = v + wp.cross(omega, r)
+        member_state_out.omega[i] = omega
         if outside_domain(p, domain_lower, domain_upper):
             outside = True
     if outside:
-        clump_active[c] = 0
+        clump_state_out.active[c] = 0
         for k in range(count):
-            particle_active[first + k] = 0
-        wp.atomic_add(world_left_domain_out, clump_world[c], 1)
+            member_state_out.active[first + k] = 0
+        wp.atomic_add(world_left_domain_out, clumps.world[c], 1)
+
+
+def launch_integrate_clumps(solver, key: str, *, clumps: ClumpModel, gravity, domain_lower, domain_upper, dt: float,
+                            particle_force_in: wp.array, particle_torque_in: wp.array, clump_state_out: ClumpState,
+                            member_state_out: ParticleState, world_left_domain_out: wp.array) -> None:
+    """:func:`integrate_clumps`, one thread per clump of ``clumps``, as the step's stage ``key``
+    (``solver.launch``: recorded, graph capturable); ``gravity`` [m/s²] and the domain corners [m] as 3 numbers,
+    ``dt`` [s]."""
+    solver.launch(key, integrate_clumps, clumps.inv_mass.shape[0],
+                  inputs=[clumps, wp.vec3(*gravity), wp.vec3(*domain_lower), wp.vec3(*domain_upper), float(dt),
+                          particle_force_in, particle_torque_in, clump_state_out, member_state_out,
+                          world_left_domain_out])

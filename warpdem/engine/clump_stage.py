@@ -33,8 +33,8 @@ import warp as wp
 from warpdem.engine.clumps import Clump, rotation_to_quaternion
 from warpdem.errors import ParameterError
 from warpdem.engine.clumps import quaternion_to_matrix
-from warpdem.kernels.clump_dynamics import integrate_clumps
-from warpdem.engine.solver import Stage
+from warpdem.kernels.clump_dynamics import ClumpModel, ClumpState, launch_integrate_clumps
+from warpdem.engine.solver import Stage, warp_struct
 
 
 def _vector(field: str, value) -> np.ndarray:
@@ -121,23 +121,22 @@ class ClumpStage(Stage):
         self.clump_velocity = vec(built.velocity)
         self.clump_angular_momentum = vec(built.momentum)
         self.clump_active = i32(built.active)
+        self._model_struct = warp_struct(ClumpModel, member_first=self.clump_member_first,
+                                         offset_start=self.clump_offset_start, member_offset=self.clump_member_offset,
+                                         inv_mass=self.clump_inv_mass, inv_moments=self.clump_inv_moments,
+                                         world=self.clump_world)
+        self._state_struct = warp_struct(ClumpState, position=self.clump_position,
+                                         orientation=self.clump_orientation, velocity=self.clump_velocity,
+                                         angular_momentum=self.clump_angular_momentum, active=self.clump_active)
 
     # -- the step ----------------------------------------------------------------------------------------------
     def after_integrate(self, solver) -> None:
         m, s = solver.model, solver.state
-        wp.launch(
-            integrate_clumps,
-            self.clump_count,
-            inputs=[self.clump_member_first, self.clump_offset_start, self.clump_member_offset,
-                    self.clump_inv_mass, self.clump_inv_moments, self.clump_world,
-                    wp.vec3(*m.gravity), wp.vec3(*m.domain_lower), wp.vec3(*m.domain_upper), solver.dt,
-                    s.particle_force, s.particle_torque,
-                    self.clump_position, self.clump_orientation, self.clump_velocity,
-                    self.clump_angular_momentum, self.clump_active,
-                    s.particle_q, s.particle_qd, s.particle_omega, s.particle_active],
-            outputs=[s.world_left_domain],
-            device=self.device,
-        )
+        launch_integrate_clumps(solver, "clumps", clumps=self._model_struct, gravity=m.gravity,
+                                domain_lower=m.domain_lower, domain_upper=m.domain_upper, dt=solver.dt,
+                                particle_force_in=s.particle_force, particle_torque_in=s.particle_torque,
+                                clump_state_out=self._state_struct, member_state_out=solver.particle_state,
+                                world_left_domain_out=s.world_left_domain)
 
     # -- state -------------------------------------------------------------------------------------------------
     def state_arrays(self) -> dict[str, wp.array]:

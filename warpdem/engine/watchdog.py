@@ -36,9 +36,9 @@ import warp as wp
 
 from warpdem.errors import ParameterError, SimulationError, check_range
 from warpdem.kernels.integrate import find_invalid_particles
-from warpdem.kernels.watchdog import (deactivate_failed_clumps, deactivate_failed_worlds, watchdog_scan,
-                                      watchdog_track)
-from warpdem.engine.solver import Stage
+from warpdem.kernels.watchdog import (WatchdogFindings, WatchdogLimits, launch_deactivate_failed_clumps,
+                                      launch_deactivate_failed_worlds, launch_watchdog_scan, launch_watchdog_track)
+from warpdem.engine.solver import Stage, warp_struct
 from warpdem.engine.timestep import MAX_HERTZ_FRACTION, MAX_RAYLEIGH_FRACTION
 
 
@@ -97,6 +97,17 @@ class Watchdog(Stage):
         self._prev_energy = self._kinetic_energy(model, state)
         self._prev_time = float(state.time)
         self._n = n
+        # what the kernels read and write, as their structs (the arrays above, the model's and the state's)
+        self._findings = warp_struct(WatchdogFindings, first_nonfinite=self._first[0], first_fast=self._first[1],
+                                     first_overlap=self._first[2], max_speed=self._max_speed,
+                                     kinetic_energy=self._energy, mass=self._mass)
+        self._planes = model.planes()
+        self._contact_slots = model.contact_slots(state)
+
+    def _limits(self) -> WatchdogLimits:
+        """The thresholds as the scan reads them (from ``speed_limit`` and ``overlap_fraction`` as they are now)."""
+        return warp_struct(WatchdogLimits, speed_limit=float(self.speed_limit),
+                           overlap_fraction=float(self.overlap_fraction))
 
     @staticmethod
     def _kinetic_energy(model, state) -> np.ndarray:
@@ -133,11 +144,10 @@ class Watchdog(Stage):
 
     # -- stage protocol -------------------------------------------------------------------------------------------
     def after_integrate(self, solver) -> None:
-        s = solver.state
-        wp.launch(watchdog_track, self.model.particle_count,
-                  inputs=[self.model.particle_world, float(self.speed_limit), s.particle_q, s.particle_qd,
-                          s.particle_omega, s.particle_active, self.world_failed, self.particle_was_active],
-                  outputs=[self._first[0], self._first[1], self._max_speed], device=self.model.device)
+        launch_watchdog_track(self.model.device, particle_world=self.model.particle_world,
+                              speed_limit=self.speed_limit, particle_state_in=solver.particle_state,
+                              world_failed_in=self.world_failed, particle_was_active_out=self.particle_was_active,
+                              findings_out=self._findings)
 
     def advance_clock(self, solver, steps: int) -> None:
         # Called before the solver moves its clock and runs its own check: the state is that of step
@@ -168,17 +178,10 @@ class Watchdog(Stage):
             self._deactivate(solver, [], reset_overflow=False)
         self._energy.zero_()
         self._mass.zero_()
-        wp.launch(
-            watchdog_scan,
-            n,
-            inputs=[m.particle_radius, m.particle_mass, m.particle_inv_inertia, m.particle_world,
-                    m.contact_slot_count, *m.contact_strides, m.world_plane_start, m.plane_point, m.plane_normal,
-                    float(self.speed_limit), float(self.overlap_fraction),
-                    s.particle_q, s.particle_qd, s.particle_omega, s.particle_active, s.contact_partner,
-                    self.world_failed],
-            outputs=[*self._first, self._energy, self._mass],
-            device=m.device,
-        )
+        launch_watchdog_scan(m.device, particles=solver.particle_model, particle_mass=m.particle_mass,
+                             planes=self._planes, limits=self._limits(), particle_state_in=solver.particle_state,
+                             contact_slots_in=self._contact_slots, world_failed_in=self.world_failed,
+                             findings_out=self._findings)
         nonfinite, fast, overlap = (a.numpy().copy() for a in self._first)
         energy, mass = self._energy.numpy().copy(), self._mass.numpy().copy()
         top_speed = self._max_speed.numpy().copy()
@@ -242,14 +245,14 @@ class Watchdog(Stage):
             flags = self.world_failed.numpy().copy()
             flags[worlds] = 1
             self.world_failed.assign(flags)
-        wp.launch(deactivate_failed_worlds, m.particle_count,
-                  inputs=[m.particle_world, m.particle_body, self.world_failed, s.particle_active],
-                  outputs=[self.world_failed_count], device=m.device)
+        launch_deactivate_failed_worlds(m.device, particle_world=m.particle_world, particle_body=m.particle_body,
+                                        world_failed_in=self.world_failed, particle_active_out=s.particle_active,
+                                        world_failed_count_out=self.world_failed_count)
         for ext in m.extensions:
             if hasattr(ext, "clump_active") and getattr(ext, "clump_count", 0):
-                wp.launch(deactivate_failed_clumps, ext.clump_count,
-                          inputs=[ext.clump_world, self.world_failed, ext.clump_active],
-                          outputs=[self.world_failed_count], device=m.device)
+                launch_deactivate_failed_clumps(m.device, clump_world=ext.clump_world,
+                                                world_failed_in=self.world_failed, clump_active_out=ext.clump_active,
+                                                world_failed_count_out=self.world_failed_count)
         if not reset_overflow:
             return
         # A blown-up world also overflows contact slots; its overflow must not stop the healthy worlds

@@ -8,6 +8,8 @@ clearance at an interior point is the radius of the largest sphere centred there
 
 import warp as wp
 
+from warpdem.kernels.contact_slots import ContactSlots, slot_address
+
 wp.set_module_options({"enable_backward": False})
 
 
@@ -43,6 +45,13 @@ def mesh_point_clearance(
         inside_out[tid] = 0
 
 
+def launch_mesh_point_clearance(device, *, mesh_id, max_distance: float, point_in: wp.array, inside_out: wp.array,
+                                clearance_out: wp.array) -> None:
+    """:func:`mesh_point_clearance`, one thread per point, on ``device``; ``max_distance`` [m]."""
+    wp.launch(mesh_point_clearance, point_in.shape[0], inputs=[mesh_id, float(max_distance), point_in, inside_out,
+                                                                clearance_out], device=device)
+
+
 # ---------------------------------------------------------------------------------------------------------
 # Placement of factory particles on the device (warpdem.engine.insertion.DeviceFeeder)
 # ---------------------------------------------------------------------------------------------------------
@@ -63,7 +72,8 @@ REGION_CYLINDER = wp.constant(1)
 @wp.struct
 class SphereSlots:
     """What activating a particle slot writes: the slot's size and mass (Model) and its motion, active flag and
-    contact history (State); the arrays of :class:`warpdem.engine.types.Model` / ``State`` of the same names."""
+    contact slots (State); the arrays of :class:`warpdem.engine.types.Model` / ``State`` of the same names, and
+    the particle–particle and wall contact slots as the contact kernels see them."""
 
     particle_radius: wp.array(dtype=float)
     particle_mass: wp.array(dtype=float)
@@ -73,12 +83,8 @@ class SphereSlots:
     particle_qd: wp.array(dtype=wp.vec3)
     particle_omega: wp.array(dtype=wp.vec3)
     particle_active: wp.array(dtype=wp.int32)
-    contact_partner: wp.array(dtype=wp.int32)
-    wall_key: wp.array(dtype=wp.int32)
-    contact_slot_count: int
-    contact_particle_stride: int
-    contact_slot_stride: int
-    wall_slot_count: int
+    contacts: ContactSlots
+    walls: ContactSlots
 
 
 @wp.func
@@ -93,10 +99,10 @@ def write_sphere_slot(slots: SphereSlots, i: int, r: float, density: float, posi
     slots.particle_q[i] = position
     slots.particle_qd[i] = velocity
     slots.particle_omega[i] = wp.vec3(0.0, 0.0, 0.0)
-    for s in range(slots.contact_slot_count):
-        slots.contact_partner[i * slots.contact_particle_stride + s * slots.contact_slot_stride] = -1
-    for s in range(slots.wall_slot_count):
-        slots.wall_key[i * slots.wall_slot_count + s] = -1
+    for s in range(slots.contacts.count):
+        slots.contacts.key[slot_address(slots.contacts, i, s)] = -1
+    for s in range(slots.walls.count):
+        slots.walls.key[slot_address(slots.walls, i, s)] = -1
     slots.particle_active[i] = 1
 
 
@@ -117,6 +123,13 @@ def activate_slots(
     holds the slot's size and mass in the Model and its motion in the State). Shapes: the inputs [k]."""
     k = wp.tid()
     write_sphere_slot(slots_out, slot_in[k], radius_in[k], density, position_in[k], velocity_in[k])
+
+
+def launch_activate_slots(device, *, density: float, slot_in: wp.array, position_in: wp.array, velocity_in: wp.array,
+                          radius_in: wp.array, slots_out: SphereSlots) -> None:
+    """:func:`activate_slots`, one thread per listed slot, on ``device`` (between steps); ``density`` [kg/m³]."""
+    wp.launch(activate_slots, slot_in.shape[0],
+              inputs=[float(density), slot_in, position_in, velocity_in, radius_in, slots_out], device=device)
 
 
 @wp.struct
@@ -161,6 +174,15 @@ class FactoryQueue:
     gap: float
 
 
+@wp.struct
+class GridCells:
+    """The items listed in each cell of the placement grids: ``count`` [cells] (beyond ``cell_capacity`` only the
+    count grows) and ``item`` [cells · cell_capacity], the k-th item of cell c at c · cell_capacity + k."""
+
+    count: wp.array(dtype=wp.int32)
+    item: wp.array(dtype=wp.int32)
+
+
 @wp.func
 def grid_cell(grid: PlacementGrid, w: int, p: wp.vec3) -> wp.vec3i:
     """Cell (ix, iy, iz) of point ``p`` in world ``w``'s grid; (-1, -1, -1) outside."""
@@ -181,12 +203,11 @@ def grid_flat(grid: PlacementGrid, w: int, c: wp.vec3i) -> int:
 
 
 @wp.func
-def grid_append(grid: PlacementGrid, cell: int, item: int, cell_count: wp.array(dtype=wp.int32),
-                cell_item: wp.array(dtype=wp.int32)):
+def grid_append(grid: PlacementGrid, cell: int, item: int, cells: GridCells):
     """List ``item`` in ``cell``; beyond the capacity only the count grows (the cell then blocks placement)."""
-    k = wp.atomic_add(cell_count, cell, 1)
+    k = wp.atomic_add(cells.count, cell, 1)
     if k < grid.cell_capacity:
-        cell_item[cell * grid.cell_capacity + k] = item
+        cells.item[cell * grid.cell_capacity + k] = item
 
 
 @wp.kernel
@@ -198,8 +219,7 @@ def bin_items(
     item_q_in: wp.array(dtype=wp.vec3),
     item_flag_in: wp.array(dtype=wp.int32),
     # State out:
-    cell_count_out: wp.array(dtype=wp.int32),
-    cell_item_out: wp.array(dtype=wp.int32),
+    cells_out: GridCells,
 ):
     """List every flagged item (a particle by its active flag, or a candidate by its accept flag) by its index in
     its world's placement grid (cell counts zeroed by the caller)."""
@@ -212,7 +232,15 @@ def bin_items(
     c = grid_cell(grid, w, item_q_in[i])
     if c[0] < 0:
         return
-    grid_append(grid, grid_flat(grid, w, c), i, cell_count_out, cell_item_out)
+    grid_append(grid, grid_flat(grid, w, c), i, cells_out)
+
+
+def launch_bin_items(device, *, grid: PlacementGrid, item_world: wp.array, item_q_in: wp.array,
+                     item_flag_in: wp.array, cells_out: GridCells, record: bool = False):
+    """:func:`bin_items`, one thread per item of ``item_world``, on ``device``; with ``record`` the recorded
+    launch, not run (``wp.launch(record_cmd=True)``: replay it with ``.launch()``)."""
+    return wp.launch(bin_items, item_world.shape[0], inputs=[grid, item_world, item_q_in, item_flag_in, cells_out],
+                     device=device, record_cmd=record)
 
 
 @wp.func
@@ -224,8 +252,7 @@ def grid_blocked(
     r: float,
     gap: float,
     below: int,
-    cell_count: wp.array(dtype=wp.int32),
-    cell_item: wp.array(dtype=wp.int32),
+    cells: GridCells,
     item_q: wp.array(dtype=wp.vec3),
     item_radius: wp.array(dtype=float),
 ) -> bool:
@@ -240,11 +267,11 @@ def grid_blocked(
                 if nc[0] < 0 or nc[1] < 0 or nc[2] < 0 or nc[0] >= dims[0] or nc[1] >= dims[1] or nc[2] >= dims[2]:
                     continue
                 cell = grid_flat(grid, w, nc)
-                count = cell_count[cell]
+                count = cells.count[cell]
                 if count > grid.cell_capacity:
                     return True
                 for s in range(count):
-                    j = cell_item[cell * grid.cell_capacity + s]
+                    j = cells.item[cell * grid.cell_capacity + s]
                     if j < below:
                         reach = r + item_radius[j] + gap
                         d = p - item_q[j]
@@ -280,8 +307,7 @@ def propose_candidates(
     due_time: wp.float64,
     # State in:
     particle_q_in: wp.array(dtype=wp.vec3),
-    cell_count_in: wp.array(dtype=wp.int32),
-    cell_item_in: wp.array(dtype=wp.int32),
+    particle_cells_in: GridCells,
     slot_placed_in: wp.array(dtype=wp.int32),
     # State out:
     slot_attempts_out: wp.array(dtype=wp.int32),
@@ -313,10 +339,21 @@ def propose_candidates(
     c = grid_cell(grid, w, p)
     if c[0] < 0:
         return
-    if grid_blocked(grid, w, c, p, r, queue.gap, particle_count, cell_count_in, cell_item_in, particle_q_in,
-                    particle_radius):
+    if grid_blocked(grid, w, c, p, r, queue.gap, particle_count, particle_cells_in, particle_q_in, particle_radius):
         return
     candidate_ok_out[k] = 1
+
+
+def launch_propose_candidates(device, *, queue: FactoryQueue, grid: PlacementGrid, particle_radius: wp.array,
+                              particle_count: int, due_time: float, particle_q_in: wp.array,
+                              particle_cells_in: GridCells, slot_placed_in: wp.array, slot_attempts_out: wp.array,
+                              candidate_q_out: wp.array, candidate_ok_out: wp.array, record: bool = False):
+    """:func:`propose_candidates`, one thread per queued particle, on ``device`` (``due_time`` [s]); with
+    ``record`` the recorded launch, not run (:func:`launch_bin_items`)."""
+    return wp.launch(propose_candidates, queue.slot_particle.shape[0],
+                     inputs=[queue, grid, particle_radius, int(particle_count), wp.float64(due_time), particle_q_in,
+                             particle_cells_in, slot_placed_in, slot_attempts_out, candidate_q_out, candidate_ok_out],
+                     device=device, record_cmd=record)
 
 
 @wp.kernel
@@ -328,14 +365,12 @@ def commit_candidates(
     # State in:
     candidate_q_in: wp.array(dtype=wp.vec3),
     candidate_ok_in: wp.array(dtype=wp.int32),
-    candidate_count_in: wp.array(dtype=wp.int32),
-    candidate_item_in: wp.array(dtype=wp.int32),
+    candidate_cells_in: GridCells,
     # State out:
     slot_placed_out: wp.array(dtype=wp.int32),
     slot_time_out: wp.array(dtype=wp.float64),
     factory_placed_out: wp.array(dtype=wp.int32),
-    cell_count_out: wp.array(dtype=wp.int32),
-    cell_item_out: wp.array(dtype=wp.int32),
+    particle_cells_out: GridCells,
     slots_out: SphereSlots,
 ):
     """Activate each accepted candidate that overlaps no accepted candidate of a lower queue index in its world,
@@ -348,12 +383,23 @@ def commit_candidates(
     p = candidate_q_in[k]
     r = queue.slot_radius[k]
     c = grid_cell(grid, w, p)
-    if grid_blocked(grid, w, c, p, r, queue.gap, k, candidate_count_in, candidate_item_in, candidate_q_in,
-                    queue.slot_radius):
+    if grid_blocked(grid, w, c, p, r, queue.gap, k, candidate_cells_in, candidate_q_in, queue.slot_radius):
         return
     i = queue.slot_particle[k]
     write_sphere_slot(slots_out, i, r, queue.factory_density[f], p, queue.factory_velocity[f])
     slot_placed_out[k] = 1
     slot_time_out[k] = time
     wp.atomic_add(factory_placed_out, f, 1)
-    grid_append(grid, grid_flat(grid, w, c), i, cell_count_out, cell_item_out)
+    grid_append(grid, grid_flat(grid, w, c), i, particle_cells_out)
+
+
+def launch_commit_candidates(device, *, queue: FactoryQueue, grid: PlacementGrid, time: float,
+                             candidate_q_in: wp.array, candidate_ok_in: wp.array, candidate_cells_in: GridCells,
+                             slot_placed_out: wp.array, slot_time_out: wp.array, factory_placed_out: wp.array,
+                             particle_cells_out: GridCells, slots_out: SphereSlots, record: bool = False):
+    """:func:`commit_candidates`, one thread per queued particle, on ``device`` (``time`` [s]); with ``record``
+    the recorded launch, not run (:func:`launch_bin_items`)."""
+    return wp.launch(commit_candidates, queue.slot_particle.shape[0],
+                     inputs=[queue, grid, wp.float64(time), candidate_q_in, candidate_ok_in, candidate_cells_in,
+                             slot_placed_out, slot_time_out, factory_placed_out, particle_cells_out, slots_out],
+                     device=device, record_cmd=record)

@@ -16,20 +16,22 @@ import warp as wp
 
 from warpdem.engine.particles import BoxRegion, CylinderRegion
 from warpdem.errors import CapacityError, ParameterError, check_range
-from warpdem.kernels import insertion as kins
-from warpdem.kernels.insertion import REGION_BOX, REGION_CYLINDER, FactoryQueue, PlacementGrid, SphereSlots
+from warpdem.kernels.insertion import (REGION_BOX, REGION_CYLINDER, FactoryQueue, GridCells, PlacementGrid,
+                                       SphereSlots, launch_activate_slots, launch_bin_items, launch_commit_candidates,
+                                       launch_propose_candidates)
+from warpdem.engine.solver import warp_struct
 
 
 def sphere_slots(model, state) -> SphereSlots:
-    """The :class:`SphereSlots` of a Model and State (host side)."""
+    """The :class:`SphereSlots` of a Model and State (host side): the slot arrays of the same names and the
+    particle–particle and wall contact slots (:meth:`warpdem.engine.types.Model.contact_slots`, ``wall_slots``)."""
     out = SphereSlots()
     for name in ("particle_radius", "particle_mass", "particle_inv_mass", "particle_inv_inertia"):
         setattr(out, name, getattr(model, name))
-    for name in ("particle_q", "particle_qd", "particle_omega", "particle_active", "contact_partner", "wall_key"):
+    for name in ("particle_q", "particle_qd", "particle_omega", "particle_active"):
         setattr(out, name, getattr(state, name))
-    out.contact_slot_count = model.contact_slot_count
-    out.contact_particle_stride, out.contact_slot_stride = model.contact_strides
-    out.wall_slot_count = model.wall_slot_count
+    out.contacts = model.contact_slots(state)
+    out.walls = model.wall_slots(state)
     return out
 
 
@@ -70,15 +72,13 @@ def activate_particles(model, state, idx, position, velocity, radius, density: f
     if np.any(active):
         raise ParameterError("idx", int(idx[np.flatnonzero(active)[0]]), "inactive (reserved) slots")
     device = model.device
-    wp.launch(
-        kins.activate_slots, k,
-        inputs=[float(density), wp.array(idx.astype(np.int32), dtype=wp.int32, device=device),
-                wp.array(pos.astype(np.float32), dtype=wp.vec3, device=device),
-                wp.array(np.ascontiguousarray(vel, dtype=np.float32), dtype=wp.vec3, device=device),
-                wp.array(rad.astype(np.float32), dtype=float, device=device)],
-        outputs=[sphere_slots(model, state)],
-        device=device,
-    )
+    launch_activate_slots(device, density=density,
+                          slot_in=wp.array(idx.astype(np.int32), dtype=wp.int32, device=device),
+                          position_in=wp.array(pos.astype(np.float32), dtype=wp.vec3, device=device),
+                          velocity_in=wp.array(np.ascontiguousarray(vel, dtype=np.float32), dtype=wp.vec3,
+                                               device=device),
+                          radius_in=wp.array(rad.astype(np.float32), dtype=float, device=device),
+                          slots_out=sphere_slots(model, state))
 
 
 class FactoryFeeder:
@@ -319,23 +319,24 @@ class DeviceFeeder:
 
     def _record(self, model, state):
         """The launches of one call, recorded once (only the times change between calls)."""
-        F = self.queue_length
-        q, g = self.queue, self.grid
-
-        def rec(kernel, dim, args):
-            return wp.launch(kernel, dim, inputs=args, device=self.device, record_cmd=True)
-
-        bin_particles = rec(kins.bin_items, model.particle_count, [
-            g, model.particle_world, state.particle_q, state.particle_active, self.grid_count, self.grid_item])
-        propose = rec(kins.propose_candidates, F, [
-            q, g, model.particle_radius, model.particle_count, wp.float64(0.0), state.particle_q, self.grid_count,
-            self.grid_item, self.slot_placed, self.slot_attempts, self.candidate_q, self.candidate_ok])
-        bin_cand = rec(kins.bin_items, F, [g, q.slot_world, self.candidate_q, self.candidate_ok,
-                                           self.candidate_count, self.candidate_item])
-        commit = rec(kins.commit_candidates, F, [
-            q, g, wp.float64(0.0), self.candidate_q, self.candidate_ok, self.candidate_count, self.candidate_item,
-            self.slot_placed, self.slot_time, self.factory_placed, self.grid_count, self.grid_item,
-            sphere_slots(model, state)])
+        q, g, device = self.queue, self.grid, self.device
+        particle_cells = warp_struct(GridCells, count=self.grid_count, item=self.grid_item)
+        candidate_cells = warp_struct(GridCells, count=self.candidate_count, item=self.candidate_item)
+        bin_particles = launch_bin_items(device, grid=g, item_world=model.particle_world, item_q_in=state.particle_q,
+                                         item_flag_in=state.particle_active, cells_out=particle_cells, record=True)
+        propose = launch_propose_candidates(device, queue=q, grid=g, particle_radius=model.particle_radius,
+                                            particle_count=model.particle_count, due_time=0.0,
+                                            particle_q_in=state.particle_q, particle_cells_in=particle_cells,
+                                            slot_placed_in=self.slot_placed, slot_attempts_out=self.slot_attempts,
+                                            candidate_q_out=self.candidate_q, candidate_ok_out=self.candidate_ok,
+                                            record=True)
+        bin_cand = launch_bin_items(device, grid=g, item_world=q.slot_world, item_q_in=self.candidate_q,
+                                    item_flag_in=self.candidate_ok, cells_out=candidate_cells, record=True)
+        commit = launch_commit_candidates(device, queue=q, grid=g, time=0.0, candidate_q_in=self.candidate_q,
+                                          candidate_ok_in=self.candidate_ok, candidate_cells_in=candidate_cells,
+                                          slot_placed_out=self.slot_placed, slot_time_out=self.slot_time,
+                                          factory_placed_out=self.factory_placed, particle_cells_out=particle_cells,
+                                          slots_out=sphere_slots(model, state), record=True)
         self._launches = (bin_particles, propose, bin_cand, commit)
 
     @property

@@ -301,8 +301,6 @@ class MeshRegion:
     def __init__(self, mesh):
         import warp as wp
 
-        from warpdem.kernels.insertion import mesh_point_clearance
-
         vertices = np.asarray(getattr(mesh, "vertices", None), dtype=float)
         faces = np.asarray(getattr(mesh, "faces", None), dtype=np.int64)
         if vertices.ndim != 2 or vertices.shape[1:] != (3,) or faces.ndim != 2 or faces.shape[1:] != (3,) or len(faces) == 0:
@@ -317,7 +315,6 @@ class MeshRegion:
         self.volume = volume
         self.bounds = (vertices.min(axis=0), vertices.max(axis=0))
         self._max_distance = float(np.linalg.norm(self.bounds[1] - self.bounds[0])) + 1.0
-        self._kernel = mesh_point_clearance
         self._device = "cpu"
         self._wp_mesh = wp.Mesh(
             points=wp.array(vertices.astype(np.float32), dtype=wp.vec3, device=self._device),
@@ -328,16 +325,16 @@ class MeshRegion:
         """(inside [n] bool, clearance [n] in m) for points [n, 3] in m."""
         import warp as wp
 
+        from warpdem.kernels.insertion import launch_mesh_point_clearance
+
         points = np.ascontiguousarray(points, dtype=np.float32).reshape(-1, 3)
         n = len(points)
         inside = wp.zeros(n, dtype=wp.int32, device=self._device)
         clearance = wp.zeros(n, dtype=float, device=self._device)
         if n:
-            wp.launch(
-                self._kernel, dim=n,
-                inputs=[self._wp_mesh.id, self._max_distance, wp.array(points, dtype=wp.vec3, device=self._device)],
-                outputs=[inside, clearance], device=self._device,
-            )
+            launch_mesh_point_clearance(self._device, mesh_id=self._wp_mesh.id, max_distance=self._max_distance,
+                                        point_in=wp.array(points, dtype=wp.vec3, device=self._device),
+                                        inside_out=inside, clearance_out=clearance)
         return inside.numpy().astype(bool), clearance.numpy().astype(float)
 
     def fits(self, radius: float) -> bool:

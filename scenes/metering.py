@@ -79,13 +79,13 @@ from warpdem.engine.contact_model import ContactModel
 from warpdem.engine.insertion import DeviceFeeder, slot_capacity
 from warpdem.engine.particles import BoxRegion, Factory, paper_size_distribution
 from warpdem.engine.sensors import CylinderGate, PlaneGate
-from warpdem.engine.solver import Solver
+from warpdem.engine.solver import Solver, warp_struct
 from warpdem.engine.timestep import TimeStepAdvice
 from warpdem.errors import ParameterError
 from warpdem.geometry import MeteringDeviceParams, mesh_parts, metering_device_geometry
 from warpdem.geometry.metering import housing_outline
 from warpdem.io.geometry import BodyMesh
-from warpdem.kernels.sensors import record_landings
+from warpdem.kernels.sensors import LandingGround, Landings, launch_record_landings
 from warpdem.scenes.materials import (FERTILIZER, GROUND, MACHINE_MATERIALS, MATERIAL_NAMES, MATERIALS,
                                       add_ground_material, add_paper_materials, softened_fertilizer)
 from warpdem.scenes.measure import cvfu
@@ -252,6 +252,11 @@ class LandingRecorder:
             self._prev_active = wp.zeros(n, dtype=wp.int32)
         self._prev_t = 0.0
         self._has_prev = 0
+        self._ground = warp_struct(LandingGround, height=self.ground_height, speed=self.ground_speed,
+                                   tolerance=wp.float64(LANDING_TOLERANCE))
+        self._landings = warp_struct(Landings, ever_active=self._ever_active, slot_mass=self._mass,
+                                     landed=self._landed, time=self._landing_time, s=self._landing_s,
+                                     mass=self._landing_mass)
 
     def __call__(self, sim) -> None:
         self.sample(sim.state.time, sim.state.particle_q, sim.state.particle_active, sim.model.particle_radius,
@@ -267,12 +272,11 @@ class LandingRecorder:
             dev(np.asarray(active, np.int32) if not isinstance(active, wp.array) else active, wp.int32)
         radius = dev(np.asarray(radius, np.float32) if not isinstance(radius, wp.array) else radius, float)
         mass = dev(np.asarray(mass, np.float32) if not isinstance(mass, wp.array) else mass, float)
-        n = q.shape[0]
-        wp.launch(record_landings, n, inputs=[
-            self.particle_world, radius, mass, self.ground_height, self.ground_speed, wp.float64(LANDING_TOLERANCE),
-            wp.float64(t), wp.float64(self._prev_t), self._has_prev, self._prev_q, self._prev_active, q, active],
-            outputs=[self._ever_active, self._mass, self._landed, self._landing_time, self._landing_s,
-                     self._landing_mass], device=self.device)
+        launch_record_landings(self.device, particle_world=self.particle_world, particle_radius=radius,
+                               particle_mass=mass, ground=self._ground, time=t, previous_time=self._prev_t,
+                               has_previous=self._has_prev, particle_q_prev_in=self._prev_q,
+                               particle_active_prev_in=self._prev_active, particle_q_in=q, particle_active_in=active,
+                               landings_out=self._landings)
         wp.copy(self._prev_q, q)
         wp.copy(self._prev_active, active)
         self._prev_t, self._has_prev = float(t), 1

@@ -126,18 +126,15 @@ class BinGrid(_Sensor):
                particle_inv_mass=None, read: bool = True) -> np.ndarray | None:
         """Bin the current state at time ``t`` [s]; returns the cell masses [world_count, nx, ny, nz] kg (with
         ``read=False`` None: nothing is read from the device, the sample stays in the device history)."""
-        import warp as wp
-
-        from warpdem.kernels.sensors import bin_grid_accumulate
+        from warpdem.kernels.sensors import launch_bin_grid_accumulate
 
         pos, m, inverse, w, a = self._state(particle_position, particle_mass, particle_inv_mass, particle_world, particle_active)
         self._mass.zero_()
         self._count.zero_()
-        wp.launch(
-            bin_grid_accumulate, dim=pos.shape[0],
-            inputs=[wp.vec3(*self.lo), wp.vec3(*self.cell_size), wp.vec3i(*self.shape), self.world_count, inverse, pos, m, w, a],
-            outputs=[self._mass, self._count], device=self.device,
-        )
+        launch_bin_grid_accumulate(self.device, grid_lo=self.lo, cell_size=self.cell_size, grid_shape=self.shape,
+                                   world_count=self.world_count, mass_is_inverse=inverse, particle_position_in=pos,
+                                   particle_mass_in=m, particle_world_in=w, particle_active_in=a,
+                                   bin_mass_out=self._mass, bin_count_out=self._count)
         self._append_row()
         self.times.append(float(t))
         if read:
@@ -176,8 +173,8 @@ class _Gate(_Sensor):
         self.interval_start: list[float] = []
         self._start_history(2 * self.world_count)  # per interval [world_count, 2], on the device
 
-    def _gate_inputs(self) -> list:
-        raise NotImplementedError  # each gate geometry supplies its kernel's model parameters
+    def _geometry(self):
+        raise NotImplementedError  # each gate supplies its kernel's geometry struct
 
     def sample(self, t, particle_position, particle_mass=None, particle_world=None, particle_active=None,
                particle_inv_mass=None, particle_position_prev=None, particle_active_prev=None, read: bool = True):
@@ -207,11 +204,11 @@ class _Gate(_Sensor):
         if prev_p is not None:
             self._mass.zero_()
             self._count.zero_()
-            wp.launch(
-                getattr(k, self._kernel_name), dim=n,
-                inputs=[*self._gate_inputs(), self.world_count, inverse, prev_p, prev_a, pos, m, w, a],
-                outputs=[self._mass, self._count], device=self.device,
-            )
+            launch = getattr(k, f"launch_{self._kernel_name}")
+            launch(self.device, gate=self._geometry(), world_count=self.world_count, mass_is_inverse=inverse,
+                   particle_position_prev_in=prev_p, particle_active_prev_in=prev_a, particle_position_in=pos,
+                   particle_mass_in=m, particle_world_in=w, particle_active_in=a, gate_mass_out=self._mass,
+                   gate_count_out=self._count)
             self._append_row()
             self.times.append(float(t))
             self.interval_start.append(float(t) if self._prev_time is None else self._prev_time)
@@ -275,12 +272,16 @@ class PlaneGate(_Gate):
             self.half_extents = (check_range("plane_gate.half_extents[0]", hu, 0.0, None, lo_open=True),
                                  check_range("plane_gate.half_extents[1]", hv, 0.0, None, lo_open=True))
 
-    def _gate_inputs(self):
+    def _geometry(self):
         import warp as wp
 
+        from warpdem.engine.solver import warp_struct
+        from warpdem.kernels.sensors import PlaneGateGeometry
+
         big = 3.0e38  # float32 stand-in for an unbounded rectangle
-        return [wp.vec3(*self.point), wp.vec3(*self.normal), wp.vec3(*self.u), wp.vec3(*self.v),
-                min(self.half_extents[0], big), min(self.half_extents[1], big)]
+        return warp_struct(PlaneGateGeometry, point=wp.vec3(*self.point), normal=wp.vec3(*self.normal),
+                           u=wp.vec3(*self.u), v=wp.vec3(*self.v), half_u=min(self.half_extents[0], big),
+                           half_v=min(self.half_extents[1], big))
 
 
 class CylinderGate(_Gate):
@@ -311,12 +312,17 @@ class CylinderGate(_Gate):
             raise ParameterError("cylinder_gate.angles", [start, end], "(start, end) deg with 0 < end - start <= 360")
         self.angles = (start, end)
 
-    def _gate_inputs(self):
+    def _geometry(self):
         import warp as wp
 
+        from warpdem.engine.solver import warp_struct
+        from warpdem.kernels.sensors import CylinderGateGeometry
+
         start, end = self.angles
-        return [wp.vec3(*self.point), wp.vec3(*self.axis), wp.vec3(*self.u), wp.vec3(*self.v), float(self.radius),
-                self.axial_range[0], self.axial_range[1], float(np.radians(start)), float(np.radians(end - start))]
+        return warp_struct(CylinderGateGeometry, point=wp.vec3(*self.point), axis=wp.vec3(*self.axis),
+                           u=wp.vec3(*self.u), v=wp.vec3(*self.v), radius=float(self.radius),
+                           axial_lo=self.axial_range[0], axial_hi=self.axial_range[1],
+                           angle_start=float(np.radians(start)), angle_span=float(np.radians(end - start)))
 
 
 class BoxGate(_Gate):
@@ -332,10 +338,13 @@ class BoxGate(_Gate):
         if not np.all(self.hi > self.lo):
             raise ParameterError("box_gate.hi - box_gate.lo", (self.hi - self.lo).tolist(), "positive extent on every axis")
 
-    def _gate_inputs(self):
+    def _geometry(self):
         import warp as wp
 
-        return [wp.vec3(*self.lo), wp.vec3(*self.hi)]
+        from warpdem.engine.solver import warp_struct
+        from warpdem.kernels.sensors import BoxGateGeometry
+
+        return warp_struct(BoxGateGeometry, lo=wp.vec3(*self.lo), hi=wp.vec3(*self.hi))
 
 
 class ParticleProbe(_Sensor):
@@ -361,7 +370,7 @@ class ParticleProbe(_Sensor):
         """Record the probed particles at time ``t`` [s]; returns (position [k, 3], velocity [k, 3])."""
         import warp as wp
 
-        from warpdem.kernels.sensors import probe_gather
+        from warpdem.kernels.sensors import launch_probe_gather
 
         pos = self._array("particle_position", particle_position, wp.vec3)
         n = pos.shape[0]
@@ -369,8 +378,9 @@ class ParticleProbe(_Sensor):
             raise ParameterError("probe.particle_ids", int(self.particle_ids.max()), f"indices < particle count {n}")
         vel = self._array("particle_velocity", particle_velocity, wp.vec3, n)
         act = self._array("particle_active", particle_active, wp.int32, n)
-        wp.launch(probe_gather, dim=self.particle_ids.size, inputs=[self._ids, pos, vel, act],
-                  outputs=[self._pos, self._vel, self._act], device=self.device)
+        launch_probe_gather(self.device, probe_particle=self._ids, particle_position_in=pos, particle_velocity_in=vel,
+                            particle_active_in=act, probe_position_out=self._pos, probe_velocity_out=self._vel,
+                            probe_active_out=self._act)
         row = (self._pos.numpy().copy(), self._vel.numpy().copy(), self._act.numpy().copy())
         self.times.append(float(t))
         self._rows.append(row)

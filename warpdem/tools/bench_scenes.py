@@ -53,7 +53,7 @@ from warpdem.engine.solver import Solver
 from warpdem.engine.types import array_bytes
 from warpdem.io.frames import FrameWriter
 from warpdem.io.provenance import device_name
-from warpdem.kernels.sensors import accumulate_sphere_steps, count_active_particles
+from warpdem.kernels.sensors import launch_accumulate_sphere_steps, launch_count_active_particles
 from warpdem.scenes.drum import DEFAULT_RPM, DRUM_FILL, DRUM_RADIUS, DRUM_WALL, build_drum
 from warpdem.scenes.frames import write_frame
 from warpdem.scenes.metering import SCENE
@@ -154,11 +154,11 @@ class ActiveCounter:
         step = int(sim.state.step_count)
         if self.first_step is None:
             self.first_step = self.last_step = step
-        wp.launch(accumulate_sphere_steps, 1, inputs=[step - self.last_step, self._count], outputs=[self._sum],
-                  device=self.device)
+        launch_accumulate_sphere_steps(self.device, steps=step - self.last_step, active_count_in=self._count,
+                                       sphere_steps_out=self._sum)
         self._count.zero_()
-        wp.launch(count_active_particles, sim.model.particle_count, inputs=[sim.state.particle_active],
-                  outputs=[self._count], device=self.device)
+        launch_count_active_particles(self.device, particle_active_in=sim.state.particle_active,
+                                      active_count_out=self._count)
         self.last_step = step
 
     def sphere_steps(self) -> float:

@@ -238,10 +238,13 @@ def test_parameter_blocks_use_one_set_of_headings():
 
 @pytest.mark.skipif(90 not in wp.get_cuda_supported_archs(), reason="this Warp has no NVRTC for sm_90")
 def test_contact_kernels_generate_cuda_code(tmp_path):
-    """The structs and funcs of the contact model compile for CUDA (sm_90 PTX through NVRTC; no GPU needed)."""
-    from warpdem.kernels import mesh_contacts, particle_contacts, plane_contacts
+    """The structs and funcs of the contact model, and every other stage's kernels with their structs, compile for
+    CUDA (sm_90 PTX through NVRTC; no GPU needed)."""
+    from warpdem.kernels import (clump_dynamics, drag, insertion, kinematics, mesh_contacts, particle_contacts,
+                                 plane_contacts, sensors, shaft_ripple, watchdog)
 
-    for module in (particle_contacts, plane_contacts, mesh_contacts):
+    for module in (particle_contacts, plane_contacts, mesh_contacts, kinematics, watchdog, clump_dynamics, drag,
+                   shaft_ripple, insertion, sensors):
         paths = wp.compile_aot_module(module, arch=90, use_ptx=True, module_dir=tmp_path)
         assert paths and all(Path(p).stat().st_size > 0 for p in paths)
 

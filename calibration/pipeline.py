@@ -37,6 +37,7 @@ from warpdem.calibration.plots import campaign_plots
 from warpdem.calibration.store import CampaignStore
 from warpdem.engine.builder import resolve_device
 from warpdem.errors import ParameterError
+from warpdem.scenes import incline, metering, repose
 from warpdem.scenes.incline import invert_distances, measured_rolling_distances
 from warpdem.scenes.scene import get_scene
 
@@ -150,14 +151,14 @@ class Pipeline:
     # --- 1. rolling friction -----------------------------------------------------------------------------------
 
     def rolling(self) -> dict:
-        scene, why = _scene("incline")
+        scene, why = _scene(incline.NAME)
         if scene is None:
             return {"skipped": why}
         measured = measured_rolling_distances()
         mus = sorted(self.plan.mu_r_values)
         out = {}
         for m in ("PA", "PC", "PLA"):
-            r = self.campaign(f"rolling-{m}", "incline", [Factor("rolling_friction", mus[0], mus[-1])],
+            r = self.campaign(f"rolling-{m}", incline.NAME, [Factor("rolling_friction", mus[0], mus[-1])],
                               {"kind": "table", "rows": [[mu] for mu in mus]}, ["rolling_distance_mm"], {"material": m})
             d = r.row_means("rolling_distance_mm")
             inv = invert_distances(mus, d, measured[m])
@@ -181,7 +182,7 @@ class Pipeline:
     # --- 2. repose -------------------------------------------------------------------------------------------------
 
     def repose(self) -> dict:
-        scene, why = _scene("repose")
+        scene, why = _scene(repose.NAME)
         if scene is None:
             return {"skipped": why}
         response = "repose_angle_deg"
@@ -195,7 +196,7 @@ class Pipeline:
             labels[name] = label
         base = {k: v for k, v in self.contact_params().items() if k not in labels}
         seeds = self.plan.repose_seeds_per_row
-        pb = self.campaign("repose-pb", "repose", factors, {"kind": "pb", "center_points": 1}, [response], base, seeds)
+        pb = self.campaign("repose-pb", repose.NAME, factors, {"kind": "pb", "center_points": 1}, [response], base, seeds)
         fit = self._fit("repose_pb", pb, response, "linear")
         rows = {r.source.split("-")[0]: r for r in fit.anova()}
         stats = []
@@ -210,7 +211,7 @@ class Pipeline:
         start = [f.low if s["effect"] >= 0 else f.high for f, s in zip(path_f, chosen)]
         step = [(f.high - f.low) / 4 * (1 if s["effect"] >= 0 else -1) for f, s in zip(path_f, chosen)]
         centre = {f.name: f.center for f in factors if f.name not in {p.name for p in path_f}}
-        sa = self.campaign("repose-path", "repose", path_f, {"kind": "steepest_ascent", "start": start,
+        sa = self.campaign("repose-path", repose.NAME, path_f, {"kind": "steepest_ascent", "start": start,
                            "path_step": step, "step_count": 5}, [response], {**base, **centre}, seeds)
         angles = sa.row_means(response)
         nat = sa.campaign.design().natural
@@ -218,12 +219,12 @@ class Pipeline:
         i = min(max(best, 1), len(angles) - 2)
         bbd_f = [Factor(f.name, float(min(nat[i - 1, j], nat[i + 1, j])), float(max(nat[i - 1, j], nat[i + 1, j])))
                  for j, f in enumerate(path_f)]
-        bbd = self.campaign("repose-bbd", "repose", bbd_f, {"kind": "bbd", "center_points": self.plan.repose_center_points},
+        bbd = self.campaign("repose-bbd", repose.NAME, bbd_f, {"kind": "bbd", "center_points": self.plan.repose_center_points},
                             [response], {**base, **centre}, seeds)
         sfit = self._fit("repose_bbd", bbd, response, "quadratic")
         opt = optimize_surface(sfit, bbd_f, "target", REPOSE_TARGET_DEG)
         calibrated = {f.name: float(v) for f, v in zip(bbd_f, opt.natural)}
-        ver = self.campaign("repose-verification", "repose", bbd_f, {"kind": "table", "rows": [list(opt.natural)]},
+        ver = self.campaign("repose-verification", repose.NAME, bbd_f, {"kind": "table", "rows": [list(opt.natural)]},
                             [response], {**base, **centre}, self.plan.verification_runs, seed=1000)
         runs = ver.response(response)
         try:
@@ -240,7 +241,7 @@ class Pipeline:
     # --- 3. metering -------------------------------------------------------------------------------------------
 
     def metering(self) -> dict:
-        scene, why = _scene("metering")
+        scene, why = _scene(metering.NAME)
         if scene is None:
             return {"skipped": why}
         response = "cvfu_pct"
@@ -252,7 +253,7 @@ class Pipeline:
             factors = [Factor(n, lo, hi, integer=integer) for n, lo, hi, integer in spec]
             # the operating design keeps the structural optimum (``optimum`` is empty before it)
             fixed = {**base, **optimum, **(self.plan.study_speed_fixed if study_speed else {})}
-            r = self.campaign(f"metering-{key}", "metering", factors, {"kind": "bbd", "center_points": cp}, [response],
+            r = self.campaign(f"metering-{key}", metering.NAME, factors, {"kind": "bbd", "center_points": cp}, [response],
                               fixed, seeds)
             try:
                 fit = self._fit(f"metering_{key}", r, response, "quadratic")
@@ -272,7 +273,7 @@ class Pipeline:
     def table20(self, base) -> dict:
         names = list(TABLE20_CONFIG)
         factors = [Factor(n, v - 1.0, v + 1.0, integer=(n == "grooves")) for n, v in TABLE20_CONFIG.items()]
-        r = self.campaign("metering-table20", "metering", factors, {"kind": "table", "rows": [[TABLE20_CONFIG[n] for n in names]]},
+        r = self.campaign("metering-table20", metering.NAME, factors, {"kind": "table", "rows": [[TABLE20_CONFIG[n] for n in names]]},
                           ["cvfu_pct", "mean_cell_mass_g"], base, self.plan.table20_runs, seed=2000)
         soil = load_table("table20_soilbin.csv")
         cv_real = np.array([float(s["cvfu_pct"]) for s in soil])

@@ -28,7 +28,9 @@ import json
 import math
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import warp as wp
@@ -133,7 +135,7 @@ def drop_rig(preset: str = "small", device=None, seeds=(0, 1, 2), log=None) -> d
         s = _stats([r["restitution"].value for r in mine])
         rows.append(dict(material=m, study=study, sim=s, relative_error=(s["mean"] - study) / study,
                          within_target=abs(s["mean"] - study) <= DROP_TOLERANCE * study))
-    return {"rig": "drop", "preset": preset, "drop_height_mm": worlds[0]["drop_height_mm"], "seeds": seeds,
+    return {"rig": drop.NAME, "preset": preset, "drop_height_mm": worlds[0]["drop_height_mm"], "seeds": seeds,
             "tolerance": DROP_TOLERANCE, "rows": rows}
 
 
@@ -230,7 +232,7 @@ def incline_rig(preset: str = "small", device=None, seeds=(0, 1, 2), readings=No
     for row in rows:
         row["within_target"] = bool(abs(row["relative_error"]) <= INCLINE_TOLERANCE
                                     and abs(row["mu_r_relative_error"]) <= INCLINE_TOLERANCE and row["inversion"]["monotonic"])
-    return {"rig": "incline", "preset": preset, "seeds": seeds, "tolerance": INCLINE_TOLERANCE, "rows": rows,
+    return {"rig": incline.NAME, "preset": preset, "seeds": seeds, "tolerance": INCLINE_TOLERANCE, "rows": rows,
             "closed_form": incline_readings(preset)}
 
 
@@ -304,7 +306,7 @@ def repose_factors(variants=tuple(REPOSE_VARIANTS), preset: str = "small", devic
     the error against 22.57°, the batch's dt and wall time."""
     seeds = _check_seeds(seeds)
     worlds_of, batches = plan_repose_batches(variants, preset)
-    out = {"rig": "repose", "preset": preset, "seeds": seeds, "target_deg": REPOSE_TARGET_DEG,
+    out = {"rig": repose.NAME, "preset": preset, "seeds": seeds, "target_deg": REPOSE_TARGET_DEG,
            "edem_verification_deg": list(PAPER["verification_deg"]), "tolerance_deg": REPOSE_TOLERANCE_DEG,
            "device": None, "wall_time_s": 0.0, "rows": []}
     if command:
@@ -369,7 +371,7 @@ def merge_repose_factors(parts: list[dict]) -> dict:
     first, seeds = parts[0], []
     names = [r["variant"] for r in first.get("rows", [])]
     for k, part in enumerate(parts):
-        if part.get("rig") != "repose" or not part.get("rows"):
+        if part.get("rig") != repose.NAME or not part.get("rows"):
             raise ParameterError("--merge", f"file {k + 1}", "a repose_factors.json of warpdem calibrate rigs "
                                  "--variants")
         if part["preset"] != first["preset"] or [r["variant"] for r in part["rows"]] != names:
@@ -400,27 +402,21 @@ def merge_repose_factors(parts: list[dict]) -> dict:
 # --- report ----------------------------------------------------------------------------------------------------
 
 
-RIGS = ("drop", "incline", "repose")
-"""The rigs of :func:`run_rigs` (``warpdem calibrate rigs --rigs``)."""
-
-
-def run_rigs(preset: str = "small", device=None, seeds=(0, 1, 2), out="rigs_report", rigs=("drop", "incline", "repose"),
-             log=print, command: str | None = None) -> dict:
-    """Every rig of ``rigs`` at ``preset``; writes ``out/rigs.json``, ``out/rigs.md`` and ``out/<rig>.png``
-    (``command``: how the report was made, for its header)."""
+def run_rigs(preset: str = "small", device=None, seeds=(0, 1, 2), out="rigs_report", rigs=None, log=print,
+             command: str | None = None) -> dict:
+    """Every rig of ``rigs`` (names of :data:`RIGS`; None: all) at ``preset``; writes ``out/rigs.json``,
+    ``out/rigs.md`` and ``out/<rig>.png`` (``command``: how the report was made, for its header)."""
     out = Path(out)
+    rigs = tuple(RIGS) if rigs is None else tuple(rigs)
     for r in rigs:
         if r not in RIGS:
             raise ParameterError("rigs", r, ", ".join(RIGS), did_you_mean(r, RIGS))
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     result = {"preset": preset, "seeds": list(seeds), "rigs": {}, **provenance(command)}
-    if "drop" in rigs:
-        result["rigs"]["drop"] = drop_rig(preset, device, seeds, log)
-    if "incline" in rigs:
-        result["rigs"]["incline"] = incline_rig(preset, device, seeds, log=log)
-    if "repose" in rigs:
-        result["rigs"]["repose"] = repose_factors(RIG_VARIANTS, preset, device, seeds, log=log)
+    for name, rig in RIGS.items():
+        if name in rigs:
+            result["rigs"][name] = rig.run(preset, device, seeds, log)
     result["device"] = str(wp.get_device(device))
     result["wall_time_s"] = time.perf_counter() - t0
     (out / "rigs.json").write_text(json.dumps(result, indent=2))
@@ -443,7 +439,7 @@ def report_markdown(result: dict, plots: dict | None = None) -> str:
     plots = plots or {}
     rigs = result["rigs"]
     n = len(result["seeds"])
-    merged = rigs.get("repose", {}).get("merged_from")
+    merged = rigs.get(repose.NAME, {}).get("merged_from")
     how = (f"pooled from {len(merged)} runs over disjoint seeds: " + "; ".join(f"`{c}`" for c in merged)
            if merged else "one world per seed in one batch")
     L = [f"# Calibration rigs at the study's parameters ({result['preset']} preset, {result['device']})", "",
@@ -451,60 +447,65 @@ def report_markdown(result: dict, plots: dict | None = None) -> str:
          "error = (simulation − study) / study. Made by `"
          + result.get("command", f"warpdem calibrate rigs --preset {result['preset']}")
          + f"` in {result['wall_time_s']:.0f} s" + (" of the runs' wall time together" if merged else "") + ".", ""]
-    if "drop" in rigs:
-        d = rigs["drop"]
-        L += ["## Drop test (eq. 7): restitution against the input (Table 13)", "",
-              f"Drop height {d['drop_height_mm']:g} mm; target within {100 * d['tolerance']:g} %.", "",
-              "| plate | study e | simulated e | relative error | within target |", "| --- | --- | --- | --- | --- |"]
-        L += [f"| {r['material']} | {r['study']:.3f} | {_pm(r['sim'], 4)} | {_pct(r['relative_error'])} | "
-              f"{'yes' if r['within_target'] else 'no'} |" for r in d["rows"]]
-        L += [""] + ([f"![drop]({plots['drop']})", ""] if "drop" in plots else [])
-    if "incline" in rigs:
-        d = rigs["incline"]
-        L += ["## Inclined-plane rolling test (Fig. 9): Table 2 distances and Table 5 μr", "",
-              "Simulated at Table 5's μr and Table 13's μs, for every reading of the release (`release_reading`); "
-              "the inversion sweeps μr 0.10–0.20 (Table 3), fits a line (Table 4) and substitutes Table 2, as the "
-              f"study did. Target: both within {100 * d['tolerance']:g} %.", "",
-              "| reading | material | Table 2 [mm] | simulated [mm] | error | inverted μr | Table 5 μr | error | "
-              "within target |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-        for r in d["rows"]:
-            mono = "" if r["inversion"]["monotonic"] else " (not monotonic: no solution)"
-            L.append(f"| {r['reading']} | {r['material']} | {r['study_mm']:.2f} | {_pm(r['sim_mm'], 1)} | "
-                     f"{_pct(r['relative_error'])} | {r['inverted_mu_r']:.3f}{mono} | {r['study_mu_r']:.3f} | "
-                     f"{_pct(r['mu_r_relative_error'])} | {'yes' if r['within_target'] else 'no'} |")
-        L += ["", "Closed form (the simulation matches it to ~0.3 %) at Table 5's μr, with Table 13's μs and with a "
-              f"μs of {ROLLING_MU_S:g} at which the granule rolls; last column: the release height (same reading) "
-              "that would give Table 2's distance.", "",
-              "| reading | μs | material | distance [mm] | error | slides down | height for Table 2 [mm] |",
-              "| --- | --- | --- | --- | --- | --- | --- |"]
-        L += [f"| {r['reading']} | {r['mu_s']:.3f} | {r['material']} | {r['distance_mm']:.1f} | "
-              f"{_pct(r['relative_error'])} | {'yes' if r['slides_on_incline'] else 'no'} | "
-              f"{r['height_for_table2_mm']:.1f} |" for r in d["closed_form"]]
-        L += [""] + ([f"![incline]({plots['incline']})", ""] if "incline" in plots else [])
-    if "repose" in rigs:
-        d = rigs["repose"]
-        edem = _stats(d["edem_verification_deg"])
-        L += ["## Angle of repose (Fig. 10): 22.57° measured, EDEM verification runs "
-              + ", ".join(f"{v:g}" for v in d["edem_verification_deg"]) + "°", "",
-              f"Target: within {d['tolerance_deg']:g}° of {d['target_deg']}°. Flank fit = our automatic reading "
-              "(free-surface profile, robust fit per sector); cone = atan(pile height / base radius), the chord from "
-              "the pile's edge to its apex, which is what a line drawn on a side image (the study's AutoCAD "
-              "reading) gives for a pile whose flank is not straight.", "",
-              f"| variant | stiffness scale | rolling law | flank fit [°] | cone [°] | flank − {d['target_deg']}° | "
-              f"cone − {d['target_deg']}° | flank vs EDEM {_pm(edem)}° | within target (flank / cone) |",
-              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
-        for r in d["rows"]:
-            cone_error = r["cone_angle_deg"]["mean"] - d["target_deg"]
-            cone_ok = "yes" if abs(cone_error) <= d["tolerance_deg"] else "no"
-            failed = r.get("failed_seeds") or []
-            seeds_note = (f" ({len(failed)} of {r['angle_deg']['n'] + len(failed)} seeds gave no angle)" if failed
-                          else "")
-            L.append(f"| {r['variant']}: {r['description']}{seeds_note} | {r['stiffness_scale']:.4g} | "
-                     f"{r['rolling_model']} | {_pm(r['angle_deg'])} | {_pm(r['cone_angle_deg'])} | {r['error_deg']:+.2f} | "
-                     f"{cone_error:+.2f} | {r['angle_deg']['mean'] - edem['mean']:+.2f} | "
-                     f"{'yes' if r['within_target'] else 'no'} / {cone_ok} |")
-        L += [""] + ([f"![repose]({plots['repose']})", ""] if "repose" in plots else [])
+    for name, rig in RIGS.items():
+        if name in rigs:
+            L += rig.markdown(rigs[name])
+            L += [""] + ([f"![{name}]({plots[name]})", ""] if name in plots else [])
     return "\n".join(L) + "\n"
+
+
+def _drop_markdown(d: dict) -> list[str]:
+    L = ["## Drop test (eq. 7): restitution against the input (Table 13)", "",
+         f"Drop height {d['drop_height_mm']:g} mm; target within {100 * d['tolerance']:g} %.", "",
+         "| plate | study e | simulated e | relative error | within target |", "| --- | --- | --- | --- | --- |"]
+    return L + [f"| {r['material']} | {r['study']:.3f} | {_pm(r['sim'], 4)} | {_pct(r['relative_error'])} | "
+                f"{'yes' if r['within_target'] else 'no'} |" for r in d["rows"]]
+
+
+def _incline_markdown(d: dict) -> list[str]:
+    L = ["## Inclined-plane rolling test (Fig. 9): Table 2 distances and Table 5 μr", "",
+         "Simulated at Table 5's μr and Table 13's μs, for every reading of the release (`release_reading`); "
+         "the inversion sweeps μr 0.10–0.20 (Table 3), fits a line (Table 4) and substitutes Table 2, as the "
+         f"study did. Target: both within {100 * d['tolerance']:g} %.", "",
+         "| reading | material | Table 2 [mm] | simulated [mm] | error | inverted μr | Table 5 μr | error | "
+         "within target |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in d["rows"]:
+        mono = "" if r["inversion"]["monotonic"] else " (not monotonic: no solution)"
+        L.append(f"| {r['reading']} | {r['material']} | {r['study_mm']:.2f} | {_pm(r['sim_mm'], 1)} | "
+                 f"{_pct(r['relative_error'])} | {r['inverted_mu_r']:.3f}{mono} | {r['study_mu_r']:.3f} | "
+                 f"{_pct(r['mu_r_relative_error'])} | {'yes' if r['within_target'] else 'no'} |")
+    L += ["", "Closed form (the simulation matches it to ~0.3 %) at Table 5's μr, with Table 13's μs and with a "
+          f"μs of {ROLLING_MU_S:g} at which the granule rolls; last column: the release height (same reading) "
+          "that would give Table 2's distance.", "",
+          "| reading | μs | material | distance [mm] | error | slides down | height for Table 2 [mm] |",
+          "| --- | --- | --- | --- | --- | --- | --- |"]
+    return L + [f"| {r['reading']} | {r['mu_s']:.3f} | {r['material']} | {r['distance_mm']:.1f} | "
+                f"{_pct(r['relative_error'])} | {'yes' if r['slides_on_incline'] else 'no'} | "
+                f"{r['height_for_table2_mm']:.1f} |" for r in d["closed_form"]]
+
+
+def _repose_markdown(d: dict) -> list[str]:
+    edem = _stats(d["edem_verification_deg"])
+    L = ["## Angle of repose (Fig. 10): 22.57° measured, EDEM verification runs "
+         + ", ".join(f"{v:g}" for v in d["edem_verification_deg"]) + "°", "",
+         f"Target: within {d['tolerance_deg']:g}° of {d['target_deg']}°. Flank fit = our automatic reading "
+         "(free-surface profile, robust fit per sector); cone = atan(pile height / base radius), the chord from "
+         "the pile's edge to its apex, which is what a line drawn on a side image (the study's AutoCAD "
+         "reading) gives for a pile whose flank is not straight.", "",
+         f"| variant | stiffness scale | rolling law | flank fit [°] | cone [°] | flank − {d['target_deg']}° | "
+         f"cone − {d['target_deg']}° | flank vs EDEM {_pm(edem)}° | within target (flank / cone) |",
+         "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in d["rows"]:
+        cone_error = r["cone_angle_deg"]["mean"] - d["target_deg"]
+        cone_ok = "yes" if abs(cone_error) <= d["tolerance_deg"] else "no"
+        failed = r.get("failed_seeds") or []
+        seeds_note = (f" ({len(failed)} of {r['angle_deg']['n'] + len(failed)} seeds gave no angle)" if failed
+                      else "")
+        L.append(f"| {r['variant']}: {r['description']}{seeds_note} | {r['stiffness_scale']:.4g} | "
+                 f"{r['rolling_model']} | {_pm(r['angle_deg'])} | {_pm(r['cone_angle_deg'])} | {r['error_deg']:+.2f} | "
+                 f"{cone_error:+.2f} | {r['angle_deg']['mean'] - edem['mean']:+.2f} | "
+                 f"{'yes' if r['within_target'] else 'no'} / {cone_ok} |")
+    return L
 
 
 def rig_plots(result: dict, out: Path) -> dict:
@@ -513,51 +514,81 @@ def rig_plots(result: dict, out: Path) -> dict:
         plt = _pyplot()
     except ImportError:
         return {}
-    rigs, files = result["rigs"], {}
-    if "drop" in rigs:
-        rows = rigs["drop"]["rows"]
-        fig, ax = plt.subplots(figsize=(5, 3.5))
-        x = np.arange(len(rows))
-        ax.bar(x - 0.2, [r["study"] for r in rows], 0.4, label="input (Table 13)")
-        ax.bar(x + 0.2, [r["sim"]["mean"] for r in rows], 0.4, label="simulated (eq. 7)")
-        ax.set_xticks(x, [r["material"] for r in rows])
-        ax.set_ylabel("restitution [-]")
-        ax.legend()
-        files["drop"] = _save(fig, plt, out / "drop.png").name
-    if "incline" in rigs:
-        d = rigs["incline"]
-        fig, ax = plt.subplots(figsize=(6, 4))
-        for k, r in enumerate(d["rows"]):
-            colour = f"C{k % 3}"
-            style = {"lowest_point": "-", "centre": ":", "along_incline": "--"}.get(r["reading"], "-")
-            ax.plot([s["mu_r"] for s in r["sweep"]], [s["distance_mm"] for s in r["sweep"]], style, color=colour,
-                    label=f"{r['material']} ({r['reading']})")
-            ax.plot([r["study_mu_r"]], [r["study_mm"]], "o", color=colour)
-        ax.set_xlabel("rolling friction μr [-] (dots: Table 5 μr, Table 2 distance)")
-        ax.set_ylabel("rolling distance [mm]")
-        ax.legend(fontsize=6, ncol=2)
-        files["incline"] = _save(fig, plt, out / "incline.png").name
-    if "repose" in rigs:
-        d = rigs["repose"]
-        fig, ax = plt.subplots(figsize=(6, 3.5))
-        for k, r in enumerate(d["rows"]):
-            ax.errorbar([k], [r["angle_deg"]["mean"]], yerr=[0.0 if math.isnan(r["angle_deg"]["sd"]) else
-                                                            r["angle_deg"]["sd"]], fmt="o", color="C0")
-            ax.plot([k] * len(r["angle_deg"]["values"]), r["angle_deg"]["values"], ".", color="C0", alpha=0.4)
-        ax.axhline(d["target_deg"], color="k", label="measured 22.57°")
-        ax.axhspan(d["target_deg"] - d["tolerance_deg"], d["target_deg"] + d["tolerance_deg"], color="k", alpha=0.1)
-        ax.plot([len(d["rows"]) - 0.5] * 3, d["edem_verification_deg"], "s", color="C3", label="EDEM verification")
-        ax.set_xticks(range(len(d["rows"])), [r["variant"] for r in d["rows"]], rotation=30, ha="right", fontsize=7)
-        ax.set_ylabel("angle of repose [°]")
-        ax.legend(fontsize=7)
-        files["repose"] = _save(fig, plt, out / "repose.png").name
+    files = {}
+    for name, rig in RIGS.items():
+        if name in result["rigs"]:
+            files[name] = _save(rig.plot(result["rigs"][name], plt), plt, out / f"{name}.png").name
     return files
+
+
+def _drop_plot(d: dict, plt):
+    rows = d["rows"]
+    fig, ax = plt.subplots(figsize=(5, 3.5))
+    x = np.arange(len(rows))
+    ax.bar(x - 0.2, [r["study"] for r in rows], 0.4, label="input (Table 13)")
+    ax.bar(x + 0.2, [r["sim"]["mean"] for r in rows], 0.4, label="simulated (eq. 7)")
+    ax.set_xticks(x, [r["material"] for r in rows])
+    ax.set_ylabel("restitution [-]")
+    ax.legend()
+    return fig
+
+
+def _incline_plot(d: dict, plt):
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for k, r in enumerate(d["rows"]):
+        colour = f"C{k % 3}"
+        style = {"lowest_point": "-", "centre": ":", "along_incline": "--"}.get(r["reading"], "-")
+        ax.plot([s["mu_r"] for s in r["sweep"]], [s["distance_mm"] for s in r["sweep"]], style, color=colour,
+                label=f"{r['material']} ({r['reading']})")
+        ax.plot([r["study_mu_r"]], [r["study_mm"]], "o", color=colour)
+    ax.set_xlabel("rolling friction μr [-] (dots: Table 5 μr, Table 2 distance)")
+    ax.set_ylabel("rolling distance [mm]")
+    ax.legend(fontsize=6, ncol=2)
+    return fig
+
+
+def _repose_plot(d: dict, plt):
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for k, r in enumerate(d["rows"]):
+        ax.errorbar([k], [r["angle_deg"]["mean"]], yerr=[0.0 if math.isnan(r["angle_deg"]["sd"]) else
+                                                        r["angle_deg"]["sd"]], fmt="o", color="C0")
+        ax.plot([k] * len(r["angle_deg"]["values"]), r["angle_deg"]["values"], ".", color="C0", alpha=0.4)
+    ax.axhline(d["target_deg"], color="k", label="measured 22.57°")
+    ax.axhspan(d["target_deg"] - d["tolerance_deg"], d["target_deg"] + d["tolerance_deg"], color="k", alpha=0.1)
+    ax.plot([len(d["rows"]) - 0.5] * 3, d["edem_verification_deg"], "s", color="C3", label="EDEM verification")
+    ax.set_xticks(range(len(d["rows"])), [r["variant"] for r in d["rows"]], rotation=30, ha="right", fontsize=7)
+    ax.set_ylabel("angle of repose [°]")
+    ax.legend(fontsize=7)
+    return fig
+
+
+@dataclass(frozen=True)
+class Rig:
+    """One calibration rig of the report: its runs, its section and its plot."""
+
+    run: Callable
+    """(preset, device, seeds, log) → the rig's result (JSON-ready)."""
+    markdown: Callable
+    """result → the lines of its section of rigs.md."""
+    plot: Callable
+    """(result, pyplot) → its figure."""
+
+
+RIGS: dict[str, Rig] = {
+    drop.NAME: Rig(drop_rig, _drop_markdown, _drop_plot),
+    incline.NAME: Rig(lambda preset, device, seeds, log: incline_rig(preset, device, seeds, log=log),
+                      _incline_markdown, _incline_plot),
+    repose.NAME: Rig(lambda preset, device, seeds, log: repose_factors(RIG_VARIANTS, preset, device, seeds, log=log),
+                     _repose_markdown, _repose_plot),
+}
+"""The rigs of :func:`run_rigs` (``warpdem calibrate rigs --rigs``), each the test its scene reproduces, in the
+report's order."""
 
 
 def _factor_report(result: dict) -> str:
     """The rig report of a repose factor study (:func:`repose_factors` or :func:`merge_repose_factors`)."""
     return report_markdown({key: result[key] for key in ("preset", "device", "seeds", "command", "wall_time_s")}
-                           | {"rigs": {"repose": result}})
+                           | {"rigs": {repose.NAME: result}})
 
 
 def run_cli(args) -> int:

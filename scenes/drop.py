@@ -24,15 +24,18 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from warpdem.engine.builder import ModelBuilder
+from warpdem.scenes.diagnosis import NON_NEGATIVE, ContactHypotheses, Diagnosis, Observable, SelftestCase
 from warpdem.scenes.params import ParamSet, ParamSpec, contact_specs, register_params, time_step_spec
 from warpdem.scenes.readings import world_lowest_point
 from warpdem.scenes.scene import Measurement, Scene, SceneOutputs, Simulation
 from warpdem.scenes.materials import EQUIVALENT_DIAMETER, FERTILIZER, MATERIAL_NAMES, add_paper_materials
 from warpdem.engine.solver import Solver
 
+NAME = "drop"
+"""The scene's name (its key in :data:`warpdem.scenes.scene.SCENES`)."""
 G = 9.81
 
-PARAMS = register_params(ParamSet("drop", (
+PARAMS = register_params(ParamSet(NAME, (
     # main pair: fertilizer against the plate; unset (auto) = Table 13 for the chosen material
     *contact_specs(MATERIAL_NAMES, "PA", None, None, None),
     ParamSpec("drop_height_mm", 200.0, "mm", lo=1.0, hi=5000.0, help="height of the particle's lowest point above the plate"),
@@ -50,12 +53,36 @@ class DropOutputs(SceneOutputs):
     lowest_point: list = field(default_factory=list)
 
 
+DIAGNOSIS = Diagnosis(
+    observables=(
+        Observable("restitution", "", "coefficient of restitution e = sqrt(rebound height / drop height)",
+                   stage="ground", bounds=(0.0, 1.0, "a coefficient of restitution")),
+        Observable("rebound_height_mm", "mm", "height of the first rebound of the particle's lowest point",
+                   stage="ground", bounds=(0.0, NON_NEGATIVE, "a height")),
+    ),
+    # a straight drop of one granule depends on the restitution only (no sliding, no rolling model)
+    contacts=ContactHypotheses(moves={"restitution": ("restitution", "rebound_height_mm")}),
+    # one granule per world: a batch of every condition, candidate and seed builds once (seconds at tiny)
+    selftest=SelftestCase(
+        conditions=[{"drop_height_mm": 20.0, "material": "PA"}, {"drop_height_mm": 40.0, "material": "PA"},
+                    {"drop_height_mm": 30.0, "material": "PA"}, {"drop_height_mm": 30.0, "material": "PLA"}],
+        heldout=[2, 3], effects=["cohesion", "ground_bounce", "air_drag"],
+        # no set-up case: the measured restitution is read as √(rebound / nominal height), so a mis-set drop
+        # height moves it through the reading, which the scene's own e (from its own height) does not model
+        hidden_parameters=["pair.fertilizer.PA.restitution"], pairs=[("ground_bounce", "air_drag")], dt=5e-6,
+        observables=("restitution", "rebound_height_mm")),
+    mechanisms=frozenset({"ground_impact"}),
+)
+"""What the gap diagnosis needs of the drop test (:mod:`warpdem.scenes.diagnosis`)."""
+
+
 class DropScene(Scene):
-    name = "drop"
+    name = NAME
     description = "drop test: restitution from rebound height"
     params = PARAMS
     presets = {"tiny": {"drop_height_mm": 20.0}, "small": {}, "paper": {}}
     headline = ("restitution", "rebound_height_mm")
+    diagnosis = DIAGNOSIS
 
     def build(self, worlds, seeds, device=None) -> Simulation:
         b = ModelBuilder(len(worlds))

@@ -66,6 +66,7 @@ import numpy as np
 from warpdem.engine.builder import ModelBuilder
 from warpdem.engine.contact_model import ROLLING_MODELS
 from warpdem.errors import ParameterError
+from warpdem.scenes.diagnosis import NON_NEGATIVE, ContactHypotheses, Diagnosis, Observable, SelftestCase, Setup
 from warpdem.scenes.params import ParamSet, ParamSpec, contact_specs, register_params, time_step_spec
 from warpdem.scenes.readings import world_granules
 from warpdem.scenes.run import advance
@@ -75,11 +76,13 @@ from warpdem.scenes.materials import (EQUIVALENT_DIAMETER, FERTILIZER, MACHINE_M
 from warpdem.scenes.measure import rolling_distance
 from warpdem.engine.solver import Solver
 
+NAME = "incline"
+"""The scene's name (its key in :data:`warpdem.scenes.scene.SCENES`)."""
 G = 9.81
 RELEASE_READINGS = ("lowest_point", "centre", "along_incline")
 """Readings of the study's "released from a position 100 mm above the horizontal plate" (see the module docstring)."""
 
-PARAMS = register_params(ParamSet("incline", (
+PARAMS = register_params(ParamSet(NAME, (
     # main pair: fertilizer against both plates; unset (auto) = Table 13 for the chosen material
     *contact_specs(MATERIAL_NAMES, "PA", None, None, None),
     ParamSpec("incline_deg", 30.0, "deg", lo=1.0, hi=80.0, help="angle of the inclined plate to the horizontal"),
@@ -196,13 +199,51 @@ class InclineOutputs(SceneOutputs):
     angular_velocity: list = field(default_factory=list)
 
 
+_ROLL = ("rolling_distance_mm", "foot_speed_m_per_s", "stop_time_s")
+DIAGNOSIS = Diagnosis(
+    observables=(
+        Observable("rolling_distance_mm", "mm", "distance rolled on the horizontal plate from the incline's foot",
+                   stage="ground", bounds=(0.0, NON_NEGATIVE, "a distance")),
+        Observable("lateral_offset_mm", "mm", "sideways offset of the stopped particle from the rolling line"),
+        Observable("stop_time_s", "s", "time at which the particle stops", bounds=(0.0, NON_NEGATIVE, "a time")),
+        Observable("foot_speed_m_per_s", "m/s", "particle speed at the foot of the incline",
+                   bounds=(0.0, NON_NEGATIVE, "a speed")),
+    ),
+    contacts=ContactHypotheses(moves={"restitution": ("foot_speed_m_per_s",),
+                                      "sliding_friction": ("foot_speed_m_per_s",),
+                                      "rolling_friction": ("rolling_distance_mm", "stop_time_s")}),
+    # priors: our choice — a mis-set or mis-read rig, a few tens of per cent, a few degrees; not in any paper
+    setup=(
+        Setup("release_height_mm", "factor", 0.7, 1.3, check_by="measure the release height above the horizontal "
+              "plate (a ruler, or the video's first frame)", moves=_ROLL),
+        Setup("release_reading", "choice", check_by="state which point of the granule was at the release height "
+              "(its lowest point, its centre, or its contact point along the incline)", moves=_ROLL),
+        Setup("incline_deg", "offset", -3.0, 3.0, check_by="measure the incline's angle (an inclinometer on the "
+              "plate)", moves=_ROLL),
+    ),
+    selftest=SelftestCase(
+        # one plate material, three release heights: a mis-set PA pair acts on every condition, held-out included
+        # (conditions on three materials would leave a pair error on its own, never judged blind)
+        conditions=[{"release_height_mm": 8.0}, {"release_height_mm": 14.0}, {"release_height_mm": 11.0}],
+        heldout=[2], effects=["cohesion", "air_drag", "particle_shape"],
+        hidden_parameters=["pair.fertilizer.PA.rolling_friction", "pair.fertilizer.PA.restitution"],
+        hidden_setup=["setup.release_height_mm", "setup.incline_deg", "setup.release_reading"],
+        # lattice 0.2: the six hypotheses' fine-stage points are shared between more redraws
+        pairs=[("cohesion", "air_drag")], dt=1e-5, redraws=3, lattice=0.2,
+        observables=("rolling_distance_mm", "stop_time_s", "foot_speed_m_per_s")),
+    mechanisms=frozenset({"rolling_rest"}),
+)
+"""What the gap diagnosis needs of the incline test (:mod:`warpdem.scenes.diagnosis`)."""
+
+
 class InclineScene(Scene):
-    name = "incline"
+    name = NAME
     description = "inclined-plane rolling test: rolling distance on the horizontal plate"
     params = PARAMS
     # one particle: `small` is already the study's rig (100 mm release); `tiny` releases from 10 mm for tests
     presets = {"tiny": {"release_height_mm": 10.0}, "small": {}, "paper": {}}
     headline = ("rolling_distance_mm", "stopped")
+    diagnosis = DIAGNOSIS
 
     def build(self, worlds, seeds, device=None) -> Simulation:
         models = {p["rolling_model"] for p in worlds}

@@ -392,6 +392,34 @@ def harmonic_amplitudes(mass_flow, dt: float, fundamental_hz: float, harmonic_co
     return 2.0 * np.abs(phase @ (w * x)) / w.sum()
 
 
+MIN_PERIODS = 4.5
+"""Fundamental periods a windowed flow series spans at least in :func:`flow_harmonics` (harmonic_amplitudes
+needs 4)."""
+
+
+def flow_harmonics(flow, flow_time, window, fundamental_hz: float, sample_interval: float,
+                   count: int = 3) -> list[float]:
+    """Amplitudes [unit of ``flow``] at k · ``fundamental_hz``, k = 1 … (≤ ``count``, below Nyquist).
+
+    ``flow`` [samples] rate per window of ``sample_interval`` [s] centred at ``flow_time`` [samples] s;
+    ``window`` (start, end) [s] the span of interest, extended back to :data:`MIN_PERIODS` periods where the
+    series has them, so neighbouring harmonics separate. Returns [] when the series is too short (fewer than 4
+    periods or 8 samples) or the fundamental is 0 (:func:`harmonic_amplitudes`)."""
+    flow = np.asarray(flow, float)
+    t = np.asarray(flow_time, float)
+    if not fundamental_hz > 0.0 or flow.size == 0:
+        return []
+    n = min(int(count), math.ceil(0.5 / (sample_interval * fundamental_hz)) - 1)
+    if n < 1:
+        return []
+    end = float(window[1])
+    span = max(end - float(window[0]), MIN_PERIODS / fundamental_hz)
+    sel = (t >= end - span - 1e-9) & (t <= end + 1e-9)
+    if sel.sum() * sample_interval * fundamental_hz < 4.0 or sel.sum() < 8:
+        return []
+    return harmonic_amplitudes(flow[sel], sample_interval, fundamental_hz, n).tolist()
+
+
 # --------------------------------------------------------------------------------------------------------------
 # rolling distance
 

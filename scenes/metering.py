@@ -88,7 +88,9 @@ from warpdem.io.geometry import BodyMesh
 from warpdem.kernels.sensors import record_landings
 from warpdem.scenes.materials import (FERTILIZER, GROUND, MACHINE_MATERIALS, MATERIAL_NAMES, MATERIALS,
                                       add_ground_material, add_paper_materials, softened_fertilizer)
-from warpdem.scenes.measure import cvfu
+from warpdem.scenes.diagnosis import (NON_NEGATIVE, ContactHypotheses, Diagnosis, MeasurementCV, Observable,
+                                      SelftestCase, Setup)
+from warpdem.scenes.measure import cvfu, flow_harmonics
 from warpdem.scenes.metering_outputs import TORQUE_CONVENTION, write_outputs
 from warpdem.scenes.params import ParamSet, ParamSpec, check_shared, contact_specs, register_params, time_step_spec
 from warpdem.scenes.scene import Measurement, Scene, SceneOutputs, Simulation
@@ -119,7 +121,9 @@ IMPACT_SPEED = 3.0
 """Relative speed for the Hertz-time limit of dt [m/s]: the study's fastest particle reaches 2.04 m/s, just
 before the ground (Fig. 15c)."""
 
-PARAMS = register_params(ParamSet("metering", (
+NAME = "metering"
+"""The scene's name (its key in :data:`warpdem.scenes.scene.SCENES`)."""
+PARAMS = register_params(ParamSet(NAME, (
     # main pair: fertilizer against the fluted wheel; unset (auto) = Table 13 for the wheel's material
     *contact_specs(MACHINE_MATERIALS, "PLA", None, None, None),
     ParamSpec("inscribed_diameter_mm", 38.0, "mm", lo=10.0, hi=66.0, lo_open=True, hi_open=True,
@@ -330,8 +334,121 @@ class MeteringOutputs(SceneOutputs):
     stage_gates: dict = field(default_factory=dict)
 
 
+GATE_PATH_STAGE = {"wheel": "conveying", "outlet": "outlet", "tube_exit": "free fall", "cells": "ground"}
+"""The path stage (:data:`warpdem.scenes.diagnosis.PATH_STAGES`) of each stage gate of :data:`STAGES`: the grooves'
+discharge ends the conveying, a delivery tube's exit ends the fall."""
+HARMONICS = 3
+"""Harmonics of the groove-passing frequency reported (fewer where the flow sampling cannot resolve them)."""
+
+
+def groove_frequency(params) -> float:
+    """Groove-passing frequency Z n / 60 [Hz] of a metering world's parameters."""
+    return int(params["grooves"]) * float(params["shaft_speed_rpm"]) / 60.0
+
+
+def flow_harmonics_of(params, result) -> list[float] | None:
+    """``flow_harmonics_g_per_s`` of one world: the amplitudes [g/s] of its outlet mass flow at k · Z n/60
+    (:func:`warpdem.scenes.measure.flow_harmonics` on the windowed series ``mass_flow_g_per_s``, samples every
+    ``flow_window_s``, over the window the sampling strip catches, extended back to MIN_PERIODS periods where
+    the run has them); None for a result without the series. Harmonics at or above the Nyquist frequency
+    1 / (2 · flow_window_s) are not reported; when the run is shorter than 4 periods, none are."""
+    if "mass_flow_g_per_s" not in result:
+        return None
+    return flow_harmonics(result["mass_flow_g_per_s"].value, result["flow_time_s"].value,
+                          result["sampling_window_s"].value, groove_frequency(params), float(params["flow_window_s"]),
+                          HARMONICS)
+
+
+_MASS = (0.0, NON_NEGATIVE, "a mass")
+_TUBE = "a delivery tube (the delivery_tube effect adds its exit gate)"
+_FLOW_SETUP = ("mean_mass_flow_g_per_s", "cell_masses_g", "mean_cell_mass_g", "shaft_torque_N_m")
+DIAGNOSIS = Diagnosis(
+    observables=(
+        # Table 20: 5 repeats of the soil-bin test at the optimum, five 200 mm cells each
+        Observable("cell_masses_g", "g", "mass in sampling cell k (1 = first along the travel)", "cell_count",
+                   stage="ground", bounds=_MASS, measurement_cv=MeasurementCV(
+                       0.100, 20.0, "Table 20: replicate CV of the five cells over the 5 repeats, pooled "
+                       "(9.0–11.7 % per cell; ν = 5 × 4)")),
+        Observable("cvfu_pct", "%", "coefficient of variation of the cell masses, 100 · sample SD / mean",
+                   stage="ground", bounds=(0.0, NON_NEGATIVE, "a coefficient of variation"),
+                   measurement_cv=MeasurementCV(0.138, 4.0, "Table 20: CV of the 5 repeats' CVFU (7.03–10.06 %)")),
+        Observable("mean_cell_mass_g", "g", "mean of the cell masses", stage="ground", bounds=_MASS,
+                   measurement_cv=MeasurementCV(0.045, 4.0, "Table 20: CV of the 5 repeats' mean cell mass")),
+        Observable("mean_mass_flow_g_per_s", "g/s", "mean outlet mass flow over the window the cells sample",
+                   stage=GATE_PATH_STAGE["outlet"], bounds=(0.0, NON_NEGATIVE, "a mass flow")),
+        # the stage gates (STAGES) beyond the outlet's mean flow, each at its path stage
+        Observable("wheel_mass_g", "g", "mass the grooves discharged at the wheel over that window (net outward "
+                   "through the tip circle outside the inlet's arc)", stage=GATE_PATH_STAGE["wheel"]),
+        Observable("wheel_flow_g_per_s", "g/s", "mean groove discharge at the wheel over that window",
+                   stage=GATE_PATH_STAGE["wheel"]),
+        Observable("outlet_mass_g", "g", "mass through the outlet over that window", stage=GATE_PATH_STAGE["outlet"]),
+        Observable("tube_exit_mass_g", "g", "mass that fell past a delivery tube's exit height over that window",
+                   stage=GATE_PATH_STAGE["tube_exit"], only_with=_TUBE),
+        Observable("tube_exit_flow_g_per_s", "g/s", "mean flow past a delivery tube's exit height",
+                   stage=GATE_PATH_STAGE["tube_exit"], only_with=_TUBE),
+        Observable("cells_mass_g", "g", "mass in all the sampling cells together", stage=GATE_PATH_STAGE["cells"]),
+        Observable("cells_flow_g_per_s", "g/s", "flow the cells received: their mass · forward speed / strip "
+                   "length", stage=GATE_PATH_STAGE["cells"]),
+        Observable("shaft_torque_N_m", "N m", "mean torque the shaft supplies over that window",
+                   stage="groove filling"),
+        Observable("flow_harmonics_g_per_s", "g/s", "amplitude of the outlet mass flow at k × the "
+                   "groove-passing frequency Z·n/60", HARMONICS, stage="outlet",
+                   bounds=(0.0, NON_NEGATIVE, "an amplitude"), derive=flow_harmonics_of),
+    ),
+    # the blocking wheel and flap are PA, the housing PC, the fluted wheel PLA
+    contacts=ContactHypotheses(moves={"restitution": ("cvfu_pct",),
+                                      "sliding_friction": ("mean_mass_flow_g_per_s", "cell_masses_g"),
+                                      "rolling_friction": ("cell_masses_g",)},
+                               self_contact=True, stiffness=("mean_mass_flow_g_per_s",), walls=("PA", "PC", "PLA")),
+    # priors: our choice — a mis-set or mis-read rig, a few tens of per cent; not in any paper
+    setup=(
+        Setup("shaft_speed_rpm", "factor", 0.8, 1.25, log=True, check_by="measure the shaft speed (a tachometer, "
+              "or the groove-passing frequency Z n/60 in the outlet flow)",
+              moves=("mean_mass_flow_g_per_s", "flow_harmonics_g_per_s", "cell_masses_g", "mean_cell_mass_g",
+                     "shaft_torque_N_m")),
+        Setup("working_length_mm", "factor", 0.7, 1.3, check_by="measure the wheel's exposed working length L",
+              moves=_FLOW_SETUP),
+        Setup("forward_speed_m_per_s", "factor", 0.8, 1.25, log=True, check_by="time the soil bin's carriage over "
+              "a known length", moves=("cell_masses_g", "mean_cell_mass_g")),
+        Setup("fertilizer_mass_g", "factor", 0.5, 2.0, log=True, check_by="weigh the hopper's fill",
+              moves=_FLOW_SETUP),
+    ),
+    # the scene has no parameter for the fertilizer's bulk density or size distribution
+    setup_missing=("bulk density", "size distribution", "fill height in the hopper"),
+    test_setup=("cell_length_mm", "fertilizer_mass_g", "forward_speed_m_per_s"),
+    selftest=SelftestCase(
+        conditions=[{"shaft_speed_rpm": 25.0}, {"shaft_speed_rpm": 45.0}, {"shaft_speed_rpm": 35.0,
+                                                                           "flap_angle_deg": 5.0},
+                    {"shaft_speed_rpm": 35.0}],
+        heldout=[3], effects=["cohesion", "delivery_tube", "shaft_ripple"],
+        # `tiny` drops its 25 g straight onto a fast wheel (90 rpm) and samples from 0.65 s: at the study's
+        # 25-45 rpm its grooves have not filled by then and every cell is empty (a selftest of 1 120 worlds
+        # found 0 detectable cases); 70-100 rpm deliver into all five cells
+        preset_conditions={"tiny": ([{"shaft_speed_rpm": 70.0}, {"shaft_speed_rpm": 100.0},
+                                     {"shaft_speed_rpm": 90.0, "flap_angle_deg": 5.0}, {"shaft_speed_rpm": 90.0}],
+                                    [3])},
+        # the forward speed is the shaft speed's alias on the cell masses (mass per cell ∝ n / v), not on the
+        # mean outlet flow: a candidate, not hidden
+        parameters=["pair.fertilizer.fertilizer.sliding_friction", "pair.fertilizer.PLA.sliding_friction",
+                    "setup.forward_speed_m_per_s"],
+        # three magnitudes per cause: at tiny one draw each left no case detectable (own held-out z 1.3-3.2
+        # against the ledger's Holm-corrected Welch threshold; ~380 granules, cells of 1-2 g)
+        hidden_parameters=["pair.fertilizer.PLA.sliding_friction"], magnitudes=3, redraws=2, grid_points=3,
+        hidden_setup=["setup.shaft_speed_rpm", "setup.working_length_mm"],
+        lattice=0.25,
+        observables=("cell_masses_g", "cvfu_pct", "mean_cell_mass_g", "mean_mass_flow_g_per_s"),
+        excluded={"ground_bounce": "left out of the default case: the cells record the first ground contact, "
+                                   "so a bounce on soil changes no cell mass (--effects all adds it)",
+                  "housing_vibration": "left out of the default case for time (--effects all adds it)",
+                  "size_width": "left out of the default case for time (--effects all adds it)",
+                  "air_drag": "left out of the default case for time (--effects all adds it)"}),
+    mechanisms=frozenset({"ground_impact", "outlet", "rotating_body", "housing", "factory_fill"}),
+)
+"""What the gap diagnosis needs of the metering device (:mod:`warpdem.scenes.diagnosis`)."""
+
+
 class MeteringScene(Scene):
-    name = "metering"
+    name = NAME
     description = "fluted-wheel fertilizer metering device over a moving ground: cell masses, CVFU, flow, torque"
     params = PARAMS
     force_dt = False
@@ -359,6 +476,7 @@ class MeteringScene(Scene):
         "paper-soft-0.03": {"stiffness_scale": 0.03},
     }
     headline = ("cell_masses_g", "cvfu_pct", "mean_mass_flow_g_per_s", "shaft_torque_N_m")
+    diagnosis = DIAGNOSIS
 
     conventions = {"shaft_torque_N_m": TORQUE_CONVENTION, "shaft_torque_over_time_N_m": TORQUE_CONVENTION,
                    **{key: f"stage '{name}': {what}, over the window of the discharge the strip samples"

@@ -82,6 +82,8 @@ from warpdem.errors import ParameterError
 from warpdem.geometry import tube
 from warpdem.io.geometry import BodyMesh
 from warpdem.engine.insertion import FactoryFeeder, slot_capacity
+from warpdem.scenes.diagnosis import (NON_NEGATIVE, ContactHypotheses, Diagnosis, MeasurementCV, Observable,
+                                      SelftestCase, Setup)
 from warpdem.scenes.params import ParamSet, ParamSpec, check_shared, contact_specs, register_params, time_step_spec
 from warpdem.engine.particles import CylinderRegion, Factory, paper_size_distribution
 from warpdem.scenes.readings import world_granules
@@ -96,7 +98,9 @@ PACKING_FRACTION = 0.58
 RAMP_TIME = 5e-3
 """Start-up and stop time of the lift [s] (the velocity table needs increasing times)."""
 
-PARAMS = register_params(ParamSet("repose", (
+NAME = "repose"
+"""The scene's name (its key in :data:`warpdem.scenes.scene.SCENES`)."""
+PARAMS = register_params(ParamSet(NAME, (
     # main pair: fertilizer against the cylinder and the bottom plate; unset (auto) = Table 13
     *contact_specs(MATERIAL_NAMES, "PA", None, None, None),
     ParamSpec("cylinder_diameter_mm", 100.0, "mm", lo=10.0, hi=1000.0, help="inner diameter of the cylinder"),
@@ -166,8 +170,52 @@ class ReposeOutputs(SceneOutputs):
     fill_top: list = field(default_factory=list)
 
 
+_ANGLE = (0.0, 90.0, "an angle of repose")
+DIAGNOSIS = Diagnosis(
+    observables=(
+        # the text after Table 12: t = −1.442 < t(0.05/2) = 2.776 (ν = 4) for the EDEM runs' mean 22.40° against
+        # the 5 measured repeats' 22.57°: s / √5 = 0.167 / 1.442, s = 0.26°
+        Observable("repose_angle_deg", "deg", "angle of repose of the pile, mean over the azimuthal sectors",
+                   stage="ground", bounds=_ANGLE, measurement_cv=MeasurementCV(
+                       0.0115, 4.0, "the study's t-test of its repose angle (t = −1.442, ν = 4, EDEM mean 22.40° "
+                       "against 22.57°) implies a measured SD of 0.26° over its 5 repeats")),
+        Observable("repose_angle_sd_deg", "deg", "SD of the angle over the sectors", stage="ground",
+                   bounds=(0.0, 90.0, "an SD of angles of repose")),
+        Observable("sector_angles_deg", "deg", "angle of repose in azimuthal sector k", "sector_count",
+                   bounds=_ANGLE),
+        Observable("pile_height_mm", "mm", "height of the pile's top above the plate",
+                   bounds=(0.0, NON_NEGATIVE, "a height")),
+        Observable("pile_radius_mm", "mm", "base radius of the pile", bounds=(0.0, NON_NEGATIVE, "a radius")),
+        Observable("pile_mass_g", "g", "mass of the pile", bounds=(0.0, NON_NEGATIVE, "a mass")),
+    ),
+    contacts=ContactHypotheses(moves={"restitution": (), "sliding_friction": ("repose_angle_deg",),
+                                      "rolling_friction": ("repose_angle_deg",)},
+                               self_contact=True, stiffness=("pile_height_mm",)),
+    # priors: our choice — a mis-set or mis-read rig, a few tens of per cent; not in any paper
+    setup=(
+        Setup("lift_speed_mm_per_s", "factor", 0.5, 2.0, log=True, check_by="time the cylinder's lift over a "
+              "known height", moves=("repose_angle_deg", "pile_height_mm", "pile_radius_mm")),
+        Setup("fill_mass_g", "factor", 0.7, 1.3, check_by="weigh the fill (and the pile)",
+              moves=("repose_angle_deg", "pile_height_mm", "pile_radius_mm", "pile_mass_g")),
+    ),
+    selftest=SelftestCase(
+        # one plate (PA) at three lift speeds: the low-friction PLA plate leaves no measurable pile at tiny
+        # (seeds give 11°, 6° and none), so a PLA condition is never testable there
+        conditions=[{"material": "PA", "lift_speed_mm_per_s": 50.0}, {"material": "PA", "lift_speed_mm_per_s": 200.0},
+                    {"material": "PA", "lift_speed_mm_per_s": 100.0}],
+        heldout=[2], effects=["cohesion", "particle_shape", "size_width", "air_drag"],
+        parameters=["pair.fertilizer.fertilizer.rolling_friction"],
+        hidden_parameters=["pair.fertilizer.fertilizer.rolling_friction"], magnitudes=3, redraws=2,
+        hidden_setup=["setup.lift_speed_mm_per_s", "setup.fill_mass_g"],
+        pairs=[("cohesion", "particle_shape")], grid_points=3, lattice=0.25,
+        observables=("repose_angle_deg", "pile_height_mm")),
+    mechanisms=frozenset({"factory_fill", "rolling_rest"}),
+)
+"""What the gap diagnosis needs of the repose test (:mod:`warpdem.scenes.diagnosis`)."""
+
+
 class ReposeScene(Scene):
-    name = "repose"
+    name = NAME
     description = "cylinder-lifting test: angle of repose of the pile"
     params = PARAMS
     force_dt = False
@@ -185,6 +233,7 @@ class ReposeScene(Scene):
         "paper": {},
     }
     headline = ("repose_angle_deg", "repose_angle_sd_deg")
+    diagnosis = DIAGNOSIS
 
     def auto_values(self, sim, params, world):
         """The lift height used when ``lift_height_mm`` is auto (:func:`timeline`), for summary.json."""

@@ -11,7 +11,9 @@ A scene is a :class:`Scene` subclass in its own module (``scenes/<name>.py``, it
   :class:`SceneOutputs`;
 - ``measure(sim)``, returning one dict of result name -> :class:`Measurement` per world.
 
-Optional: ``headline``, ``conventions``, ``force_dt``, :meth:`Scene.auto_values` and :meth:`Scene.write_outputs`.
+Optional: ``headline``, ``conventions``, ``force_dt``, :meth:`Scene.auto_values` and :meth:`Scene.write_outputs`;
+``diagnosis`` (a :class:`warpdem.scenes.diagnosis.Diagnosis`): what the calibration and the gap diagnosis need
+of the scene (its observables, hypotheses, test set-up, selftest case, the mechanisms it offers effects).
 Running a scene (the loop, its progress, frames and the run folder) is :mod:`warpdem.scenes.run`.
 """
 
@@ -121,6 +123,9 @@ class Scene:
     """Accept a user dt above the stability limit (``warpdem run --force-dt``)."""
     conventions: dict[str, str] = {}
     """Result name -> its sign convention or definition, copied into ``summary.json`` (e.g. a torque's sign)."""
+    diagnosis: Any = None
+    """What the gap diagnosis needs of the scene (a :class:`warpdem.scenes.diagnosis.Diagnosis`), or None: the
+    scene cannot be diagnosed."""
 
     def auto_values(self, sim: "Simulation", params: ResolvedParams, world: int) -> dict[str, Any]:
         """Values the scene chose for parameters left ``auto`` (None) in ``params`` of ``world``, beyond those every scene

@@ -13,7 +13,7 @@ import warnings
 import numpy as np
 import pytest
 
-from warpdem.calibration.gap import attribution
+from warpdem.calibration.gap import runner as gap_runner
 from warpdem.cli import build_parser, main
 from warpdem.engine.warp_logging import NativeStderr
 from warpdem.io import frames as io, run_folder
@@ -33,7 +33,7 @@ def _no_simulation(*args, **kwargs):
 def fresh(tmp_path, monkeypatch):
     """An empty working folder; no scene may be built or simulated in it (bad input fails before)."""
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(attribution, "simulate", _no_simulation)
+    monkeypatch.setattr(gap_runner, "simulate", _no_simulation)
     return tmp_path
 
 
@@ -244,7 +244,7 @@ def _drop_csv(tmp_path) -> str:
 
 
 def test_gap_diagnose_shows_progress_and_keeps_a_store_under_out(tmp_path, monkeypatch, capsys):
-    monkeypatch.setattr(attribution, "simulate", _fake_drop)
+    monkeypatch.setattr(gap_runner, "simulate", _fake_drop)
     monkeypatch.chdir(tmp_path)
     argv = ["gap", "diagnose", "--real", _drop_csv(tmp_path), "--preset", "tiny", "--effects", "air_drag",
             "--parameters", "none", "--no-plot"]
@@ -257,7 +257,7 @@ def test_gap_diagnose_shows_progress_and_keeps_a_store_under_out(tmp_path, monke
     assert content["versions"]["warpdem"] and content["command"].startswith("warpdem gap diagnose")
     simulated = content["settings"]["worlds_simulated"]
     # the same command again simulates nothing: every world comes back from the store
-    monkeypatch.setattr(attribution, "simulate", _no_simulation)
+    monkeypatch.setattr(gap_runner, "simulate", _no_simulation)
     assert main(argv) == 0
     err = capsys.readouterr().err
     assert f"{simulated} worlds read back from the store gap-report/runs.sqlite" in err
@@ -272,7 +272,7 @@ def test_gap_diagnose_ctrl_c_keeps_the_finished_worlds_and_prints_the_command(tm
         calls.append(1)
         return _fake_drop(*args, **kwargs)
 
-    monkeypatch.setattr(attribution, "simulate", stopped)
+    monkeypatch.setattr(gap_runner, "simulate", stopped)
     monkeypatch.chdir(tmp_path)
     argv = ["gap", "diagnose", "--real", _drop_csv(tmp_path), "--preset", "tiny", "--effects", "air_drag",
             "--parameters", "none", "--no-plot", "--out", "g"]
@@ -280,7 +280,7 @@ def test_gap_diagnose_ctrl_c_keeps_the_finished_worlds_and_prints_the_command(tm
     err = capsys.readouterr().err
     assert "interrupted; 10 finished worlds are kept in g/runs.sqlite" in err
     assert err.strip().splitlines()[-1] == "warpdem " + " ".join(argv)
-    monkeypatch.setattr(attribution, "simulate", _fake_drop)
+    monkeypatch.setattr(gap_runner, "simulate", _fake_drop)
     assert main(argv) == 0 and "10 worlds read back from the store" in capsys.readouterr().err
 
 

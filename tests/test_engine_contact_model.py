@@ -183,15 +183,17 @@ def test_law_tests_run_over_the_enums():
 def test_law_registry_enums_host_and_choices_agree():
     """One registry: every member of every law enum has its device adapter (LAWS), a rolling law its reaction,
     a normal law its host side; the names users give are the enum's, and the scenes offer exactly those."""
-    from warpdem.scenes.base import get_scene
+    from warpdem.scenes.scene import SCENES, get_scene
 
     assert set(LAWS) == {NormalLaw, TangentialLaw, RollingLaw, CohesionLaw}
     for kind, table in LAWS.items():
         assert list(table) == list(kind), kind.__name__
     assert list(ROLLING_REACTIONS) == list(RollingLaw) and list(NORMAL_LAW_HOST) == list(NormalLaw)
     assert ROLLING_MODELS == law_names(RollingLaw) == ("none", "standard", "epsd")
-    for scene in ("repose", "incline"):
-        assert get_scene(scene).params.specs["rolling_model"].choices == ROLLING_MODELS
+    offering = [name for name in SCENES if "rolling_model" in get_scene(name).params]
+    assert offering  # every scene that lets the user choose a rolling law offers exactly the enum's
+    for name in offering:
+        assert get_scene(name).params.specs["rolling_model"].choices == ROLLING_MODELS
     for name in ROLLING_MODELS:
         assert ContactModel(rolling=name).rolling.name.lower() == name
 

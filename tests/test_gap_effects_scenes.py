@@ -1,6 +1,7 @@
-"""Every (scene, effect) pair the effect library lists runs at the ``tiny`` preset and gives a finite, sensible
-measurement: one batch per scene, world 0 without effects, one world per effect at the middle of its prior (the
-incline: particle_shape over its prior grid), so each scene costs one run."""
+"""Every (scene, effect) pair the registries give (a scene's mechanisms, an effect's needs) builds at the ``tiny``
+preset and starts: one batch per scene, world 0 without effects, one world per effect at the middle of its prior.
+Then each scene's own physics with its effects, one run per scene (the incline: particle_shape over its prior
+grid)."""
 
 import math
 
@@ -8,26 +9,47 @@ import numpy as np
 import pytest
 
 from warpdem.calibration.gap.effects import EFFECTS, build_with_effects, effects_for_scene
-from warpdem.scenes.base import SCENES, advance, get_scene
+from warpdem.calibration.gap.observables import declared_scenes
+from warpdem.scenes.run import advance
+from warpdem.scenes.scene import get_scene
 
 G = 9.81
-
-PAIRS = {
-    "drop": ["cohesion", "ground_bounce", "air_drag"],
-    "incline": ["particle_shape", "cohesion", "air_drag"],
-    "repose": ["particle_shape", "cohesion", "size_width", "air_drag"],
-    "metering": ["cohesion", "size_width", "shaft_ripple", "housing_vibration", "delivery_tube", "ground_bounce",
-                 "air_drag"],
-}
 
 
 def _middle(name):
     return {p.name: 0.5 * (p.lo + p.hi) for p in EFFECTS[name].params}
 
 
-def test_the_library_lists_exactly_the_pairs_run_here():
-    # a new (scene, effect) pair must come with its case below
-    assert {s: sorted(effects_for_scene(s)) for s in SCENES} == {s: sorted(e) for s, e in PAIRS.items()}
+def _with_each(scene_name):
+    """World 0 without effects, then one world per effect the scene supports, at the middle of its prior."""
+    return [None] + [{e: _middle(e)} for e in effects_for_scene(scene_name)]
+
+
+@pytest.mark.parametrize("scene_name", declared_scenes())
+def test_every_effect_a_scene_supports_builds_and_starts(scene_name):
+    """The scene's batch with every effect it supports, run 50 ms (or to its end): finite particles in every
+    world; a scene filled by factories is filling every world; a factory fill of clumps (particle_shape) leaves
+    no free sphere, one clump per granule delivered."""
+    scene = get_scene(scene_name)
+    settings = _with_each(scene_name)
+    worlds = [scene.resolve({}, preset="tiny") for _ in settings]
+    sim = build_with_effects(scene, worlds, list(range(len(settings))), "cpu", settings)
+    advance(sim, duration=min(0.05, sim.duration))
+    m, s = sim.model, sim.state
+    on = s.particle_active.numpy() != 0
+    counts = np.bincount(m.particle_world.numpy()[on], minlength=len(settings))
+    assert np.isfinite(s.particle_q.numpy()[on]).all() and np.isfinite(s.particle_qd.numpy()[on]).all()
+    assert (counts > 0).all(), counts
+    shaped = [w for w, x in enumerate(settings) if x and "particle_shape" in x]
+    if shaped and sim.outputs.factories:
+        from warpdem.engine.clump_stage import clump_stage
+
+        w = shaped[0]
+        free = on & (m.particle_body.numpy() < 0) & (m.particle_world.numpy() == w)
+        clumps = clump_stage(m)
+        mine = (clumps.clump_active.numpy() != 0) & (clumps.clump_world.numpy() == w)
+        assert free.sum() == 0 and mine.sum() == sim.outputs.factories[w].delivered_count > 0
+        assert clumps.clump_mass[mine].sum() == pytest.approx(sim.outputs.factories[w].delivered_mass, rel=0.01)
 
 
 def _run(scene_name, settings, values=None):
@@ -40,12 +62,12 @@ def _run(scene_name, settings, values=None):
 
 @pytest.fixture(scope="module")
 def drop():
-    return _run("drop", [None] + [{e: _middle(e)} for e in PAIRS["drop"]])
+    return _run("drop", _with_each("drop"))
 
 
 def test_drop_with_each_effect(drop):
     _, results = drop
-    e = {name: r["restitution"].value for name, r in zip(["none"] + PAIRS["drop"], results)}
+    e = {name: r["restitution"].value for name, r in zip(["none"] + effects_for_scene("drop"), results)}
     assert all(0.0 < v < 1.0 for v in e.values()), e
     assert e["none"] == pytest.approx(0.422, abs=0.02)  # Table 13 fertilizer-PA
     assert e["ground_bounce"] == pytest.approx(0.25, abs=0.03)  # the soil's restitution, middle of its prior
@@ -109,36 +131,6 @@ def test_incline_with_each_effect_is_measured_per_world(incline):
     assert shapes.mean() < d[0]  # its observable: shape resists rolling (tiny, CPU: 34.2 mm -> 21 mm on average)
 
 
-def _short(scene_name, duration):
-    """The scene's batch with every effect it offers, run ``duration`` [s]: the CI case of the slow scenes."""
-    scene = get_scene(scene_name)
-    settings = [None] + [{e: _middle(e)} for e in PAIRS[scene_name]]
-    worlds = [scene.resolve({}, preset="tiny") for _ in settings]
-    sim = build_with_effects(scene, worlds, list(range(len(settings))), "cpu", settings)
-    advance(sim, duration=duration)
-    m, s = sim.model, sim.state
-    on = s.particle_active.numpy() != 0
-    counts = np.bincount(m.particle_world.numpy()[on], minlength=len(settings))
-    assert np.isfinite(s.particle_q.numpy()[on]).all() and np.isfinite(s.particle_qd.numpy()[on]).all()
-    assert (counts > 0).all(), counts  # every world's factory is filling it
-    return sim
-
-
-@pytest.mark.parametrize("scene_name, duration", [("repose", 0.05), ("metering", 0.05)])
-def test_factory_scenes_start_with_every_effect(scene_name, duration):
-    sim = _short(scene_name, duration)
-    if "particle_shape" in PAIRS[scene_name]:  # the fill is clumps: no free sphere left, one clump per granule
-        from warpdem.engine.clump_stage import clump_stage
-
-        w = 1 + PAIRS[scene_name].index("particle_shape")
-        m, s = sim.model, sim.state
-        free = (s.particle_active.numpy() != 0) & (m.particle_body.numpy() < 0) & (m.particle_world.numpy() == w)
-        clumps = clump_stage(m)
-        on = (clumps.clump_active.numpy() != 0) & (clumps.clump_world.numpy() == w)
-        assert free.sum() == 0 and on.sum() == sim.outputs.factories[w].delivered_count > 0
-        assert clumps.clump_mass[on].sum() == pytest.approx(sim.outputs.factories[w].delivered_mass, rel=0.01)
-
-
 def test_a_pile_of_nearly_round_clumps_keeps_its_contacts():
     # the prior's low end, λ = 1.05: the two members nearly coincide, so each touches both members of every
     # neighbour; with the scene's 16 slots the filling cylinder overflowed by t = 0.10 s (the selftest's coarse
@@ -153,30 +145,30 @@ def test_a_pile_of_nearly_round_clumps_keeps_its_contacts():
 
 @pytest.fixture(scope="module")
 def repose():
-    return _run("repose", [None] + [{e: _middle(e)} for e in PAIRS["repose"]])
+    return _run("repose", _with_each("repose"))
 
 
 @pytest.mark.slow
 def test_repose_with_each_effect(repose):
     sim, results = repose
-    for name, r in zip(["none"] + PAIRS["repose"], results):
+    for name, r in zip(["none"] + effects_for_scene("repose"), results):
         assert 5.0 < r["repose_angle_deg"].value < 60.0, (name, r["repose_angle_deg"].value)
         assert r["pile_mass_g"].value == pytest.approx(r["generated_g"].value, rel=0.02)
         assert r["particles_in_cylinder"].value == 0
-    angle = {name: r["repose_angle_deg"].value for name, r in zip(["none"] + PAIRS["repose"], results)}
+    angle = {name: r["repose_angle_deg"].value for name, r in zip(["none"] + effects_for_scene("repose"), results)}
     # its observable: clumps interlock (tiny, CPU: 10.6 deg for spheres, 16.2 / 18.9 deg at aspect 1.3 / 1.6)
     assert angle["particle_shape"] > angle["none"] + 2.0, angle
 
 
 @pytest.fixture(scope="module")
 def metering():
-    return _run("metering", [None] + [{e: _middle(e)} for e in PAIRS["metering"]])
+    return _run("metering", _with_each("metering"))
 
 
 @pytest.mark.slow
 def test_metering_with_each_effect(metering):
     sim, results = metering
-    for name, r in zip(["none"] + PAIRS["metering"], results):
+    for name, r in zip(["none"] + effects_for_scene("metering"), results):
         cells = np.array(r["cell_masses_g"].value)
         assert np.isfinite(cells).all() and cells.sum() > 0.0, name
         assert math.isfinite(r["cvfu_pct"].value) and r["mean_mass_flow_g_per_s"].value > 0.0, name

@@ -101,7 +101,12 @@ def test_ledger_row_is_a_welch_test_with_its_degrees_of_freedom():
 
 
 def test_localisation_shares_and_stages():
-    where = localise(["a", "a", "b"], ["cvfu_pct", "flow_harmonic[2]", "cvfu_pct"], np.array([3.0, 4.0, 0.0]))
+    where = localise(["a", "a", "b"], ["cvfu_pct", "flow_harmonics_g_per_s[2]", "cvfu_pct"],
+                     np.array([3.0, 4.0, 0.0]), "metering")
     assert where["condition"][0] == {"group": "a", "share": 1.0, "rms_z": pytest.approx(math.sqrt(12.5)), "rows": 2}
-    assert stage_of("cvfu_pct") == "ground" and stage_of("flow_harmonic[1]") == "outlet"
-    assert band_of("flow_harmonic[2]") == "2 x Z n/60" and band_of("cvfu_pct") is None
+    assert {g["group"]: g["share"] for g in where["stage"]} == {"outlet": pytest.approx(16 / 25),
+                                                                 "ground": pytest.approx(9 / 25)}
+    # the stage is the one the scene declares for the observable; none declared is 'other'
+    assert stage_of("cvfu_pct", "metering") == "ground" and stage_of("flow_harmonics_g_per_s[1]") == "outlet"
+    assert stage_of("lateral_offset_mm", "incline") == "other" and stage_of("no_such_result") == "other"
+    assert band_of("flow_harmonics_g_per_s[2]") == "2 x Z n/60" and band_of("cvfu_pct") is None

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from warpdem.calibration.gap import attribution
+from warpdem.calibration.gap import runner as gap_runner
 from warpdem.calibration.gap.bounds import counting_cv, cv_split
 from warpdem.calibration.gap.data import study_data
 from warpdem.calibration.gap.path import path_markdown, path_section
@@ -82,7 +82,7 @@ def test_diagnose_report_carries_the_section(tmp_path, monkeypatch):
     def fake(scene, preset, conditions, seeds, variants, device=None, overrides=None):
         return [[[_seed(s) for s in seeds] for _ in conditions] for _ in variants]
 
-    monkeypatch.setattr(attribution, "simulate", fake)
+    monkeypatch.setattr(gap_runner, "simulate", fake)
     parser = argparse.ArgumentParser()
     cli.register(parser)
     args = parser.parse_args(["diagnose", "--real", "calibration/gap/data/table20_soilbin_cells.csv",

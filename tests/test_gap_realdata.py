@@ -10,7 +10,7 @@ from scipy.stats import norm
 
 from test_gap_stats import _evaluate
 
-from warpdem.calibration.gap import attribution
+from warpdem.calibration.gap import runner as gap_runner
 from warpdem.calibration.gap.attribution import (Rows, critical_cv_factor, cv_sensitivity, diagnose,
                                                  measured_rows, row_tests, run_diagnosis)
 from warpdem.calibration.gap.data import parse_real_data, study_data
@@ -240,7 +240,7 @@ def test_table_2_names_a_cause_that_closes_the_three_gaps_with_one_parameter_set
     # the shipped rolling data against the model at `small` (100 mm release, Table 13 and 5): +59 / +35 / +13 %;
     # means of 5 repeats without SD at the stated 10 % CV. The verdict names a cause or an alias group, never
     # "no significant gap", and the named cause at one recalibrated value shrinks the three gaps by >= 0.7
-    monkeypatch.setattr(attribution, "simulate", _closed_form_incline)
+    monkeypatch.setattr(gap_runner, "simulate", _closed_form_incline)
     scene = get_scene("incline")
     real = study_data(["table02_rolling"])
     conds = [c for _, c in real.conditions()]

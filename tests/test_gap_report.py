@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from warpdem.calibration.gap import attribution
+from warpdem.calibration.gap import runner as gap_runner
 from warpdem.cli import gap as cli
 from warpdem.calibration.gap.observables import selected
 from warpdem.errors import ParameterError, WarpDEMError
@@ -58,7 +58,7 @@ def test_simulated_units_are_checked_against_the_list():
      "did you mean 'pair.fertilizer.PLA.restitution'"),
 ])
 def test_diagnose_rejects_bad_input_before_any_simulation(tmp_path, monkeypatch, row, extra, message):
-    monkeypatch.setattr(attribution, "simulate", _no_simulation)
+    monkeypatch.setattr(gap_runner, "simulate", _no_simulation)
     path = tmp_path / "real.csv"
     path.write_text("scene,observable,replicate,value,unit\n" + row + "\n")
     with pytest.raises(ParameterError, match=message):
@@ -76,7 +76,7 @@ def _fake_drop(scene, preset, conditions, seeds, variants, device=None, override
 
 
 def _drop_report(tmp_path, monkeypatch, heights, extra, measured=0.42, simulate=_fake_drop, out="rep"):
-    monkeypatch.setattr(attribution, "simulate", simulate)
+    monkeypatch.setattr(gap_runner, "simulate", simulate)
     rows = ["scene,observable,replicate,value,unit,drop_height_mm,material"]
     rows += [f"drop,restitution,{k},{measured + 0.004 * (k - 2)},-,{h},PA" for h in heights for k in (1, 2, 3)]
     path = tmp_path / "real.csv"

@@ -47,7 +47,8 @@ def test_selftest_incline_every_effect_runs_and_parameter_errors_are_re_fits():
     from warpdem.calibration.gap.effects import effects_for_scene
 
     cfg = CASES["incline"]
-    assert set(cfg.effects) == set(effects_for_scene("incline")) and not cfg.excluded  # particle_shape too
+    # the incline's case runs its clumps too (an effect added to the library need not join it)
+    assert "particle_shape" in cfg.effects and set(cfg.effects) <= set(effects_for_scene("incline"))
     out = run_selftest("incline", "tiny", device="cpu")
     assert out["ledger_false_alarm_rate"] <= 0.10 and out["attribution_false_alarm_rate"] <= 0.10
     assert out["detectable_parameter_cases"] >= 3
@@ -106,7 +107,7 @@ def test_the_tiny_metering_case_runs_where_the_tiny_device_delivers_into_every_c
     # the study's 25-45 rpm leave tiny's cells empty at its sampling time; the case's tiny conditions do not
     from warpdem.calibration.gap.attribution import simulate
     from warpdem.calibration.gap.selftest import check_informative
-    from warpdem.scenes.base import get_scene
+    from warpdem.scenes.scene import get_scene
 
     cfg = CASES["metering"].at_preset("tiny")
     assert cfg.conditions != CASES["metering"].conditions and CASES["metering"].at_preset("small") is CASES["metering"]

@@ -7,7 +7,7 @@ import os
 import numpy as np
 import pytest
 
-from warpdem.calibration.gap import attribution
+from warpdem.calibration.gap import runner as gap_runner
 from warpdem.calibration.gap.attribution import Rows, Runner, diagnosis_steps, drive, simulate
 from warpdem.calibration.gap.effects import EFFECTS
 from warpdem.scenes.base import get_scene
@@ -19,8 +19,8 @@ VARIANTS = [None, {"pair.fertilizer.PA.restitution": {"pair.fertilizer.PA.restit
 
 def test_one_batch_across_conditions_and_candidates_equals_separate_runs(monkeypatch):
     builds = []
-    real_build = attribution.build_with_effects
-    monkeypatch.setattr(attribution, "build_with_effects",
+    real_build = gap_runner.build_with_effects
+    monkeypatch.setattr(gap_runner, "build_with_effects",
                         lambda *a, **k: builds.append(len(a[1])) or real_build(*a, **k))
     scene = get_scene("drop")
     together = simulate(scene, "tiny", CONDITIONS, [0, 1], VARIANTS, "cpu", {"dt": 5e-6})
@@ -39,7 +39,7 @@ def test_runner_simulates_each_variant_once(monkeypatch):
         calls.append(len(variants))
         return [[[{"y": (float(s), "-")} for s in seeds] for _ in conditions] for _ in variants]
 
-    monkeypatch.setattr(attribution, "simulate", fake)
+    monkeypatch.setattr(gap_runner, "simulate", fake)
     runner = Runner(get_scene("drop"), "tiny", CONDITIONS, [0, 1, 2])
     runner.results(VARIANTS)
     runner.results(VARIANTS[::-1] + [{"air_drag": {"drag_coefficient": 0.5}}])
@@ -82,7 +82,7 @@ def test_a_stopped_diagnosis_resumes_from_its_store(monkeypatch, tmp_path):
                 for _ in variants]
 
     fake.kill = True
-    monkeypatch.setattr(attribution, "simulate", fake)
+    monkeypatch.setattr(gap_runner, "simulate", fake)
     variants = VARIANTS + [{"air_drag": {"drag_coefficient": 0.5}}]
     path = tmp_path / "runs.sqlite"
     with CampaignStore(path) as store:
@@ -129,15 +129,15 @@ def test_a_worker_refuses_to_run_code_that_changed_on_disk_since_its_parent_star
     package.mkdir()
     (package / "__init__.py").write_text("X = 1\n")
     monkeypatch.syspath_prepend(str(tmp_path))
-    before = attribution.code_fingerprint(("edited_pkg",))
-    assert attribution.code_fingerprint(("edited_pkg",)) == before
+    before = gap_runner.code_fingerprint(("edited_pkg",))
+    assert gap_runner.code_fingerprint(("edited_pkg",)) == before
     os.utime(package / "__init__.py", ns=(1, 1))  # an edit: a new modification time
-    assert attribution.code_fingerprint(("edited_pkg",)) != before
+    assert gap_runner.code_fingerprint(("edited_pkg",)) != before
 
-    monkeypatch.setattr(attribution, "_LOADED_CODE", None)
-    attribution._start_worker({}, False, "the parent's older code")
+    monkeypatch.setattr(gap_runner, "_LOADED_CODE", None)
+    gap_runner._start_worker({}, False, "the parent's older code")
     with pytest.raises(RuntimeError, match="changed on disk.*--store"):
-        attribution._simulate_in_worker("drop", "tiny", CONDITIONS, [0], [None], None)
+        gap_runner._simulate_in_worker("drop", "tiny", CONDITIONS, [0], [None], None)
 
 
 def test_a_bad_worker_count_is_refused_naming_the_flag():
@@ -145,11 +145,11 @@ def test_a_bad_worker_count_is_refused_naming_the_flag():
 
     for bad in (0, -2, 1.5):
         with pytest.raises(ParameterError, match="--workers"):
-            attribution.worker_processes("cpu", bad)
-    assert attribution.worker_processes("cpu", 1) == {}
-    assert list(attribution.worker_processes("cpu", 3)) == ["cpu-0", "cpu-1", "cpu-2"]
+            gap_runner.worker_processes("cpu", bad)
+    assert gap_runner.worker_processes("cpu", 1) == {}
+    assert list(gap_runner.worker_processes("cpu", 3)) == ["cpu-0", "cpu-1", "cpu-2"]
     from warpdem.calibration.executors import visible_gpus
 
     if not visible_gpus():  # a CUDA request where none is visible says so, and how to use the CPU instead
         with pytest.raises(ParameterError, match="no visible GPU.*--device cpu --workers 2"):
-            attribution.worker_processes("cuda:0", 2)
+            gap_runner.worker_processes("cuda:0", 2)

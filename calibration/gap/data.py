@@ -4,7 +4,8 @@ CSV format (one measured value per row; ``#`` lines are comments)::
 
     scene,observable,replicate,value,unit[,sd|cv,n][,condition][,<parameter>...]
 
-- ``scene``: the scene that reproduces the test (drop, incline, repose, metering).
+- ``scene``: the scene that reproduces the test (one that declares what the diagnosis needs:
+  :attr:`warpdem.scenes.scene.Scene.diagnosis`).
 - ``observable``: a result name of that scene; one entry of a vector result is ``name[k]`` (k from 1), e.g.
   ``cell_masses_g[3]`` for the third sampling cell along the travel (cells are ``cell_length_mm`` long: the
   study's 200 mm, or the preset's where the file does not say). ``warpdem gap observables SCENE`` lists the
@@ -18,8 +19,9 @@ CSV format (one measured value per row; ``#`` lines are comments)::
   it has them, else a stated default) and reports the verdict's sensitivity to it.
 - ``value`` and ``unit``: the measurement in the unit the scene reports it in (``-`` for a number without
   unit); another unit is an error, the file is not converted. A value no measurement can have (a negative
-  distance, mass or time, an angle of repose outside 0–90°, a restitution outside 0–1:
-  :data:`VALUE_RANGES`) is refused naming the file, line and field.
+  distance, mass or time, an angle of repose outside 0–90°, a restitution outside 0–1: the bounds the scene
+  declares for the observable, :attr:`warpdem.scenes.diagnosis.Observable.bounds`) is refused naming the file,
+  line and field.
 - the test condition: scene parameters, as extra columns (``drop_height_mm``, ``material``, …) and/or a
   ``condition`` column holding a JSON object; columns win over the JSON. Rows with the same scene and
   parameters are one condition; conditions are numbered from 1 in the order they first appear (``--heldout``
@@ -28,9 +30,10 @@ CSV format (one measured value per row; ``#`` lines are comments)::
       scene,observable,replicate,value,unit,condition
       metering,cvfu_pct,1,8.48,%,"{""shaft_speed_rpm"": 35, ""grooves"": 7}"
 
-- parameters of the test setup that the file does not give are the preset's, not the real test's: for the
-  metering scene ``cell_length_mm``, ``fertilizer_mass_g`` and ``forward_speed_m_per_s`` (:data:`TEST_SETUP`;
-  e.g. ``tiny`` samples 40 mm cells). Give them as columns when the test differs from the preset.
+- parameters of the test setup that the file does not give are the preset's, not the real test's: the scene
+  declares which (:func:`test_setup`; for the metering scene ``cell_length_mm``, ``fertilizer_mass_g`` and
+  ``forward_speed_m_per_s``: e.g. ``tiny`` samples 40 mm cells). Give them as columns when the test differs
+  from the preset.
 
 Every row is checked when the file is read, before any simulation: the scene, the observable (and ``[k]``
 within the vector's length), the unit against the scene's, and the condition's parameter names and values
@@ -58,33 +61,9 @@ from warpdem.scenes.params import did_you_mean
 REQUIRED = ("scene", "observable", "replicate", "value", "unit")
 OPTIONAL = ("sd", "cv", "n", "condition")
 DATA_DIR = Path(__file__).with_name("data")
-TEST_SETUP = {"metering": ("cell_length_mm", "fertilizer_mass_g", "forward_speed_m_per_s")}
-"""Per scene, the parameters of the test setup (not the device) that a file should give; else the preset's."""
-VALUE_RANGES = {
-    # name: (lo, hi, what) — the values a measurement of the observable can have at all
-    "rolling_distance_mm": (0.0, math.inf, "a distance"),
-    "stop_time_s": (0.0, math.inf, "a time"),
-    "foot_speed_m_per_s": (0.0, math.inf, "a speed"),
-    "restitution": (0.0, 1.0, "a coefficient of restitution"),
-    "rebound_height_mm": (0.0, math.inf, "a height"),
-    "repose_angle_deg": (0.0, 90.0, "an angle of repose"),
-    "sector_angles_deg": (0.0, 90.0, "an angle of repose"),
-    "repose_angle_sd_deg": (0.0, 90.0, "an SD of angles of repose"),
-    "pile_height_mm": (0.0, math.inf, "a height"),
-    "pile_radius_mm": (0.0, math.inf, "a radius"),
-    "pile_mass_g": (0.0, math.inf, "a mass"),
-    "cell_masses_g": (0.0, math.inf, "a mass"),
-    "mean_cell_mass_g": (0.0, math.inf, "a mass"),
-    "cvfu_pct": (0.0, math.inf, "a coefficient of variation"),
-    "mean_mass_flow_g_per_s": (0.0, math.inf, "a mass flow"),
-    "flow_harmonics_g_per_s": (0.0, math.inf, "an amplitude"),
-}
-"""Per observable (base name), the range [lo, hi] of values a measurement can have; a value outside is refused
-when the file is read. An observable not listed (a signed one, e.g. ``lateral_offset_mm``) is not bounded, except
-that a mass [g] or mass flow [g/s] is never negative."""
 STUDY_DATASETS = {
     "table02_rolling": "table02_rolling_distance.csv",
-    "repose": "repose_angle_measured.csv",
+    "repose_angle": "repose_angle_measured.csv",
     "table20_soilbin": "table20_soilbin_cells.csv",
 }
 
@@ -161,12 +140,23 @@ def _number(text: str, field_name: str, where: str) -> float:
     return v
 
 
-def check_value(observable: str, unit: str, value: float, where: str) -> None:
-    """Refuse a measured ``value`` no measurement of ``observable`` can have (:data:`VALUE_RANGES`), naming
-    ``where`` (file and line) and the field."""
-    base = observable.split("[")[0]
-    lo, hi, what = VALUE_RANGES.get(base, (0.0, math.inf, "a mass") if unit.strip() in ("g", "g/s")
-                                    else (-math.inf, math.inf, ""))
+def test_setup(scene_name: str) -> tuple[str, ...]:
+    """The parameters of the test set-up (not the device) that a file of ``scene_name`` should give; else the
+    preset's (:attr:`warpdem.scenes.diagnosis.Diagnosis.test_setup`)."""
+    from warpdem.calibration.gap.observables import declaration
+
+    return declaration(scene_name).test_setup
+
+
+def check_value(scene_name: str, observable: str, unit: str, value: float, where: str) -> None:
+    """Refuse a measured ``value`` no measurement of ``observable`` of ``scene_name`` can have (its declared
+    :attr:`~warpdem.scenes.diagnosis.Observable.bounds`; a mass [g] or mass flow [g/s] is never negative),
+    naming ``where`` (file and line) and the field."""
+    from warpdem.calibration.gap.observables import find_observable
+
+    declared = find_observable(observable, scene_name)
+    bounds = declared.bounds if declared is not None else None
+    lo, hi, what = bounds or ((0.0, math.inf, "a mass") if unit.strip() in ("g", "g/s") else (-math.inf, math.inf, ""))
     if not lo <= value <= hi:
         span = f">= {lo:g}" if hi == math.inf else f"in [{lo:g}, {hi:g}]"
         raise ParameterError(f"{where} value", value, f"{observable} {span} {unit.strip() or '-'} ({what}: no "
@@ -186,7 +176,7 @@ def _condition_params(scene_name: str, cond: dict, where: str, checked: dict):
     """The scene parameters of a condition (scene defaults + the condition), every name and value checked.
 
     ``checked`` caches them per condition key, so each condition is checked once."""
-    from warpdem.scenes.base import SCENES, get_scene
+    from warpdem.scenes.scene import SCENES, get_scene
 
     key = condition_key(scene_name, cond)
     if key in checked:
@@ -210,7 +200,7 @@ def parse_real_data(text: str, source: str = "<text>") -> RealData:
     """Parse the CSV ``text`` (format in the module docstring); errors name the file, line and field.
 
     Every row is checked against its scene (observable, unit, condition parameters) before it is kept."""
-    from warpdem.calibration.gap.observables import check_observable
+    from warpdem.calibration.gap.observables import check_observable, declared_scenes
 
     kept = [(no, ln) for no, ln in enumerate(text.splitlines(), 1) if ln.strip() and not ln.lstrip().startswith("#")]
     if not kept:
@@ -239,13 +229,13 @@ def parse_real_data(text: str, source: str = "<text>") -> RealData:
             if row.get(c, "") != "":
                 cond[c] = _coerce(row[c])
         if not row["scene"]:
-            raise ParameterError(f"{where} scene", "", "a scene name (drop, incline, repose, metering)")
+            raise ParameterError(f"{where} scene", "", "a scene name (" + ", ".join(declared_scenes()) + ")")
         if not row["observable"]:
             raise ParameterError(f"{where} observable", "", "a result name of the scene")
         params = _condition_params(row["scene"], cond, where, checked)
         check_observable(row["scene"], row["observable"], row["unit"], params, where)
         value = _number(row["value"], "value", where)
-        check_value(row["observable"], row["unit"], value, where)
+        check_value(row["scene"], row["observable"], row["unit"], value, where)
         obs = Observation(row["scene"], cond, row["observable"], row["unit"])
         key = obs.key + " " + obs.observable
         obs = out.observations.setdefault(key, obs)

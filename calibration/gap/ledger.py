@@ -25,8 +25,8 @@ is liberal in the far tail (10–17 % of ledgers): an SD from 3 replicates is it
 **A measurement without spread** (a published mean without SD — Table 2, the repose angle — or a single
 replicate) is the normal case of real data, so it is not left untestable: :func:`measurement_sd` gives it, in
 this order, the file's ``sd`` or ``cv``; the relative SD pooled over the file's own replicates of the same
-observable; else the stated measurement CV of its kind of observable, :data:`MEASUREMENT_CV` (taken from the
-study's own replicate spreads where it has them, else :data:`DEFAULT_CV`, an assumption). A CV from replicates
+observable; else the stated measurement CV of its kind of observable, :func:`measurement_cv` (the one its scene
+declares from the study's own replicate spreads where it has them, else :data:`DEFAULT_CV`, an assumption). A CV from replicates
 carries their degrees of freedom; an assumed one is taken as known (ν = ∞: a z-test on that side), and the
 report gives the verdict's sensitivity to it — the measurement CV at which the verdict would change
 (:func:`warpdem.calibration.gap.attribution.cv_sensitivity`). "Not testable" stays what it is — no verdict, never
@@ -48,55 +48,46 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from warpdem.calibration.gap.data import RealData, condition_key
+from warpdem.scenes.diagnosis import MeasurementCV
 
 ALPHA = 0.05
 """Family-wise level of the ledger: the chance that a ledger of null rows shows any gap (Holm)."""
-
-@dataclass(frozen=True)
-class MeasurementCV:
-    """The relative measurement SD of one kind of observable, where the data give none."""
-
-    cv: float
-    """Relative SD of one measurement (a fraction)."""
-    dof: float
-    """Degrees of freedom of the estimate (inf: an assumption, taken as known)."""
-    source: str
-
 
 DEFAULT_CV = MeasurementCV(0.10, math.inf, "assumed: the study publishes no spread for it; 10 % is the order of "
                                            "the replicate CV it publishes for a single measured quantity, Table "
                                            "20's cell masses (10.0 %)")
 """The measurement CV of an observable without a source of its own (an assumption: the report gives the verdict's
 sensitivity to it)."""
-MEASUREMENT_CV = {
-    # Table 20: 5 repeats of the soil-bin test at the optimum, five 200 mm cells each
-    "cell_masses_g": MeasurementCV(0.100, 20.0, "Table 20: replicate CV of the five cells over the 5 repeats, "
-                                                "pooled (9.0–11.7 % per cell; ν = 5 × 4)"),
-    "mean_cell_mass_g": MeasurementCV(0.045, 4.0, "Table 20: CV of the 5 repeats' mean cell mass"),
-    "cvfu_pct": MeasurementCV(0.138, 4.0, "Table 20: CV of the 5 repeats' CVFU (7.03–10.06 %)"),
-    # the text after Table 12: t = −1.442 < t(0.05/2) = 2.776 (ν = 4) for the EDEM runs' mean 22.40° against the
-    # 5 measured repeats' 22.57°: s / √5 = 0.167 / 1.442, s = 0.26°
-    "repose_angle_deg": MeasurementCV(0.0115, 4.0, "the study's t-test of its repose angle (t = −1.442, ν = 4, "
-                                                   "EDEM mean 22.40° against 22.57°) implies a measured SD of "
-                                                   "0.26° over its 5 repeats"),
-}
-"""Measurement CV per observable (base name) where the study's own replicate spreads give one; every other
-observable has :data:`DEFAULT_CV`."""
 
 
-def measurement_cv(observable: str) -> MeasurementCV:
-    """The stated measurement CV of ``observable`` (``name`` or ``name[k]``)."""
-    return MEASUREMENT_CV.get(observable.split("[")[0], DEFAULT_CV)
+def measurement_cv(observable: str, scene_name: str | None = None) -> MeasurementCV:
+    """The stated measurement CV of ``observable`` (``name`` or ``name[k]``) of ``scene_name`` (None: of the
+    first declared scene that has it): the one the scene declares from the study's replicate spreads
+    (:attr:`warpdem.scenes.diagnosis.Observable.measurement_cv`), else :data:`DEFAULT_CV`."""
+    from warpdem.calibration.gap.observables import find_observable
+
+    o = find_observable(observable, scene_name)
+    return o.measurement_cv if o is not None and o.measurement_cv is not None else DEFAULT_CV
+
+
+def __getattr__(name):
+    # the table older code read: every declared observable with a stated CV of its own, by name
+    if name == "MEASUREMENT_CV":
+        from warpdem.calibration.gap.observables import declaration, declared_scenes
+
+        return {o.name: o.measurement_cv for s in declared_scenes() for o in declaration(s).observables
+                if o.measurement_cv is not None}
+    raise AttributeError(name)
 
 
 SD_SOURCES = ("replicates", "pooled replicates", "file", "file's replicates", "stated", "override", "none")
 """Where a row's measured SD comes from (:func:`measurement_sd`): its own replicates; the relative SD pooled
 over the rows of its observable; the file's ``sd`` / ``cv`` of a single value; the file's own replicates of the
-observable (a row without spread); the stated CV of :data:`MEASUREMENT_CV`; a CV the user gave for rows without
+observable (a row without spread); the stated CV of :func:`measurement_cv`; a CV the user gave for rows without
 spread (``--measurement-cv``); none (not testable where the simulation is exact)."""
 
 
-def measurement_sd(observables, mean, sd, n, cv_override=None, pool: bool = True):
+def measurement_sd(observables, mean, sd, n, cv_override=None, pool: bool = True, scene_name: str | None = None):
     """The measured SD of every row, its degrees of freedom, where it comes from and whether it is assumed.
 
     ``observables`` [rows] names, ``mean`` / ``sd`` / ``n`` [rows] the rows' statistics (sd nan where the data
@@ -104,8 +95,8 @@ def measurement_sd(observables, mean, sd, n, cv_override=None, pool: bool = True
     (:func:`pooled_relative_sd`; ``pool``); a single value with a stated sd / cv has it as known (ν = ∞). A row
     without spread gets the pooled relative SD of its observable's rows in the same data where there are any
     (their ν), else ``cv_override`` (a fraction; ``"none"``: no SD, the old not-testable rule) or
-    :func:`measurement_cv` (an assumption: ν as stated, ∞ where assumed). Returns (sd, dof, source, assumed)
-    arrays: dof nan where it is the row's own r − 1, source one of :data:`SD_SOURCES`, assumed True where the
+    :func:`measurement_cv` of ``scene_name`` (an assumption: ν as stated, ∞ where assumed). Returns (sd, dof,
+    source, assumed) arrays: dof nan where it is the row's own r − 1, source one of :data:`SD_SOURCES`, assumed True where the
     SD is a stated CV rather than these data's spread (the rows :func:`~warpdem.calibration.gap.attribution.
     cv_sensitivity` scales)."""
     mean, sd, n = (np.asarray(x, float) for x in (mean, sd, n))
@@ -131,7 +122,7 @@ def measurement_sd(observables, mean, sd, n, cv_override=None, pool: bool = True
         elif cv_override is not None:
             out_sd[r], dof[r], source[r], assumed[r] = float(cv_override) * abs(mean[r]), np.inf, "override", True
         else:
-            stated = measurement_cv(observables[r])
+            stated = measurement_cv(observables[r], scene_name)
             out_sd[r], dof[r], source[r], assumed[r] = stated.cv * abs(mean[r]), stated.dof, "stated", True
     return out_sd, dof, source.astype(str), assumed
 

@@ -7,15 +7,16 @@ on the training conditions and judged on the held-out ones. A parameter candidat
 existing parameters — ``pair.<a>.<b>.<property>`` for a contact pair, ``stiffness_scale`` for the softening —
 so no scene is edited; its name *is* that key (``pair.fertilizer.PA.restitution``), as ``--set`` takes it.
 
-Which parameters a scene offers (:data:`SCENE_PARAMETERS`): the pair properties its measurement depends on,
-of the pairs it uses (fertilizer against the ``material`` of each condition; fertilizer against itself where
-granules touch each other), and the stiffness scale where the scene has one. A straight drop of one granule
-depends on the restitution only (no sliding, no rolling model), so it offers nothing else.
+Which parameters a scene offers it declares on itself (:attr:`warpdem.scenes.diagnosis.Diagnosis.contacts`): the
+pair properties its measurement depends on and the observables each moves, of the pairs it uses (fertilizer
+against the ``material`` of each condition; fertilizer against itself where granules touch each other), and
+the stiffness scale where the scene has one. A straight drop of one granule depends on the restitution only (no
+sliding, no rolling model), so it offers nothing else.
 
 **Set-up hypotheses** (:class:`SetupCandidate`, ``setup.<parameter>``): the test's own set-up, mis-set or
 mis-read — a factor on a set-up value of every condition (the shaft speed, a release height), an offset (the
-incline angle) or another reading (the release reading); :data:`SETUP` lists them per scene with their priors
-and the direct measurement that checks each. **Shared factors** (:class:`SharedFactorCandidate`,
+incline angle) or another reading (the release reading); each scene declares its own with their priors and the
+direct measurement that checks each (:attr:`warpdem.scenes.diagnosis.Diagnosis.setup`). **Shared factors** (:class:`SharedFactorCandidate`,
 ``shared.<class>.<property>``): one factor on a whole class of calibrated parameters — every fertilizer–wall
 pair's restitution, sliding or rolling friction (``wall``), or every fertilizer pair's, fertilizer–fertilizer
 included (``all``) — the way a mis-read camera or a mis-set rig acts on every material at once; offered where
@@ -24,7 +25,7 @@ the class holds at least two pairs the data exercise (else it is the single re-f
 Prior: the value the runs use (Table 13 unless the preset, the conditions or ``--set`` change it) times
 :data:`PRIOR_FACTOR` = [0.7, 1.3], clipped to the property's valid range; the stiffness scale over ×[0.5, 2]
 (the softening changes contact times, not the calibrated frictions, so a wider factor); a shared factor over
-:data:`PRIOR_FACTOR` too; a set-up value over its :data:`SETUP` prior, clipped so every condition's value stays
+:data:`PRIOR_FACTOR` too; a set-up value over its declared prior, clipped so every condition's value stays
 in the scene's range. Simplicity (:func:`complexity`): a re-fit, a shared factor and a set-up value count 1, an
 effect 1 + its parameter count — a re-fit is simpler than new physics, and fewer parameters beat more.
 """
@@ -38,7 +39,13 @@ import numpy as np
 
 from warpdem.calibration.gap.effects import EFFECTS, EffectParam
 from warpdem.errors import ParameterError
+from warpdem.scenes.diagnosis import Setup
+from warpdem.scenes.materials import MACHINE_MATERIALS
 from warpdem.scenes.params import did_you_mean
+
+__all__ = ["HypothesisParam", "ParameterCandidate", "Setup", "SetupCandidate", "SharedFactorCandidate", "catalogue",
+           "coded", "complexity", "decoded", "is_parameter", "offered_hypotheses", "parameter_candidates",
+           "scene_values", "setup_candidates", "shared_candidates"]
 
 PRIOR_FACTOR = (0.7, 1.3)
 """Prior of a contact-pair parameter: this factor range × the value the runs use."""
@@ -47,26 +54,6 @@ STIFFNESS_FACTOR = (0.5, 2.0)
 RANGES = {"restitution": (1e-3, 1.0), "sliding_friction": (0.0, 2.0), "rolling_friction": (0.0, 1.0),
           "stiffness_scale": (1e-4, 1.0)}
 """Valid range of each parameter (the scene's own limits; a prior is clipped to it)."""
-MOVES = {"restitution": ("restitution", "rebound_height_mm", "foot_speed_m_per_s", "cvfu_pct"),
-         "sliding_friction": ("repose_angle_deg", "foot_speed_m_per_s", "mean_mass_flow_g_per_s", "cell_masses_g"),
-         "rolling_friction": ("rolling_distance_mm", "stop_time_s", "repose_angle_deg", "cell_masses_g"),
-         "stiffness_scale": ("mean_mass_flow_g_per_s", "pile_height_mm", "restitution")}
-"""Observables each parameter moves (documentation, and the separating measurement of an alias group)."""
-SCENE_PARAMETERS = {
-    "drop": {"self_contact": False, "properties": ("restitution",), "stiffness": False},
-    "incline": {"self_contact": False, "properties": ("restitution", "sliding_friction", "rolling_friction"),
-                "stiffness": False},
-    "repose": {"self_contact": True, "properties": ("restitution", "sliding_friction", "rolling_friction"),
-               "stiffness": True},
-    "metering": {"self_contact": True, "properties": ("restitution", "sliding_friction", "rolling_friction"),
-                 "stiffness": True, "walls": ("PA", "PC", "PLA")},
-}
-"""Per scene: whether granules touch each other (fertilizer–fertilizer pair), the pair properties its results
-depend on, whether it has a ``stiffness_scale``, and the wall materials its granules touch (``walls``; default:
-the ``material`` of each condition) — the metering device's blocking wheel and flap are PA, its housing PC,
-its fluted wheel PLA."""
-
-
 @dataclass(frozen=True)
 class HypothesisParam(EffectParam):
     """A hypothesis' parameter: ``log`` — its prior is uniform in log (a factor over a wide range); ``choices`` —
@@ -119,6 +106,8 @@ class ParameterCandidate:
     hi: float
     property: str
     """restitution | sliding_friction | rolling_friction | stiffness_scale."""
+    moves: tuple = ()
+    """The scene's observables it moves (its declaration; the separating measurement of an alias group)."""
     kind = "parameter"
 
     @property
@@ -139,7 +128,7 @@ class ParameterCandidate:
 
     @property
     def observables(self) -> tuple[str, ...]:
-        return MOVES.get(self.property, ())
+        return self.moves
 
     @property
     def material(self) -> str | None:
@@ -157,61 +146,24 @@ class ParameterCandidate:
         return _grid(self.name, self.lo, self.hi, count)
 
 
-@dataclass(frozen=True)
-class Setup:
-    """A set-up value of a scene's test tried as the cause of a gap (:data:`SETUP`)."""
-
-    parameter: str
-    """The scene parameter."""
-    mode: str
-    """'factor' (× the condition's value), 'offset' (+, in the parameter's unit) or 'choice' (another reading)."""
-    lo: float = 0.0
-    hi: float = 0.0
-    log: bool = False
-    check_by: str = ""
-    """The direct measurement that settles it (an alias group's separating measurement)."""
-    moves: tuple = ()
-    """Observables it moves."""
-
-
-SETUP = {
-    "incline": (
-        Setup("release_height_mm", "factor", 0.7, 1.3, check_by="measure the release height above the horizontal "
-              "plate (a ruler, or the video's first frame)", moves=("rolling_distance_mm", "foot_speed_m_per_s",
-                                                                    "stop_time_s")),
-        Setup("release_reading", "choice", check_by="state which point of the granule was at the release height "
-              "(its lowest point, its centre, or its contact point along the incline)",
-              moves=("rolling_distance_mm", "foot_speed_m_per_s", "stop_time_s")),
-        Setup("incline_deg", "offset", -3.0, 3.0, check_by="measure the incline's angle (an inclinometer on the "
-              "plate)", moves=("rolling_distance_mm", "foot_speed_m_per_s", "stop_time_s")),
-    ),
-    "repose": (
-        Setup("lift_speed_mm_per_s", "factor", 0.5, 2.0, log=True, check_by="time the cylinder's lift over a "
-              "known height", moves=("repose_angle_deg", "pile_height_mm", "pile_radius_mm")),
-        Setup("fill_mass_g", "factor", 0.7, 1.3, check_by="weigh the fill (and the pile)",
-              moves=("repose_angle_deg", "pile_height_mm", "pile_radius_mm", "pile_mass_g")),
-    ),
-    "metering": (
-        Setup("shaft_speed_rpm", "factor", 0.8, 1.25, log=True, check_by="measure the shaft speed (a tachometer, "
-              "or the groove-passing frequency Z n/60 in the outlet flow)",
-              moves=("mean_mass_flow_g_per_s", "flow_harmonics_g_per_s", "cell_masses_g", "mean_cell_mass_g",
-                     "shaft_torque_N_m")),
-        Setup("working_length_mm", "factor", 0.7, 1.3, check_by="measure the wheel's exposed working length L",
-              moves=("mean_mass_flow_g_per_s", "cell_masses_g", "mean_cell_mass_g", "shaft_torque_N_m")),
-        Setup("forward_speed_m_per_s", "factor", 0.8, 1.25, log=True, check_by="time the soil bin's carriage over "
-              "a known length", moves=("cell_masses_g", "mean_cell_mass_g")),
-        Setup("fertilizer_mass_g", "factor", 0.5, 2.0, log=True, check_by="weigh the hopper's fill",
-              moves=("mean_mass_flow_g_per_s", "cell_masses_g", "mean_cell_mass_g", "shaft_torque_N_m")),
-    ),
-}
-"""Per scene, the set-up values tried as hypotheses (priors: our choice — a mis-set or mis-read rig, a few
-tens of per cent, a few degrees; not in any paper). The metering scene has no parameter for the fertilizer's bulk
-density or size distribution, so they are not tried (the report says so)."""
-SETUP_MISSING = {"metering": ("bulk density", "size distribution", "fill height in the hopper")}
-"""Set-up quantities a scene has no parameter for (not tried; the report lists them)."""
 SHARED_CLASSES = {"wall": "every fertilizer–wall pair", "all": "every fertilizer pair (fertilizer–fertilizer too)"}
 """The classes of pair parameters a shared factor acts on."""
-WALL_MATERIALS = ("PA", "PC", "PLA")
+WALL_MATERIALS = MACHINE_MATERIALS
+"""The materials of a fertilizer–wall pair (the machine's)."""
+
+
+def _contacts(scene):
+    """The scene's declared contact hypotheses (:class:`~warpdem.scenes.diagnosis.ContactHypotheses`), or None."""
+    return scene.diagnosis.contacts if scene.diagnosis is not None else None
+
+
+def _setups(scene) -> tuple:
+    return scene.diagnosis.setup if scene.diagnosis is not None else ()
+
+
+def _moves(contacts, prop: str) -> tuple:
+    """The scene's observables that ``prop`` (a pair property or ``stiffness_scale``) moves."""
+    return tuple(contacts.stiffness or ()) if prop == "stiffness_scale" else tuple(contacts.moves.get(prop, ()))
 
 
 @dataclass(frozen=True)
@@ -302,6 +254,8 @@ class SharedFactorCandidate:
     """The pairs (a, b) the data exercise in the class."""
     lo: float
     hi: float
+    moves: tuple = ()
+    """The scene's observables the property moves."""
     kind = "shared"
     material = None
 
@@ -326,7 +280,7 @@ class SharedFactorCandidate:
 
     @property
     def observables(self) -> tuple:
-        return MOVES.get(self.property, ())
+        return self.moves
 
     def check(self, values: dict) -> dict:
         return _checked(self.name, self.key, values, self.lo, self.hi)
@@ -363,26 +317,27 @@ def parameter_candidates(scene, preset: str, conditions: list[dict], overrides: 
 
     A pair property that differs between the conditions (set per condition) is not offered: it has no one
     value to re-fit around."""
-    if scene.name not in SCENE_PARAMETERS:
+    spec = _contacts(scene)
+    if spec is None:
         return {}
-    spec = SCENE_PARAMETERS[scene.name]
     resolved = [scene.resolve({**c, **(overrides or {})}, preset=preset) for c in conditions]
-    pairs = [("fertilizer", "fertilizer")] if spec["self_contact"] else []
+    pairs = [("fertilizer", "fertilizer")] if spec.self_contact else []
     pairs += list(dict.fromkeys(("fertilizer", str(p["material"])) for p in resolved if "material" in p.values))
     out = {}
     for a, b in pairs:
-        for prop in spec["properties"]:
+        for prop in spec.properties:
             values = {_used_value(p, a, b, prop) for p in resolved}
             if len(values) != 1 or not values.pop() > 0.0:
                 continue
             value = _used_value(resolved[0], a, b, prop)
             lo, hi = _prior(value, PRIOR_FACTOR, RANGES[prop])
             name = f"pair.{a}.{b}.{prop}"
-            out[name] = ParameterCandidate(name, value, lo, hi, prop)
-    if spec["stiffness"] and len({p["stiffness_scale"] for p in resolved}) == 1:
+            out[name] = ParameterCandidate(name, value, lo, hi, prop, _moves(spec, prop))
+    if spec.stiffness is not None and len({p["stiffness_scale"] for p in resolved}) == 1:
         value = float(resolved[0]["stiffness_scale"])
         lo, hi = _prior(value, STIFFNESS_FACTOR, RANGES["stiffness_scale"])
-        out["stiffness_scale"] = ParameterCandidate("stiffness_scale", value, lo, hi, "stiffness_scale")
+        out["stiffness_scale"] = ParameterCandidate("stiffness_scale", value, lo, hi, "stiffness_scale",
+                                                    _moves(spec, "stiffness_scale"))
     return out
 
 
@@ -404,11 +359,11 @@ def _factor_range(spec, values, lo: float, hi: float, mode: str) -> tuple[float,
 
 def setup_candidates(scene, preset: str, conditions: list[dict], overrides: dict | None = None
                      ) -> dict[str, SetupCandidate]:
-    """The set-up hypotheses of ``scene`` at these conditions (:data:`SETUP`), by name. A choice (a reading)
+    """The set-up hypotheses ``scene`` declares, at these conditions, by name. A choice (a reading)
     is offered where every condition uses the same one; a factor where every condition's value is > 0."""
     resolved = [scene.resolve({**c, **(overrides or {})}, preset=preset) for c in conditions]
     out = {}
-    for setup in SETUP.get(scene.name, ()):
+    for setup in _setups(scene):
         spec = scene.params.specs[setup.parameter]
         values = tuple(p[setup.parameter] for p in resolved)
         if any(v is None for v in values):
@@ -432,26 +387,26 @@ def setup_candidates(scene, preset: str, conditions: list[dict], overrides: dict
 def shared_candidates(scene, preset: str, conditions: list[dict], overrides: dict | None = None
                       ) -> dict[str, SharedFactorCandidate]:
     """Shared factors over the pair classes of :data:`SHARED_CLASSES` that hold ≥ 2 pairs the data exercise."""
-    if scene.name not in SCENE_PARAMETERS:
+    spec = _contacts(scene)
+    if spec is None:
         return {}
-    spec = SCENE_PARAMETERS[scene.name]
     resolved = [scene.resolve({**c, **(overrides or {})}, preset=preset) for c in conditions]
-    walls = list(dict.fromkeys(spec.get("walls") or [str(p["material"]) for p in resolved if "material" in p.values]))
+    walls = list(dict.fromkeys(spec.walls or [str(p["material"]) for p in resolved if "material" in p.values]))
     walls = [m for m in walls if m in WALL_MATERIALS]
     classes = {"wall": [("fertilizer", m) for m in walls]}
-    if spec["self_contact"]:
+    if spec.self_contact:
         classes["all"] = [("fertilizer", "fertilizer")] + classes["wall"]
     out = {}
     for cls, pairs in classes.items():
         if len(pairs) < 2:
             continue
-        for prop in spec["properties"]:
+        for prop in spec.properties:
             top = max(_used_value(p, a, b, prop) for p in resolved for a, b in pairs)
             if not top > 0.0:
                 continue
             lo, hi = PRIOR_FACTOR[0], min(PRIOR_FACTOR[1], RANGES[prop][1] / top)
             name = f"shared.{cls}.{prop}"
-            out[name] = SharedFactorCandidate(name, cls, prop, tuple(pairs), lo, hi)
+            out[name] = SharedFactorCandidate(name, cls, prop, tuple(pairs), lo, hi, _moves(spec, prop))
     return out
 
 
@@ -482,16 +437,16 @@ def _rebuild(scene, preset: str, base: dict, name: str):
 def _shared_any(scene, preset: str, base: dict) -> dict:
     """Every shared factor's class at one condition, even where it holds one pair (a run of the hypothesis
     acts on the pairs the condition uses)."""
-    if scene.name not in SCENE_PARAMETERS:
+    spec = _contacts(scene)
+    if spec is None:
         return {}
-    spec = SCENE_PARAMETERS[scene.name]
-    walls = list(spec.get("walls") or WALL_MATERIALS)
+    walls = list(spec.walls or WALL_MATERIALS)
     out = {}
-    for cls in ("wall", "all") if spec["self_contact"] else ("wall",):
+    for cls in ("wall", "all") if spec.self_contact else ("wall",):
         pairs = [("fertilizer", m) for m in walls] + ([("fertilizer", "fertilizer")] if cls == "all" else [])
-        for prop in spec["properties"]:
+        for prop in spec.properties:
             out[f"shared.{cls}.{prop}"] = SharedFactorCandidate(f"shared.{cls}.{prop}", cls, prop, tuple(pairs),
-                                                                0.0, math.inf)
+                                                                0.0, math.inf, _moves(spec, prop))
     return out
 
 

@@ -61,8 +61,7 @@ def condition_path(scene, params, condition: dict, seeds: list[dict], observatio
     """The section's content for one condition: ``params`` the simulation's resolved parameters, ``seeds`` its
     unmodified flat results, ``observations`` the measured ones by observable name."""
     from warpdem.calibration.gap.bounds import assess, cell_flow, counting_cv, cv_split, device_bounds, per_turn
-    from warpdem.calibration.gap.locate import PATH_STAGE
-    from warpdem.scenes.metering import STAGES
+    from warpdem.scenes.metering import GATE_PATH_STAGE, STAGES
 
     defaults = scene.params.defaults()
     setup = {k: condition.get(k, defaults[k]) for k in ("cell_length_mm", "forward_speed_m_per_s")}
@@ -81,7 +80,7 @@ def condition_path(scene, params, condition: dict, seeds: list[dict], observatio
             source = "mean cell mass · V / ℓ"
         if sim_flow is None and real_flow is None:
             continue
-        row = {"stage": name, "title": STAGE_TITLES[name], "path_stage": PATH_STAGE[name], "what": what,
+        row = {"stage": name, "title": STAGE_TITLES[name], "path_stage": GATE_PATH_STAGE[name], "what": what,
                "sim_mass_g": _sim(seeds, mass_key), "sim_flow_g_per_s": sim_flow,
                "real_flow_g_per_s": real_flow, "real_source": source if real_flow else None}
         if sim_flow is not None:
@@ -124,10 +123,12 @@ def path_section(scene_name: str, preset: str, conditions: list[dict], baseline,
     unmodified model's flat results [condition][seed] (:meth:`warpdem.calibration.gap.attribution.Runner.
     results`), ``real``: the measured :class:`~warpdem.calibration.gap.data.RealData`, ``overrides``: the
     parameters set for every run."""
-    if scene_name != "metering":
-        return None
     from warpdem.calibration.gap.data import condition_key
-    from warpdem.scenes.base import get_scene
+    from warpdem.scenes import metering
+    from warpdem.scenes.scene import get_scene
+
+    if scene_name != metering.NAME:  # the section is the metering device's path
+        return None
 
     scene = get_scene(scene_name)
     out = []

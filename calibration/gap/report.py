@@ -14,11 +14,11 @@ from pathlib import Path
 import numpy as np
 
 from warpdem.calibration.gap.attribution import ALIAS_CORRELATION, BOOTSTRAP, MIN_SHRINK, VERDICTS
-from warpdem.calibration.gap.data import TEST_SETUP
+from warpdem.calibration.gap.data import test_setup
 from warpdem.calibration.gap.effects import EFFECTS
 from warpdem.calibration.gap.ledger import ALPHA, NOTES
 from warpdem.calibration.gap.locate import STAGES, localise
-from warpdem.calibration.gap.observables import OBSERVABLES, unit_text
+from warpdem.calibration.gap.observables import declaration, declared_scenes, scene_observables, unit_text
 from warpdem.calibration.gap.path import path_markdown
 
 
@@ -60,7 +60,7 @@ def summary(diagnosis, conditions: list[dict], prediction: dict | None = None, c
                      "real_dof": None if d.rows.real_dof is None or not np.isfinite(d.rows.real_dof[r])
                      else float(d.rows.real_dof[r])})
     finite = np.where(np.isfinite(d.z), d.z, 0.0)  # a row that cannot be tested has no share
-    where = localise([labels[c] for c, _ in d.rows.keys], [o for _, o in d.rows.keys], finite)
+    where = localise([labels[c] for c, _ in d.rows.keys], [o for _, o in d.rows.keys], finite, d.rows.scene)
     return {
         "verdict": d.verdict, "best": d.best,
         "ledger": rows, "localisation": where,
@@ -106,7 +106,7 @@ def measurement_error(d) -> dict:
         sources.setdefault(name, {}).setdefault(src, 0)
         sources[name][src] += 1
     assumed = assumed_cvs(rows)
-    stated = {name: {"cv": cv, "source": measurement_cv(name).source if any(
+    stated = {name: {"cv": cv, "source": measurement_cv(name, rows.scene).source if any(
         s == "stated" for s in sources.get(name, {})) else "--measurement-cv"} for name, cv in assumed.items()}
     return {"sources": sources, "assumed": stated, "critical_factor": d.critical_cv_factor,
             "sensitivity": d.sensitivity}
@@ -222,7 +222,7 @@ def scale_warning(content: dict, scene: str, preset: str) -> list[str]:
     ratio = off_scale(content)
     if ratio is None:
         return []
-    setup = TEST_SETUP.get(scene, ())
+    setup = test_setup(scene)
     kept = _from_preset(content.get("settings") or {}, content.get("condition_parameters") or [])
     causes = [f"`{k}` = {kept[k]['value']} (scene default {kept[k]['default']})" for k in setup if k in kept]
     cause = (f"the preset `{preset}` runs " + " and ".join(causes) + ", which the data do not give, so the "
@@ -308,7 +308,7 @@ def definitions(content: dict) -> list[str]:
     """The "How to read this" section: every term and threshold of the report."""
     t = _thresholds(content)
     judged = judged_rows(content)
-    stages = " → ".join(name for name, _ in STAGES)
+    stages = " → ".join(STAGES)
     lines = ["## How to read this", "",
              "- **sim**: mean ± SD over the seeds (the same model run with other random particle seeds); "
              "**real**: mean over the test's replicates (n of them) ± the measurement SD: the replicates' "
@@ -329,8 +329,8 @@ def definitions(content: dict) -> list[str]:
              f"- **counts** (✔): the Holm-adjusted p (**p_Holm**, over every row of this ledger) is below "
              f"α = {t.get('alpha', ALPHA):g}: the chance that a ledger of rows that agree shows any ✔ is at most α.",
              "- **rms z** = sqrt(mean of z²) over a set of rows (pure noise gives about 1).",
-             f"- **stage**: where along the granules' path an observable is measured: {stages} (read from its "
-             "name).",
+             f"- **stage**: where along the granules' path an observable is measured: {stages} (as its scene "
+             "declares it; 'other': none).",
              "- **candidate**: an **effect** (physics the simulation leaves out), a **re-fit** of one of the "
              "model's own calibrated parameters (restitution, friction of a pair, stiffness scale), a **shared "
              "factor** on a class of them (`shared.wall.rolling_friction`: every fertilizer–wall rolling "
@@ -358,13 +358,18 @@ def definitions(content: dict) -> list[str]:
     names = list(dict.fromkeys([r["observable"].split("[")[0] for r in content["ledger"]]
                                + [q["name"].split("[")[0] for q in (content.get("prediction") or {})
                                   .get("quantities", [])]))
-    known = OBSERVABLES.get(content.get("scene", ""), ())
+    known = _declared_observables(content.get("scene", ""))
     explained = [o for o in known if o.name in names]
     if explained:
         lines.append("- **observables**:")
         lines += [f"  - `{o.label()}` [{unit_text(o.unit)}]: {o.description}" for o in explained]
     lines += ["- `warpdem gap selftest` checks this procedure on synthetic data with a known hidden effect.", ""]
     return lines
+
+
+def _declared_observables(scene_name: str) -> tuple:
+    """The observables ``scene_name`` declares (none for a scene the diagnosis does not know)."""
+    return tuple(scene_observables(scene_name).values()) if scene_name in declared_scenes() else ()
 
 
 def _pct(fraction) -> str:
@@ -439,8 +444,6 @@ def predicted_separation_lines(content: dict) -> list[str]:
 def producers_lines(content: dict) -> list[str]:
     """Which set-up values, re-fits and effects can produce most of the gap (R ≥ min shrink, interval above 0),
     in alias groups, with the measurement that tells them apart; the set-up quantities not tried."""
-    from warpdem.calibration.gap.parameters import SETUP_MISSING
-
     groups = content.get("producers")
     if groups is None:
         return []
@@ -460,7 +463,8 @@ def producers_lines(content: dict) -> list[str]:
             lines.append("  - to tell them apart, measure: " + "; ".join(sep) + ".")
         elif checks:
             lines.append("  - to check it: " + "; ".join(checks) + ".")
-    missing = SETUP_MISSING.get(content.get("scene", ""), ())
+    scene = content.get("scene", "")
+    missing = declaration(scene).setup_missing if scene in declared_scenes() else ()
     if missing:
         lines += ["", "Set-up quantities the scene has no parameter for, so not tried: " + ", ".join(missing) + "."]
     return lines + [""]
@@ -516,9 +520,10 @@ def settings_lines(settings: dict | None, conditions: list[dict] | None = None, 
 
 
 def markdown(content: dict, scene: str, preset: str, source: str) -> str:
+    """The report's markdown: verdict and its meaning, the scale note, the headline, measurement error, how to
+    read it, the run settings, then the ledger (1), where the gap is (2), the ranking (3), the prediction (4)."""
     content = {"scene": scene, **content}
     numbers = condition_numbers(content)
-    judged = judged_rows(content)
     lines = [f"# Sim-to-real gap report — scene `{scene}`, preset `{preset}`", ""]
     if content.get("command"):
         lines += [f"Made with: `{content['command']}`", ""]
@@ -529,10 +534,22 @@ def markdown(content: dict, scene: str, preset: str, source: str) -> str:
     lines += measurement_lines(content)
     lines += definitions(content)
     lines += settings_lines(content.get("settings"), content.get("condition_parameters"), preset)
-    lines += ["## 1. Ledger: simulation against measurement", "",
-              "One row per measured quantity and condition; sim, real, gap, z and ✔ as defined above."
-              + ("" if in_sample(content) else " Rows marked *heldout* were not used to recalibrate any effect; "
-                 "they judge the effects."), ""]
+    lines += ledger_lines(content, numbers)
+    lines += where_lines(content, numbers)
+    lines += path_markdown(content.get("path"))  # the metering device's stage flows, bounds, counting noise
+    lines += ranking_lines(content)
+    lines += predicted_separation_lines(content)
+    lines += producers_lines(content)
+    lines += prediction_lines(content)
+    return "\n".join(lines)
+
+
+def ledger_lines(content: dict, numbers: dict) -> list[str]:
+    """Section 1: one row per measured quantity and condition."""
+    lines = ["## 1. Ledger: simulation against measurement", "",
+             "One row per measured quantity and condition; sim, real, gap, z and ✔ as defined above."
+             + ("" if in_sample(content) else " Rows marked *heldout* were not used to recalibrate any effect; "
+                "they judge the effects."), ""]
     lines += [f"Condition {n}: {label}." for label, n in numbers.items()] + [""]
     lines += ["| condition | observable | role | sim | real | gap | z | ν | p_Holm | counts | note |",
               "|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -544,24 +561,33 @@ def markdown(content: dict, scene: str, preset: str, source: str) -> str:
                      f"{_fmt(r['sim_mean'])} ± {_fmt(r['sim_sd'], 3)} | {_fmt(r['real_mean'])} {real_sd} (n={r['real_n']}) | "
                      f"{_fmt(r['gap'], 3)} | {_fmt(r['z'], 3)} | {_fmt(r.get('dof'), 2)} | {_fmt(r.get('p_holm'), 2)} | "
                      f"{'✔' if r['significant'] else ''} | {r.get('note', '')} |")
-    lines += ["", "## 2. Where the gap is", "",
-              "Share of the total squared gap (Σ z²) by group, with the group's rms z.", ""]
+    return lines
+
+
+def where_lines(content: dict, numbers: dict) -> list[str]:
+    """Section 2: the shares of Σ z² by observable, condition, stage and band."""
+    lines = ["", "## 2. Where the gap is", "", "Share of the total squared gap (Σ z²) by group, with the group's rms z.",
+             ""]
     for grouping, groups in content["localisation"].items():
         if not groups:
             continue
         name = (lambda g: f"condition {numbers[g]}" if g in numbers else g) if grouping == "condition" else str
         lines.append(f"- **by {grouping}**: " + "; ".join(
             f"{name(g['group'])} {100 * g['share']:.0f} % (rms z {_fmt(g['rms_z'], 2)})" for g in groups[:6]))
-    lines += path_markdown(content.get("path"))  # the metering device's stage flows, bounds, counting noise
-    lines += ["", "## 3. Which effect, and how far the gap shrinks", "",
-              ("**In-sample only**: no condition was held out, so R below is measured on the rows the effect was "
-               "fitted to and overstates what it would do on a new condition. " if in_sample(content) else "") +
-              "Each candidate was simulated over its prior range, "
-              + ("recalibrated and judged on the training rows" if in_sample(content) else
-                 "recalibrated on the training rows and judged on the held-out rows")
-              + " (R, interval and acceptance as defined above).", "",
-              f"| rank | effect | recalibrated value | R | 90 % interval | rms z ({judged}) |",
-              "|---|---|---|---|---|---|"]
+    return lines
+
+
+def ranking_lines(content: dict) -> list[str]:
+    """Section 3: the candidates ranked by R, what each is, and the alias groups with what would separate them."""
+    lines = ["", "## 3. Which effect, and how far the gap shrinks", "",
+             ("**In-sample only**: no condition was held out, so R below is measured on the rows the effect was "
+              "fitted to and overstates what it would do on a new condition. " if in_sample(content) else "") +
+             "Each candidate was simulated over its prior range, "
+             + ("recalibrated and judged on the training rows" if in_sample(content) else
+                "recalibrated on the training rows and judged on the held-out rows")
+             + " (R, interval and acceptance as defined above).", "",
+             f"| rank | effect | recalibrated value | R | 90 % interval | rms z ({judged_rows(content)}) |",
+             "|---|---|---|---|---|---|"]
     for i, c in enumerate(content["ranking"], 1):
         lo, hi = c["interval_90"]
         mark = (" — *untested*" if c.get("tested") is False else "") + (
@@ -579,25 +605,28 @@ def markdown(content: dict, scene: str, preset: str, source: str) -> str:
     for g, sep in zip(groups, content.get("alias_separation") or []):
         if sep:
             lines += [f"To tell {' and '.join(g)} apart, measure: " + "; ".join(sep) + ".", ""]
-    lines += predicted_separation_lines(content)
-    lines += producers_lines(content)
+    return lines
+
+
+def prediction_lines(content: dict) -> list[str]:
+    """Section 4 (with ``--predict``): mean and 90 % interval over the seeds of every quantity."""
     p = content.get("prediction")
-    if p:
-        lines += ["## 4. Prediction", "", f"Condition: {p['condition']}. Model: {p['model']}. "
-                  f"Mean over {p['seeds']} seeds and 90 % interval = 5th to 95th percentile of the seeds' values: "
-                  "the spread of one test run, not of the model's error. A quantity undefined for some seeds "
-                  "(CVFU of a strip with an empty cell) is over the seeds that define it (column seeds).", "",
-                  "| quantity | mean | 90 % interval | unit | seeds |", "|---|---|---|---|---|"]
-        ratio = off_scale(content)
-        if ratio is not None:
-            lines[-2:-2] = ["**This predicts the reduced model of the run settings, not the device**: the same "
-                            f"model gives {_fmt(ratio, 2)} × the measured values at the measured condition "
-                            "(see the scale note at the top).", ""]
-        for q in p["quantities"]:
-            lines.append(f"| {q['name']} | {_fmt(q['mean'])} | [{_fmt(q['lo'])}, {_fmt(q['hi'])}] | {q['unit']} | "
-                         f"{q.get('seeds', p['seeds'])} |")
-        lines.append("")
-    return "\n".join(lines)
+    if not p:
+        return []
+    lines = ["## 4. Prediction", "", f"Condition: {p['condition']}. Model: {p['model']}. "
+             f"Mean over {p['seeds']} seeds and 90 % interval = 5th to 95th percentile of the seeds' values: "
+             "the spread of one test run, not of the model's error. A quantity undefined for some seeds "
+             "(CVFU of a strip with an empty cell) is over the seeds that define it (column seeds).", "",
+             "| quantity | mean | 90 % interval | unit | seeds |", "|---|---|---|---|---|"]
+    ratio = off_scale(content)
+    if ratio is not None:
+        lines[-2:-2] = ["**This predicts the reduced model of the run settings, not the device**: the same "
+                        f"model gives {_fmt(ratio, 2)} × the measured values at the measured condition "
+                        "(see the scale note at the top).", ""]
+    for q in p["quantities"]:
+        lines.append(f"| {q['name']} | {_fmt(q['mean'])} | [{_fmt(q['lo'])}, {_fmt(q['hi'])}] | {q['unit']} | "
+                     f"{q.get('seeds', p['seeds'])} |")
+    return lines + [""]
 
 
 def write_report(content: dict, out, scene: str, preset: str, source: str, plot: bool = True) -> Path:

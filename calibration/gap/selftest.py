@@ -1,6 +1,6 @@
 """The withheld-cause check: synthetic "real" data made with a hidden cause, diagnosed blind, per scene.
 
-For one scene (:data:`CASES`, at the preset asked for) the "real" data of every case are simulated with the
+For one scene (its declared case, :func:`cases`, at the preset asked for) the "real" data of every case are simulated with the
 hidden cause switched on, with **other seeds** than the diagnosis uses, with **half its time step**, and with
 replicate-like noise: :attr:`SelftestConfig.replicates` replicates per condition (3), each its own seed plus a
 Gaussian measurement error of relative SD :attr:`SelftestConfig.noise_cv` (5 %). The cases:
@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 
 import numpy as np
 
@@ -45,8 +45,10 @@ from warpdem.calibration.gap.attribution import (Runner, check_measured, diagnos
                                                  prior_grids, sim_matrix)
 from warpdem.calibration.gap.data import Observation, RealData
 from warpdem.calibration.gap.ledger import holm
+from warpdem.calibration.gap.observables import declaration, declared_scenes
 from warpdem.calibration.gap.parameters import catalogue
 from warpdem.errors import ParameterError
+from warpdem.scenes.diagnosis import SelftestCase
 from warpdem.scenes.params import did_you_mean
 
 TARGETS = {"ledger_false_alarm_rate": ("<=", 0.10), "attribution_false_alarm_rate": ("<=", 0.10),
@@ -57,114 +59,33 @@ PARAMETER_FACTORS = ((0.75, 0.88), (1.12, 1.25))
 """Ranges of the factor a hidden parameter error multiplies the model's value by."""
 
 
-@dataclass
-class SelftestConfig:
-    scene: str
-    conditions: list
-    heldout: list
-    effects: list
-    """Candidate effects (each is also hidden in turn)."""
-    parameters: list | None = None
-    """Parameter candidates (keys; None: all the scene offers)."""
-    hidden_parameters: list = field(default_factory=list)
-    """Parameter keys hidden as errors (each a parameter case)."""
-    hidden_setup: list = field(default_factory=list)
-    """Set-up hypotheses (``setup.<parameter>``) hidden as errors of the test's set-up (each a set-up case);
-    their candidates join the case's."""
-    pairs: list = field(default_factory=list)
-    """Pairs of effects hidden together."""
-    magnitudes: int = 2
-    redraws: int = 2
-    null_redraws: int = 60
-    seeds: int = 5
-    replicates: int = 3
-    noise_cv: float = 0.05
-    grid_points: int = 4
-    dt: float | None = None
-    """Time step of the diagnosis [s] (the synthetic data use dt / 2); None: the scene's own (then the data
-    use the scene's own too, and say so)."""
-    observables: tuple | None = None
-    bootstrap: int = 40
-    lattice: float = 0.1
-    """Fine-lattice step (coded units): coarser where a run is expensive, so redraws share more runs."""
-    excluded: dict = field(default_factory=dict)
-    """Effects the scene lists but the case leaves out, with why."""
-    preset_conditions: dict = field(default_factory=dict)
-    """Preset → (conditions, held-out indices) where a preset needs other conditions than :attr:`conditions`
-    (a preset tuned for a different operating point measures nothing at the study's)."""
-
-    def at_preset(self, preset: str) -> "SelftestConfig":
-        """The case with the conditions of ``preset`` (:attr:`preset_conditions`), else itself."""
-        if preset not in self.preset_conditions:
-            return self
-        conditions, heldout = self.preset_conditions[preset]
-        return replace(self, conditions=conditions, heldout=heldout)
+SelftestConfig = SelftestCase
+"""A scene's selftest case (:class:`warpdem.scenes.diagnosis.SelftestCase`, declared on the scene)."""
+_FILLED: dict = {}
 
 
-CASES = {
-    # one granule per world: a batch of every condition, candidate and seed builds once (seconds at tiny)
-    "drop": SelftestConfig(
-        scene="drop",
-        conditions=[{"drop_height_mm": 20.0, "material": "PA"}, {"drop_height_mm": 40.0, "material": "PA"},
-                    {"drop_height_mm": 30.0, "material": "PA"}, {"drop_height_mm": 30.0, "material": "PLA"}],
-        heldout=[2, 3], effects=["cohesion", "ground_bounce", "air_drag"],
-        # no set-up case: the measured restitution is read as √(rebound / nominal height), so a mis-set drop
-        # height moves it through the reading, which the scene's own e (from its own height) does not model
-        hidden_parameters=["pair.fertilizer.PA.restitution"], pairs=[("ground_bounce", "air_drag")], dt=5e-6,
-        observables=("restitution", "rebound_height_mm")),
-    "incline": SelftestConfig(
-        scene="incline",
-        # one plate material, three release heights: a mis-set PA pair acts on every condition, held-out included
-        # (conditions on three materials would leave a pair error on its own, never judged blind)
-        conditions=[{"release_height_mm": 8.0}, {"release_height_mm": 14.0}, {"release_height_mm": 11.0}],
-        heldout=[2], effects=["cohesion", "air_drag", "particle_shape"],
-        hidden_parameters=["pair.fertilizer.PA.rolling_friction", "pair.fertilizer.PA.restitution"],
-        hidden_setup=["setup.release_height_mm", "setup.incline_deg", "setup.release_reading"],
-        # lattice 0.2: the six hypotheses' fine-stage points are shared between more redraws
-        pairs=[("cohesion", "air_drag")], dt=1e-5, redraws=3, lattice=0.2,
-        observables=("rolling_distance_mm", "stop_time_s", "foot_speed_m_per_s")),
-    "repose": SelftestConfig(
-        scene="repose",
-        # one plate (PA) at three lift speeds: the low-friction PLA plate leaves no measurable pile at tiny
-        # (seeds give 11°, 6° and none), so a PLA condition is never testable there
-        conditions=[{"material": "PA", "lift_speed_mm_per_s": 50.0}, {"material": "PA", "lift_speed_mm_per_s": 200.0},
-                    {"material": "PA", "lift_speed_mm_per_s": 100.0}],
-        heldout=[2], effects=["cohesion", "particle_shape", "size_width", "air_drag"],
-        parameters=["pair.fertilizer.fertilizer.rolling_friction"],
-        hidden_parameters=["pair.fertilizer.fertilizer.rolling_friction"], magnitudes=3, redraws=2,
-        hidden_setup=["setup.lift_speed_mm_per_s", "setup.fill_mass_g"],
-        pairs=[("cohesion", "particle_shape")], grid_points=3, lattice=0.25,
-        observables=("repose_angle_deg", "pile_height_mm")),
-    "metering": SelftestConfig(
-        scene="metering",
-        conditions=[{"shaft_speed_rpm": 25.0}, {"shaft_speed_rpm": 45.0}, {"shaft_speed_rpm": 35.0,
-                                                                           "flap_angle_deg": 5.0},
-                    {"shaft_speed_rpm": 35.0}],
-        heldout=[3], effects=["cohesion", "delivery_tube", "shaft_ripple"],
-        # `tiny` drops its 25 g straight onto a fast wheel (90 rpm) and samples from 0.65 s: at the study's
-        # 25-45 rpm its grooves have not filled by then and every cell is empty (a selftest of 1 120 worlds
-        # found 0 detectable cases); 70-100 rpm deliver into all five cells
-        preset_conditions={"tiny": ([{"shaft_speed_rpm": 70.0}, {"shaft_speed_rpm": 100.0},
-                                     {"shaft_speed_rpm": 90.0, "flap_angle_deg": 5.0}, {"shaft_speed_rpm": 90.0}],
-                                    [3])},
-        # the forward speed is the shaft speed's alias on the cell masses (mass per cell ∝ n / v), not on the
-        # mean outlet flow: a candidate, not hidden
-        parameters=["pair.fertilizer.fertilizer.sliding_friction", "pair.fertilizer.PLA.sliding_friction",
-                    "setup.forward_speed_m_per_s"],
-        # three magnitudes per cause: at tiny one draw each left no case detectable (own held-out z 1.3-3.2
-        # against the ledger's Holm-corrected Welch threshold; ~380 granules, cells of 1-2 g)
-        hidden_parameters=["pair.fertilizer.PLA.sliding_friction"], magnitudes=3, redraws=2, grid_points=3,
-        hidden_setup=["setup.shaft_speed_rpm", "setup.working_length_mm"],
-        lattice=0.25,
-        observables=("cell_masses_g", "cvfu_pct", "mean_cell_mass_g", "mean_mass_flow_g_per_s"),
-        excluded={"ground_bounce": "left out of the default case: the cells record the first ground contact, "
-                                   "so a bounce on soil changes no cell mass (--effects all adds it)",
-                  "housing_vibration": "left out of the default case for time (--effects all adds it)",
-                  "size_width": "left out of the default case for time (--effects all adds it)",
-                  "air_drag": "left out of the default case for time (--effects all adds it)"}),
-}
-"""The selftest case of each scene (conditions, candidates, hidden causes); ``--preset`` sets the scene
-preset (CI: ``tiny``, drop and incline; repose and metering on demand)."""
+def case_of(scene_name: str) -> SelftestConfig | None:
+    """The selftest case ``scene_name`` declares (:attr:`warpdem.scenes.diagnosis.Diagnosis.selftest`), its
+    ``scene`` filled in (the same object on every call), or None."""
+    case = declaration(scene_name).selftest
+    if case is None:
+        return None
+    key = (scene_name, id(case))
+    if key not in _FILLED:
+        _FILLED[key] = case if case.scene == scene_name else replace(case, scene=scene_name)
+    return _FILLED[key]
+
+
+def cases() -> dict[str, SelftestConfig]:
+    """The selftest case of every scene that declares one, by scene name (``--preset`` sets the scene preset;
+    CI runs every declared case at ``tiny`` whose scene is quick there, the others on demand)."""
+    return {name: case for name in declared_scenes() if (case := case_of(name)) is not None}
+
+
+def __getattr__(name):
+    if name == "CASES":  # the mapping older code read, built from the scenes' declarations
+        return cases()
+    raise AttributeError(name)
 
 
 def check_informative(cfg: SelftestConfig, preset: str, results_cs) -> None:
@@ -242,72 +163,37 @@ def with_effects(cfg: SelftestConfig, effects) -> SelftestConfig:
                    excluded={k: v for k, v in cfg.excluded.items() if k not in names})
 
 
-def run_selftest(scene: str = "drop", preset: str = "tiny", device=None, seed: int = 2026, progress=None,
+def run_selftest(scene: str, preset: str = "tiny", device=None, seed: int = 2026, progress=None,
                  config: SelftestConfig | None = None, store=None, chunk_worlds: int | None = None,
                  workers: int = 1) -> dict:
     """Run the withheld-cause check of one scene; returns the JSON-ready result (module docstring).
-    ``config``: another case (e.g. :func:`with_effects` of the scene's own) instead of ``CASES[scene]``.
-    ``store`` / ``chunk_worlds``: the runs' store and batch size (:class:`Runner`), so a stopped selftest
-    resumes where it stopped; ``workers``: processes simulating at once (:class:`Runner`)."""
-    from warpdem.scenes.base import get_scene
-
-    if config is None and scene not in CASES:
-        raise ParameterError("--scene", scene, " | ".join(CASES), did_you_mean(scene, CASES))
-    cfg = (config or CASES[scene]).at_preset(preset)
+    ``config``: another case (e.g. :func:`with_effects` of the scene's own) instead of the one the scene
+    declares. ``store`` / ``chunk_worlds``: the runs' store and batch size (:class:`Runner`), so a stopped
+    selftest resumes where it stopped; ``workers``: processes simulating at once (:class:`Runner`)."""
+    cfg, sc = _case_and_scene(scene, preset, config)
     t0 = time.perf_counter()
-    sc = get_scene(cfg.scene)
-    if preset not in sc.presets:
-        raise ParameterError("--preset", preset, " | ".join(sc.presets), did_you_mean(preset, sc.presets))
     rng = np.random.default_rng(seed)
     say = progress or (lambda msg: None)
     overrides = {"dt": cfg.dt} if cfg.dt else None
-    cat = catalogue(sc, preset, cfg.conditions, cfg.effects, cfg.parameters, overrides)
-    for key in cfg.hidden_parameters + cfg.hidden_setup:
-        if key not in cat:  # a hidden cause needs its candidate (else it could never be found)
-            cat.update(catalogue(sc, preset, cfg.conditions, [], [key], overrides))
+    cat = _case_catalogue(cfg, sc, preset, overrides)
     grids = prior_grids(cat, cfg.grid_points)
     # the with blocks stop the worker processes when a stage ends, and on an error
     with Runner(sc, preset, cfg.conditions, list(range(cfg.seeds)), device, overrides, store, chunk_worlds, say,
                 workers) as runner:
-        say(f"{cfg.scene}/{preset}: coarse stage, {1 + sum(map(len, grids.values()))} variants x "
-            f"{len(cfg.conditions)} conditions x {cfg.seeds} seeds")
-        check_informative(cfg, preset, runner.results([None])[0])
-        runner.results([None] + [{n: g} for n, grid in grids.items() for g in grid])
+        _coarse_stage(cfg, preset, runner, grids, say)
         t_coarse = time.perf_counter() - t0
         loaded = f", {runner.loaded} read from the store" if runner.loaded else ""
         say(f"  coarse stage done: {runner.runs} worlds simulated{loaded} in {t_coarse:.0f} s")
-
         cases = hidden_cases(cfg, cat, rng)
         fine = {"dt": cfg.dt / 2.0} if cfg.dt else None
         with Runner(sc, preset, cfg.conditions, list(range(1000, 1000 + cfg.replicates)), device, fine, store,
                     chunk_worlds, say, workers) as hidden:
             say(f"hidden data: {len(cases)} cases x {len(cfg.conditions)} conditions x {cfg.replicates} replicates")
             hidden_results = hidden.results([v for _, _, v in cases])
-        null_results = hidden_results[0]
         say(f"  hidden data done: {hidden.runs} worlds, {time.perf_counter() - t0:.0f} s since the start")
-
-        # every redraw of every case is diagnosed in lockstep: the fine-stage runs they ask for are one batch a round
-        draws = []
-        for (label, truth, variant), res in zip(cases, hidden_results):
-            for _ in range(cfg.null_redraws if label == "null" else cfg.redraws):
-                real = noisy_real(sc.name, cfg.conditions, res, rng, cfg.noise_cv, cfg.observables)
-                rows = measured_rows(sc.name, cfg.conditions, real, cfg.heldout,
-                                     {o.observable for o in real.observations.values()})
-                draws.append((label, truth, variant, res, rows))
-        if len({tuple(d[4].keys) for d in draws}) != 1:
-            raise ParameterError("selftest observables", "differ between cases", "the same rows in every case")
-        template = draws[0][4]
-        steps = [diagnosis_steps(rows, cat, grids, cfg.bootstrap, int(rng.integers(0, 2**31)), lattice=cfg.lattice)
-                 for *_, rows in draws]
-        say(f"diagnosing {len(steps)} synthetic datasets in lockstep")
-        def fine_stage(variants):
-            arrays = runner.matrices(variants, template)
-            say(f"  {len(variants)} variants evaluated; {runner.runs} worlds simulated, "
-                f"{time.perf_counter() - t0:.0f} s since the start")
-            return arrays
-
-        diagnoses = drive(steps, fine_stage)
-    records = [_record(label, truth, variant, d, rows, res, null_results, cat)
+        draws = _redraws(cfg, sc.name, cases, hidden_results, rng)
+        diagnoses = _diagnose_in_lockstep(cfg, draws, cat, grids, runner, rng, say, t0)
+    records = [_record(label, truth, variant, d, rows, res, hidden_results[0], cat)
                for (label, truth, variant, res, rows), d in zip(draws, diagnoses)]
     out = score(records, [c for c in cfg.effects])
     out.update({
@@ -315,15 +201,82 @@ def run_selftest(scene: str = "drop", preset: str = "tiny", device=None, seed: i
         "wall_time_s": time.perf_counter() - t0, "coarse_stage_s": t_coarse,
         "diagnosis_worlds_simulated": runner.runs, "hidden_worlds_simulated": hidden.runs,
         "worlds_read_from_store": runner.loaded + hidden.loaded,
-        "cases": records,
-        "config": {"conditions": cfg.conditions, "heldout": [h + 1 for h in cfg.heldout], "effects": cfg.effects,
-                   "parameters": [n for n in cat if n not in cfg.effects], "seeds": cfg.seeds,
-                   "replicates": cfg.replicates, "noise_cv": cfg.noise_cv, "dt": cfg.dt,
-                   "hidden_dt": None if cfg.dt is None else cfg.dt / 2.0, "null_redraws": cfg.null_redraws,
-                   "redraws": cfg.redraws, "magnitudes": cfg.magnitudes, "seed": seed,
-                   "bootstrap": cfg.bootstrap, "excluded": cfg.excluded},
+        "cases": records, "config": _config_record(cfg, cat, seed),
     })
     return out
+
+
+def _case_and_scene(scene: str, preset: str, config: SelftestConfig | None):
+    """The case to run (``config``, else the scene's own) at ``preset``, and its scene object; errors name the
+    option."""
+    from warpdem.scenes.scene import get_scene
+
+    known = cases()
+    if config is None and scene not in known:
+        raise ParameterError("--scene", scene, " | ".join(known), did_you_mean(scene, known))
+    cfg = (config or known[scene]).at_preset(preset)
+    sc = get_scene(cfg.scene)
+    if preset not in sc.presets:
+        raise ParameterError("--preset", preset, " | ".join(sc.presets), did_you_mean(preset, sc.presets))
+    return cfg, sc
+
+
+def _case_catalogue(cfg: SelftestConfig, sc, preset: str, overrides) -> dict:
+    """The case's candidates; a hidden cause's candidate joins them (else it could never be found)."""
+    cat = catalogue(sc, preset, cfg.conditions, cfg.effects, cfg.parameters, overrides)
+    for key in cfg.hidden_parameters + cfg.hidden_setup:
+        if key not in cat:
+            cat.update(catalogue(sc, preset, cfg.conditions, [], [key], overrides))
+    return cat
+
+
+def _coarse_stage(cfg: SelftestConfig, preset: str, runner, grids: dict, say) -> None:
+    """The unmodified model (refused where it measures nothing), then every candidate's prior grid: one batch."""
+    say(f"{cfg.scene}/{preset}: coarse stage, {1 + sum(map(len, grids.values()))} variants x "
+        f"{len(cfg.conditions)} conditions x {cfg.seeds} seeds")
+    check_informative(cfg, preset, runner.results([None])[0])
+    runner.results([None] + [{n: g} for n, grid in grids.items() for g in grid])
+
+
+def _redraws(cfg: SelftestConfig, scene_name: str, cases: list, hidden_results: list, rng) -> list:
+    """(label, truth, variant, hidden results, measured rows) of every noise redraw of every case; every redraw
+    has the same rows (else the lockstep diagnosis could not share its runs)."""
+    draws = []
+    for (label, truth, variant), res in zip(cases, hidden_results):
+        for _ in range(cfg.null_redraws if label == "null" else cfg.redraws):
+            real = noisy_real(scene_name, cfg.conditions, res, rng, cfg.noise_cv, cfg.observables)
+            rows = measured_rows(scene_name, cfg.conditions, real, cfg.heldout,
+                                 {o.observable for o in real.observations.values()})
+            draws.append((label, truth, variant, res, rows))
+    if len({tuple(d[4].keys) for d in draws}) != 1:
+        raise ParameterError("selftest observables", "differ between cases", "the same rows in every case")
+    return draws
+
+
+def _diagnose_in_lockstep(cfg: SelftestConfig, draws: list, cat: dict, grids: dict, runner, rng, say, t0: float):
+    """Every redraw diagnosed in lockstep: the fine-stage runs they ask for are one batch a round."""
+    template = draws[0][4]
+    steps = [diagnosis_steps(rows, cat, grids, cfg.bootstrap, int(rng.integers(0, 2**31)), lattice=cfg.lattice)
+             for *_, rows in draws]
+    say(f"diagnosing {len(steps)} synthetic datasets in lockstep")
+
+    def fine_stage(variants):
+        arrays = runner.matrices(variants, template)
+        say(f"  {len(variants)} variants evaluated; {runner.runs} worlds simulated, "
+            f"{time.perf_counter() - t0:.0f} s since the start")
+        return arrays
+
+    return drive(steps, fine_stage)
+
+
+def _config_record(cfg: SelftestConfig, cat: dict, seed: int) -> dict:
+    """The case's settings as the result records them."""
+    return {"conditions": cfg.conditions, "heldout": [h + 1 for h in cfg.heldout], "effects": cfg.effects,
+            "parameters": [n for n in cat if n not in cfg.effects], "seeds": cfg.seeds,
+            "replicates": cfg.replicates, "noise_cv": cfg.noise_cv, "dt": cfg.dt,
+            "hidden_dt": None if cfg.dt is None else cfg.dt / 2.0, "null_redraws": cfg.null_redraws,
+            "redraws": cfg.redraws, "magnitudes": cfg.magnitudes, "seed": seed,
+            "bootstrap": cfg.bootstrap, "excluded": cfg.excluded}
 
 
 def _record(label, truth, variant, d, rows, hidden_res, null_res, cat) -> dict:

@@ -15,7 +15,6 @@ interval over seeds) at that condition with the best effect, e.g. the study's op
 
 from __future__ import annotations
 
-import json
 import math
 import shlex
 import sys
@@ -27,6 +26,7 @@ import numpy as np
 from warpdem.errors import ParameterError
 from warpdem.io.provenance import provenance
 from warpdem.scenes.params import did_you_mean
+from warpdem.scenes.scene import SCENES
 
 STUDY_OPTIMUM = {"working_length_mm": 31.0, "shaft_speed_rpm": 28.0, "flap_angle_deg": -1.0,
                  "inscribed_diameter_mm": 38.0, "grooves": 6, "lead_angle_deg": 65.0}
@@ -109,7 +109,8 @@ def register(parser) -> None:
     _store_arguments(d, f"OUT/{DEFAULT_STORE}, so the same command resumes")
     s = sub.add_parser("selftest", help="withheld-cause check on synthetic data (nulls, effects, parameter errors)",
                        description=SELFTEST_HELP)
-    s.add_argument("--scene", default="drop", help="drop | incline | repose | metering | all (default: %(default)s)")
+    s.add_argument("--scene", default="drop", help=" | ".join(SCENES) + " | all: a scene whose declaration has a selftest "
+                   "case (default: %(default)s)")
     s.add_argument("--preset", default="tiny", help="tiny | small | paper (default: %(default)s)")
     s.add_argument("--json", required=True, help="output JSON path")
     s.add_argument("--markdown", default=None, metavar="PATH", help="also write a markdown summary here")
@@ -229,12 +230,13 @@ def run(args) -> int:
         print("\n".join(lines))
         return 0
     if args.gap_command == "selftest":
-        from warpdem.calibration.gap.selftest import CASES, markdown, run_selftest, with_effects, write_json
+        from warpdem.calibration.gap.selftest import cases, markdown, run_selftest, with_effects, write_json
 
-        scenes = list(CASES) if args.scene == "all" else [args.scene]
+        known = cases()
+        scenes = list(known) if args.scene == "all" else [args.scene]
         for name in scenes:
-            if name not in CASES:
-                raise ParameterError("--scene", name, " | ".join(CASES) + " | all", did_you_mean(name, CASES))
+            if name not in known:
+                raise ParameterError("--scene", name, " | ".join(known) + " | all", did_you_mean(name, known))
         from warpdem.io.run_folder import check_output_file
 
         _check_chunk(args)
@@ -244,7 +246,7 @@ def run(args) -> int:
         effects = None if args.effects is None else (
             "all" if args.effects.strip() == "all" else [e.strip() for e in args.effects.split(",") if e.strip()])
         # every scene's case is set up before any run, so a misspelt effect fails first
-        configs = {name: CASES[name] if effects is None else with_effects(CASES[name], effects) for name in scenes}
+        configs = {name: known[name] if effects is None else with_effects(known[name], effects) for name in scenes}
         store = _open_store(args)
         results = {name: run_selftest(name, args.preset, args.device, args.seed,
                                       progress=lambda m: print(m, file=sys.stderr), config=configs[name],
@@ -354,18 +356,49 @@ def parse_heldout(text: str, count: int) -> list[int]:
 
 
 def _diagnose(args) -> int:
-    from warpdem.calibration.gap.attribution import run_diagnosis
-    from warpdem.calibration.gap.data import load_real_data, study_data
-    from warpdem.calibration.gap.effects import effects_for_scene
-    from warpdem.calibration.gap.path import path_section
-    from warpdem.calibration.gap.report import summary, write_report
-    from warpdem.io.run_folder import check_output_dir, check_output_file
-    from warpdem.scenes.scene import get_scene
+    """``warpdem gap diagnose``: every input checked before anything is written, then the runs (resumable from
+    the store), then the report."""
+    from warpdem.calibration.gap.parameters import catalogue
 
     _check_chunk(args)
     cv = parse_measurement_cv(args.measurement_cv)
     if args.seeds < 5:
         raise ParameterError("--seeds", args.seeds, "an integer >= 5 (the ledger needs a seed spread)")
+    real = _read_real_data(args)
+    scene = _data_scene(args, real)
+    conditions = [c for s, c in real.conditions() if s == scene.name]
+    heldout = parse_heldout(args.heldout, len(conditions))
+    effects = _chosen_effects(args.effects, scene.name)
+    overrides = _parse_sets(args.set) or None
+    parameters = None
+    if args.parameters is not None:
+        parameters = [] if args.parameters.strip() == "none" else [p.strip() for p in args.parameters.split(",")
+                                                                   if p.strip()]
+    catalogue(scene, args.preset, conditions, effects, parameters, overrides)  # a bad key fails before the runs
+    target = None
+    if args.predict is not None:
+        target = dict(STUDY_OPTIMUM) if args.predict in ([], ["optimum"]) else _parse_sets(args.predict)
+        scene.resolve({**target, **(overrides or {})}, preset=args.preset)  # a bad key fails before the runs
+    t0 = time.perf_counter()
+    ran = _run_stored(args, scene, conditions, real, heldout, effects, parameters, overrides, cv)
+    if ran is None:
+        return 130
+    diag, raw = ran
+    prediction = None
+    if target is not None:
+        best = next((c for c in diag.candidates if c.name == diag.best), None)
+        setting = {best.name: best.best} if best else None
+        prediction = predict(scene, args.preset, target, list(range(args.seeds)), setting, args.device, overrides)
+    path = _write_diagnosis(args, scene, conditions, real, heldout, effects, overrides, diag, raw, prediction,
+                            time.perf_counter() - t0)
+    print(f"{diag.verdict}; report: {path}")
+    return 0
+
+
+def _read_real_data(args):
+    """The measured data of ``--real`` (and ``--study``), merged; a missing or malformed file fails here."""
+    from warpdem.calibration.gap.data import load_real_data, study_data
+
     if not args.real and not args.study:
         raise ParameterError("--real", "none", "a measured data CSV (or --study for the study's data)")
     real = study_data() if args.study else None
@@ -373,6 +406,13 @@ def _diagnose(args) -> int:
         _check_real_path(path)
         d = load_real_data(path)
         real = d if real is None else real.merge(d)
+    return real
+
+
+def _data_scene(args, real):
+    """The scene to diagnose: ``--scene``, or the data's only one; its ``--preset`` checked."""
+    from warpdem.scenes.scene import get_scene
+
     scenes = real.scenes()
     scene_name = args.scene or (scenes[0] if len(scenes) == 1 else None)
     if scene_name is None:
@@ -384,36 +424,34 @@ def _diagnose(args) -> int:
     if args.preset not in scene.presets:
         raise ParameterError("--preset", args.preset, " | ".join(scene.presets),
                              did_you_mean(args.preset, scene.presets))
-    conditions = [c for s, c in real.conditions() if s == scene_name]
-    heldout = parse_heldout(args.heldout, len(conditions))
+    return scene
+
+
+def _chosen_effects(text: str, scene_name: str) -> list[str]:
+    """``--effects`` (comma-separated; empty: every effect the scene supports), each one the scene supports."""
+    from warpdem.calibration.gap.effects import effects_for_scene
+
     offered = effects_for_scene(scene_name)
-    effects = [e.strip() for e in args.effects.split(",") if e.strip()] or offered
+    effects = [e.strip() for e in text.split(",") if e.strip()] or offered
     for e in effects:
         if e not in offered:
             raise ParameterError("--effects", e, f"effects of scene {scene_name!r}: " + ", ".join(offered),
                                  did_you_mean(e, offered))
-    overrides = _parse_sets(args.set) or None
-    parameters = None
-    if args.parameters is not None:
-        parameters = [] if args.parameters.strip() == "none" else [p.strip() for p in args.parameters.split(",")
-                                                                   if p.strip()]
-    from warpdem.calibration.gap.parameters import catalogue
+    return effects
 
-    catalogue(scene, args.preset, conditions, effects, parameters, overrides)  # a bad key fails before the runs
-    target = None
-    if args.predict is not None:
-        target = dict(STUDY_OPTIMUM) if args.predict in ([], ["optimum"]) else _parse_sets(args.predict)
-        scene.resolve({**target, **(overrides or {})}, preset=args.preset)  # a bad key fails before the runs
-    from warpdem.calibration.gap.attribution import Runner
 
-    # every check has passed: only now is anything written (the folder, its store)
+def _run_stored(args, scene, conditions, real, heldout, effects, parameters, overrides, cv):
+    """The diagnosis' runs through the store (``--store``, else ``--out``/runs.sqlite): (Diagnosis, raw), or None
+    when interrupted (what finished is kept; the same command resumes). Only now is anything written."""
+    from warpdem.calibration.gap.attribution import Runner, run_diagnosis
+    from warpdem.io.run_folder import check_output_dir, check_output_file
+
     store_path = Path(args.store) if args.store is not None else Path(args.out) / DEFAULT_STORE
     check_output_dir(args.out, "--out", create=False)
     check_output_file(store_path, "--store", create=False)
     check_output_dir(args.out, "--out")
     store = _open_store(args, store_path)
     say = lambda m: print(m, file=sys.stderr)  # noqa: E731
-    t0 = time.perf_counter()
     runner = None
     try:
         with Runner(scene, args.preset, conditions, list(range(args.seeds)), args.device, overrides, store,
@@ -421,23 +459,25 @@ def _diagnose(args) -> int:
             if runner.loaded:
                 say(f"gap diagnose: {runner.loaded} worlds read back from the store {store_path} (a run of the same "
                     "conditions, seeds and settings); delete it to simulate afresh")
-            diag, raw = run_diagnosis(scene, args.preset, conditions, real, heldout, effects,
-                                      list(range(args.seeds)), args.grid, args.device, overrides,
-                                      parameters=parameters, runner=runner, cv=cv)
+            return run_diagnosis(scene, args.preset, conditions, real, heldout, effects, list(range(args.seeds)),
+                                 args.grid, args.device, overrides, parameters=parameters, runner=runner, cv=cv)
     except KeyboardInterrupt:
         kept = (runner.runs + runner.loaded) if runner is not None else 0
         lost = "" if args.chunk_worlds else (" (the stage that was running starts again: --chunk-worlds N keeps a "
                                              "stage's finished chunks of N worlds)")
         say(f"\ngap diagnose: interrupted; {kept} finished worlds are kept in {store_path}{lost}. The same command "
             "resumes, simulating only the rest:\n" + shlex.join(["warpdem", *getattr(args, "argv", sys.argv[1:])]))
-        return 130
-    prediction = None
-    if target is not None:
-        best = next((c for c in diag.candidates if c.name == diag.best), None)
-        setting = {best.name: best.best} if best else None
-        prediction = predict(scene, args.preset, target, list(range(args.seeds)), setting, args.device, overrides)
+        return None
+
+
+def _write_diagnosis(args, scene, conditions, real, heldout, effects, overrides, diag, raw, prediction,
+                     wall_time_s: float) -> Path:
+    """report.md / report.json / waterfall.png of the diagnosis into ``--out``; returns the report's path."""
+    from warpdem.calibration.gap.path import path_section
+    from warpdem.calibration.gap.report import summary, write_report
+
     content = {**summary(diag, conditions, prediction, raw["catalogue"]), **provenance(command_line(args))}
-    content["path"] = path_section(scene_name, args.preset, conditions, raw["runner"].results([None])[0], real,
+    content["path"] = path_section(scene.name, args.preset, conditions, raw["runner"].results([None])[0], real,
                                    overrides)
     content["settings"] = {**run_settings(scene, args.preset, overrides), "seeds": args.seeds, "grid": args.grid,
                            "effects": effects, "parameters": [n for n in raw["catalogue"] if n not in effects],
@@ -445,7 +485,5 @@ def _diagnose(args) -> int:
                            "device": str(args.device or "default"),
                            "worlds_simulated": raw["runner"].runs,
                            "worlds_read_from_store": raw["runner"].loaded,
-                           "wall_time_s": time.perf_counter() - t0}
-    path = write_report(content, args.out, scene_name, args.preset, real.source, plot=not args.no_plot)
-    print(f"{diag.verdict}; report: {path}")
-    return 0
+                           "wall_time_s": wall_time_s}
+    return write_report(content, args.out, scene.name, args.preset, real.source, plot=not args.no_plot)

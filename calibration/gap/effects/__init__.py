@@ -3,13 +3,14 @@
 One effect per module of this package, beside the solver stage it needs (its kernel in ``kernels/``); every
 :class:`~warpdem.calibration.gap.effects.base.Effect` subclass a module defines is registered in :data:`EFFECTS`
 (so a new effect is one new file). Each class docstring states the physics and where the prior comes from;
-``scenes`` lists the scenes it supports (``warpdem gap effects`` prints them), and asking for it on another
-scene is refused naming both.
+``needs`` names the mechanisms it needs of a scene (:data:`warpdem.scenes.diagnosis.MECHANISMS`), so it supports
+every scene that declares them (``warpdem gap effects`` prints them), and asking for it on another scene is
+refused naming both.
 
 :func:`build_with_effects` builds any Scene with a per-world choice of effects and magnitudes: the effects edit
 the scene's :class:`warpdem.engine.builder.ModelBuilder` through its public editing API as ``finalize`` starts
 (:func:`warpdem.calibration.gap.hook.builder_hook`), and may add a stage that needs the built scene's typed
-outputs (:class:`warpdem.scenes.base.SceneOutputs`).
+outputs (:class:`warpdem.scenes.scene.SceneOutputs`).
 """
 
 from __future__ import annotations
@@ -54,7 +55,8 @@ def check_supported(effect: Effect, scene_name: str) -> None:
         raise ParameterError(
             f"effect {effect.name!r} on scene {scene_name!r}", effect.name,
             f"an effect of scene {scene_name!r}: " + (", ".join(effects_for_scene(scene_name)) or "none"),
-            f"{effect.name} supports the scenes: {', '.join(effect.scenes)}")
+            f"{effect.name} supports the scenes: {', '.join(effect.scenes)} (it needs: "
+            f"{', '.join(effect.needs) or 'nothing'})")
 
 
 def build_with_effects(scene, worlds, seeds, device=None, settings=None):

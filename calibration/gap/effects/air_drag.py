@@ -22,7 +22,6 @@ class AirDrag(Effect):
     title = "air drag"
     order = 80
     params = (EffectParam("drag_coefficient", "-", 0.4, 1.2, "drag coefficient C_d of a granule"),)
-    scenes = ("drop", "incline", "repose", "metering")
     observables = ("rebound_height_mm", "fall_time_s")
     AIR_DENSITY = 1.2
 

@@ -1,4 +1,4 @@
-"""What every effect of the library is: parameters with physical priors, the scenes it supports, two hooks.
+"""What every effect of the library is: parameters with physical priors, the mechanisms it needs, two hooks.
 
 An effect has one or two parameters with physical prior ranges (:class:`EffectParam`) and acts through two
 hooks, both per world so a prior sweep is one batched simulation:
@@ -8,7 +8,7 @@ hooks, both per world so a prior sweep is one batched simulation:
   ``world_planes`` / ``set_plane_material``, ``pair`` / ``set_pair``, ``mesh_bodies`` / ``set_mesh_kinematics``,
   ``world_factories``, ``find_stage`` / ``add_stage``);
 - ``after_build(sim, values_by_world)`` — what needs the built scene: a stage placed by what the scene publishes
-  in its typed outputs (:class:`warpdem.scenes.base.SceneOutputs`: outlets, ground heights, the mesh stage), or
+  in its typed outputs (:class:`warpdem.scenes.scene.SceneOutputs`: outlets, ground heights, the mesh stage), or
   a host hook of the run (the clump fill of a factory).
 """
 
@@ -35,15 +35,17 @@ class EffectParam:
 
 
 class Effect:
-    """Base class; subclasses set ``name``, ``title``, ``params``, ``scenes`` and override one or both hooks."""
+    """Base class; subclasses set ``name``, ``title``, ``params``, ``needs`` and override one or both hooks."""
 
     name = ""
     title = ""
     order = 100
     """Place in the library's listing (and the order in which the effects of one world are applied)."""
     params: tuple[EffectParam, ...] = ()
-    scenes: tuple[str, ...] = ()
-    """Scenes whose geometry the effect can act on (its mechanism needs e.g. a rotating body or a ground)."""
+    needs: tuple[str, ...] = ()
+    """The mechanisms its physics needs of a scene (:data:`warpdem.scenes.diagnosis.MECHANISMS`: a rotating
+    body, a ground the granules fall onto, ...): it supports every scene that declares them all (none: every
+    scene that can be diagnosed)."""
     observables: tuple[str, ...] = ()
     """Observables its physics says it moves (documentation, and the per-effect tests)."""
 
@@ -53,7 +55,19 @@ class Effect:
         return (type(self).__doc__ or self.title).strip().splitlines()[0]
 
     def supports(self, scene_name: str) -> bool:
-        return scene_name in self.scenes
+        """Whether ``scene_name`` offers every mechanism the effect needs (its :attr:`~warpdem.scenes.scene.
+        Scene.diagnosis`)."""
+        from warpdem.scenes.scene import SCENES, get_scene
+
+        declared = get_scene(scene_name).diagnosis if scene_name in SCENES else None
+        return declared is not None and set(self.needs) <= set(declared.mechanisms)
+
+    @property
+    def scenes(self) -> tuple[str, ...]:
+        """The registered scenes it supports (:meth:`supports`), in the registry's order."""
+        from warpdem.scenes.scene import SCENES
+
+        return tuple(name for name in SCENES if self.supports(name))
 
     def check(self, values: dict) -> dict:
         """Every parameter present and inside its prior; returns the values as floats."""

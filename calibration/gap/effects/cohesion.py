@@ -21,7 +21,6 @@ class Cohesion(Effect):
     title = "cohesion (simplified JKR)"
     order = 20
     params = (EffectParam("cohesion_energy_density", "J/m^3", 0.0, 12000.0, "cohesion energy density k"),)
-    scenes = ("drop", "incline", "repose", "metering")
     observables = ("repose_angle_deg", "restitution", "mass_flow_g_per_s", "cvfu_pct")
 
     def before_finalize(self, builder, world, values):

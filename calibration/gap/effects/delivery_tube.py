@@ -24,7 +24,7 @@ class DeliveryTube(Effect):
     title = "delivery tube"
     order = 60
     params = (EffectParam("tube_diameter_m", "m", 0.02, 0.04, "inner diameter of the tube"),)
-    scenes = ("metering",)
+    needs = ("outlet", "ground_impact")
     observables = ("flow_harmonics", "cvfu_pct")
 
     def after_build(self, sim, values_by_world):

@@ -22,7 +22,7 @@ class GroundBounce(Effect):
     order = 70
     params = (EffectParam("soil_restitution", "-", 0.1, 0.4, "restitution of fertilizer on soil"),
               EffectParam("soil_friction", "-", 0.3, 0.8, "sliding friction of fertilizer on soil"))
-    scenes = ("drop", "metering")
+    needs = ("ground_impact",)
     observables = ("restitution", "rebound_height_mm", "cell_masses_g", "cvfu_pct")
     SOIL = dict(poisson_ratio=0.3, density=1500.0, youngs_modulus=2.0e7)
 

@@ -20,7 +20,7 @@ class HousingVibration(Effect):
     order = 50
     params = (EffectParam("amplitude_m", "m", 0.0, 5e-4, "vertical vibration amplitude A"),
               EffectParam("frequency_hz", "Hz", 10.0, 40.0, "vibration frequency f"))
-    scenes = ("metering",)
+    needs = ("housing",)
     observables = ("flow_harmonics", "cell_masses_g")
 
     def before_finalize(self, builder, world, values):

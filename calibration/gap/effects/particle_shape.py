@@ -146,7 +146,7 @@ class ParticleShape(Effect):
     title = "particle shape (two-sphere clumps)"
     order = 10
     params = (EffectParam("aspect_ratio", "-", 1.05, 1.6, "clump length / width"),)
-    scenes = ("incline", "repose")
+    needs = ("rolling_rest",)
     observables = ("rolling_distance_mm", "repose_angle_deg")
 
     def before_finalize(self, builder, world, values):

@@ -28,7 +28,7 @@ class ShaftRipple(Effect):
     order = 40
     params = (EffectParam("ripple_amplitude", "-", 0.0, 0.3, "relative speed ripple ε"),
               EffectParam("ripple_order", "-", 1.0, 3.0, "ripple frequency / shaft frequency"))
-    scenes = ("metering",)
+    needs = ("rotating_body",)
     observables = ("flow_harmonics", "cell_masses_g", "cvfu_pct")
 
     def check(self, values):

@@ -56,7 +56,7 @@ class SizeWidth(Effect):
     title = "size-distribution width"
     order = 30
     params = (EffectParam("width_factor", "-", 0.5, 2.0, "spread factor s of the diameters about the mean"),)
-    scenes = ("repose", "metering")
+    needs = ("factory_fill",)
     observables = ("repose_angle_deg", "cvfu_pct")
 
     def before_finalize(self, builder, world, values):

@@ -57,7 +57,7 @@ import numpy as np
 from warpdem.calibration import doe
 from warpdem.calibration.executors import BatchInterrupted, LocalExecutor, Task, batch_folder
 from warpdem.calibration.executors import run_batch  # noqa: F401  (also reached as campaign.run_batch)
-from warpdem.calibration.gap.observables import OBSERVABLES
+from warpdem.calibration.gap.observables import declaration, declared_scenes
 from warpdem.calibration.rsm import fit_surface
 from warpdem.calibration.store import DONE, PENDING, CampaignStore
 from warpdem.engine.builder import resolve_device
@@ -257,9 +257,12 @@ def _within(where: str, err: ParameterError) -> ParameterError:
 
 
 def response_names(scene: str) -> tuple[str, ...]:
-    """The scalar results of ``scene`` a campaign may name as responses (the gap ledger's one list of what each
-    scene reports, :data:`warpdem.calibration.gap.observables.OBSERVABLES`, its vector results left out)."""
-    return tuple(o.name for o in OBSERVABLES.get(scene, ()) if o.count is None)
+    """The scalar results of ``scene`` a campaign may name as responses: the observables the scene declares
+    (:attr:`warpdem.scenes.diagnosis.Diagnosis.observables`, what the gap ledger compares), its vector results
+    left out; none for a scene without a declaration."""
+    if scene not in declared_scenes():
+        return ()
+    return tuple(o.name for o in declaration(scene).observables if o.count is None)
 
 
 def check_campaign(campaign: Campaign) -> list:

@@ -14,7 +14,11 @@ scene is its module and its line in :data:`warpdem.scenes.scene.SCENES`:
   :attr:`Diagnosis.test_setup` the parameters a real-data file should give (else the preset's);
 - :attr:`Diagnosis.selftest` — its withheld-cause check (:class:`SelftestCase`);
 - :attr:`Diagnosis.mechanisms` — what its geometry offers an unmodelled effect (:data:`MECHANISMS`); an effect
-  names the mechanisms it needs, so the effects a scene supports follow from both declarations.
+  names the mechanisms it needs, so the effects a scene supports follow from both declarations. Declared, not
+  read from a built scene's :class:`~warpdem.scenes.scene.SceneOutputs`: the effects of a scene are needed
+  before anything is built (the listing, a diagnosis' candidates, refusing an effect), and the outputs do not
+  tell a ground the granules fall onto from a plate they roll on (every scene publishes its ground height); the
+  outputs check the declaration instead (:attr:`Mechanism.published`, on every scene at ``tiny`` in the tests).
 
 The types are plain data (this module imports nothing of the calibration layer above it).
 """

@@ -360,7 +360,7 @@ def flow_harmonics_of(params, result) -> list[float] | None:
 
 
 _MASS = (0.0, NON_NEGATIVE, "a mass")
-_TUBE = "a delivery tube (the delivery_tube effect adds its exit gate)"
+_TUBE = "a delivery tube: the delivery_tube effect adds its exit gate"
 _FLOW_SETUP = ("mean_mass_flow_g_per_s", "cell_masses_g", "mean_cell_mass_g", "shaft_torque_N_m")
 DIAGNOSIS = Diagnosis(
     observables=(

@@ -15,8 +15,8 @@ CSV format (one measured value per row; ``#`` lines are comments)::
   a fraction: 0.05 = 5 %), empty if unknown, and ``n`` (their number; a single measurement with a known
   error is a ``mean`` row with ``n`` 1 and its ``sd`` or ``cv``). A ``mean`` row with neither, or a single
   replicate, has no spread of its own: the ledger gives it the measurement CV of its observable
-  (:data:`warpdem.calibration.gap.ledger.MEASUREMENT_CV`: the file's own replicates of that observable where
-  it has them, else a stated default) and reports the verdict's sensitivity to it.
+  (:func:`warpdem.calibration.gap.ledger.measurement_cv`: the file's own replicates of that observable where
+  it has them, else the CV its scene declares for it, else a stated default) and reports the verdict's sensitivity to it.
 - ``value`` and ``unit``: the measurement in the unit the scene reports it in (``-`` for a number without
   unit); another unit is an error, the file is not converted. A value no measurement can have (a negative
   distance, mass or time, an angle of repose outside 0–90°, a restitution outside 0–1: the bounds the scene

@@ -77,8 +77,8 @@ def case_of(scene_name: str) -> SelftestConfig | None:
 
 
 def cases() -> dict[str, SelftestConfig]:
-    """The selftest case of every scene that declares one, by scene name (``--preset`` sets the scene preset;
-    CI runs every declared case at ``tiny`` whose scene is quick there, the others on demand)."""
+    """The selftest case of every scene that declares one, by scene name (``--preset`` sets the scene preset; CI
+    runs the drop and incline cases at ``tiny``, tests/test_gap_selftest.py; the others run on demand)."""
     return {name: case for name in declared_scenes() if (case := case_of(name)) is not None}
 
 

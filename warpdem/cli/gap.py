@@ -92,8 +92,8 @@ def register(parser) -> None:
                         "conditions, e.g. pair.fertilizer.PA.restitution; 'none': effects only)")
     d.add_argument("--measurement-cv", default=None, metavar="PCT|none",
                    help="measurement CV [%%] of the rows without a spread of their own (default: the data's own "
-                        "replicates of that observable, else the stated CV per observable, "
-                        "warpdem.calibration.gap.ledger.MEASUREMENT_CV); 'none': no CV, such a row is not "
+                        "replicates of that observable, else the CV its scene declares for the observable, "
+                        "else 10 %%); 'none': no CV, such a row is not "
                         "testable against an exact simulation")
     d.add_argument("--grid", type=int, default=4,
                    help="prior grid points per one-parameter effect (two-parameter: at least 7; default: %(default)s)")

@@ -324,7 +324,7 @@ def operating_campaign(preset: str):
     scale = SCENE.resolve(preset=preset)["shaft_speed_rpm"] / OPERATING_CENTER_RPM
     factors = [Factor(name, lo * scale, hi * scale, integer=integer) if name == "shaft_speed_rpm"
                else Factor(name, lo, hi, integer=integer) for name, lo, hi, integer in OPERATING]
-    return Campaign(name="bench-batch", scene="metering", factors=tuple(factors),
+    return Campaign(name="bench-batch", scene=SCENE.name, factors=tuple(factors),
                     design_spec={"kind": "bbd", "center_points": CENTER_POINTS},
                     responses=("mean_mass_flow_g_per_s",), preset=preset)
 

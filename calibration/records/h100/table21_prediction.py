@@ -2,7 +2,7 @@
 preset, and the same scaled by Table 20's measured / simulated cell mass (the soil bin's set-up factor), with a
 90 % interval for the mean of a five-repeat soil-bin test. Reads the two run summaries here and Table 20 as shipped.
 
-    python calibration/gap/reports/h100/table21_prediction.py
+    python calibration/records/h100/table21_prediction.py
 """
 import json
 from pathlib import Path

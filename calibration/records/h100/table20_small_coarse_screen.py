@@ -1,8 +1,8 @@
 """Table 20 at `small`, H100: what the coarse stage that finished shows (the unmodified model's rows and, per
 candidate, its predictions over its prior grid), read from a copy of the diagnosis's own store (no simulation).
 
-    python calibration/gap/reports/h100/table20_small_coarse_screen.py \
-        calibration/gap/reports/h100/table20_small_coarse_runs.sqlite > table20_small_coarse_screen.json
+    python calibration/records/h100/table20_small_coarse_screen.py \
+        calibration/records/h100/table20_small_coarse_runs.sqlite > table20_small_coarse_screen.json
 """
 import json, shutil, sys, tempfile
 from pathlib import Path

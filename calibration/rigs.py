@@ -44,6 +44,7 @@ from warpdem.scenes import drop, incline, repose
 from warpdem.scenes.incline import (PAPER_TABLE5, RELEASE_READINGS, SWEEP_MU_R, centre_descent, invert_distances,
                                     measured_rolling_distances, rolling_distance_closed_form)
 from warpdem.scenes.materials import FERTILIZER, MACHINE_MATERIALS, MATERIALS, pair_defaults
+from warpdem.scenes.measure import cone_reading_deg
 from warpdem.scenes.params import did_you_mean
 from warpdem.scenes.progress import Progress
 from warpdem.scenes.run import advance
@@ -80,13 +81,6 @@ def _stats(values) -> dict:
     v = np.asarray([x for x in values if x is not None and math.isfinite(x)], dtype=np.float64)
     return {"mean": float(v.mean()) if v.size else math.nan,
             "sd": float(v.std(ddof=1)) if v.size > 1 else math.nan, "n": int(v.size), "values": v.tolist()}
-
-
-def cone_reading_deg(pile_height, base_radius) -> float:
-    """The cone reading of a pile [°]: atan(height / base radius), the chord from the pile's edge to its apex
-    (what a line on a side image gives; the reading the study's 22.57° is matched with). Below the
-    flank fit of :func:`warpdem.scenes.measure.repose_angle` wherever the pile is not a straight cone."""
-    return math.degrees(math.atan2(pile_height, base_radius))
 
 
 def _angle_stats(angles, cones) -> dict:

@@ -291,6 +291,16 @@ def repose_angle(particle_position, particle_radius, centre=None, axis=(0.0, 0.0
     return _result(angles, radii, c, floor)
 
 
+def cone_reading_deg(pile_height, base_radius) -> float:
+    """The cone reading of a pile [°]: atan(height / base radius), the chord from the pile's edge to its apex —
+    what a line drawn on a side image of the pile measures (an angle tool on a photograph or a screenshot). In the study's cylinder it lies
+    4–5° below the flank fit of :func:`repose_angle` (a rounded apex, a spread toe); on a pile a few granules
+    high it can lie above. NaN where either is unknown."""
+    if not (math.isfinite(pile_height) and math.isfinite(base_radius)):
+        return math.nan
+    return math.degrees(math.atan2(pile_height, base_radius))
+
+
 def heap_repose_angle(particle_position, particle_radius, direction=(1.0, 0.0, 0.0), up=(0.0, 0.0, 1.0),
                       crest=None, floor_height=None, bin_width: float | None = None,
                       fit_fraction: tuple[float, float] = (0.25, 0.75)) -> ReposeAngle:

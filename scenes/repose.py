@@ -90,7 +90,7 @@ from warpdem.engine.particles import CylinderRegion, Factory, paper_size_distrib
 from warpdem.scenes.readings import world_granules
 from warpdem.scenes.scene import Measurement, Scene, SceneOutputs, Simulation
 from warpdem.scenes.materials import FERTILIZER, MATERIAL_NAMES, MATERIALS, add_paper_materials, softened_fertilizer
-from warpdem.scenes.measure import repose_angle
+from warpdem.scenes.measure import cone_reading_deg, repose_angle
 from warpdem.engine.solver import Solver
 
 G = 9.81
@@ -177,14 +177,21 @@ class ReposeOutputs(SceneOutputs):
 
 
 _ANGLE = (0.0, 90.0, "an angle of repose")
+STUDY_ANGLE_CV = MeasurementCV(
+    0.0115, 4.0, "the study's t-test of its repose angle (t = −1.442, ν = 4, EDEM mean 22.40° against 22.57°) "
+    "implies a measured SD of 0.26° over its 5 repeats")
+"""The measurement CV of the study's angle of repose (its only spread: the text after Table 12)."""
+
 DIAGNOSIS = Diagnosis(
     observables=(
         # the text after Table 12: t = −1.442 < t(0.05/2) = 2.776 (ν = 4) for the EDEM runs' mean 22.40° against
         # the 5 measured repeats' 22.57°: s / √5 = 0.167 / 1.442, s = 0.26°
         Observable("repose_angle_deg", "deg", "angle of repose of the pile, mean over the azimuthal sectors",
-                   stage="ground", bounds=_ANGLE, measurement_cv=MeasurementCV(
-                       0.0115, 4.0, "the study's t-test of its repose angle (t = −1.442, ν = 4, EDEM mean 22.40° "
-                       "against 22.57°) implies a measured SD of 0.26° over its 5 repeats")),
+                   stage="ground", bounds=_ANGLE, measurement_cv=STUDY_ANGLE_CV),
+        # the study read its angles, measured and simulated, with AutoCAD's angle tool on a side image: a chord
+        Observable("cone_angle_deg", "deg", "cone reading of the pile: atan(pile height / base radius), the chord "
+                   "from its edge to its apex (a line drawn on a side image)", stage="ground", bounds=_ANGLE,
+                   measurement_cv=STUDY_ANGLE_CV),
         Observable("repose_angle_sd_deg", "deg", "SD of the angle over the sectors", stage="ground",
                    bounds=(0.0, 90.0, "an SD of angles of repose")),
         Observable("sector_angles_deg", "deg", "angle of repose in azimuthal sector k", "sector_count",
@@ -194,15 +201,15 @@ DIAGNOSIS = Diagnosis(
         Observable("pile_radius_mm", "mm", "base radius of the pile", bounds=(0.0, NON_NEGATIVE, "a radius")),
         Observable("pile_mass_g", "g", "mass of the pile", bounds=(0.0, NON_NEGATIVE, "a mass")),
     ),
-    contacts=ContactHypotheses(moves={"restitution": (), "sliding_friction": ("repose_angle_deg",),
-                                      "rolling_friction": ("repose_angle_deg",)},
+    contacts=ContactHypotheses(moves={"restitution": (), "sliding_friction": ("repose_angle_deg", "cone_angle_deg"),
+                                      "rolling_friction": ("repose_angle_deg", "cone_angle_deg")},
                                self_contact=True, stiffness=("pile_height_mm",)),
     # priors: our choice — a mis-set or mis-read rig, a few tens of per cent; not in any paper
     setup=(
         Setup("lift_speed_mm_per_s", "factor", 0.5, 2.0, log=True, check_by="time the cylinder's lift over a "
-              "known height", moves=("repose_angle_deg", "pile_height_mm", "pile_radius_mm")),
+              "known height", moves=("repose_angle_deg", "cone_angle_deg", "pile_height_mm", "pile_radius_mm")),
         Setup("fill_mass_g", "factor", 0.7, 1.3, check_by="weigh the fill (and the pile)",
-              moves=("repose_angle_deg", "pile_height_mm", "pile_radius_mm", "pile_mass_g")),
+              moves=("repose_angle_deg", "cone_angle_deg", "pile_height_mm", "pile_radius_mm", "pile_mass_g")),
     ),
     selftest=SelftestCase(
         # one plate (PA) at three lift speeds: the low-friction PLA plate leaves no measurable pile at tiny
@@ -344,13 +351,15 @@ class ReposeScene(Scene):
             except ParameterError as err:
                 angle, sd, base_radius, sectors = math.nan, math.nan, math.nan, []
                 failure = measurement_failure(err)
+            height = float((x[:, 2] + r).max()) if on.any() else 0.0  # the pile's top above the plate [m]
             factory = sim.outputs.factories[w]
             rms = float(np.sqrt(np.mean(np.sum(qd[on] ** 2, axis=1)))) if on.any() else 0.0
             out.append({
                 "repose_angle_deg": Measurement(angle, "deg", sd=sd if math.isfinite(sd) else None),
                 "repose_angle_sd_deg": Measurement(sd, "deg"),
                 "sector_angles_deg": Measurement(sectors, "deg"),
-                "pile_height_mm": Measurement(1e3 * float((x[:, 2] + r).max()) if on.any() else 0.0, "mm"),
+                "cone_angle_deg": Measurement(cone_reading_deg(height, base_radius), "deg"),
+                "pile_height_mm": Measurement(1e3 * height, "mm"),
                 "pile_radius_mm": Measurement(1e3 * base_radius, "mm"),
                 "fill_height_mm": Measurement(1e3 * sim.outputs.fill_top[w], "mm"),
                 "particles_in_cylinder": Measurement(inside),

@@ -109,7 +109,7 @@ def synthetic_pile(angle_deg, seed, base_radius=0.08, top_fraction=0.12, toe=Tru
 def test_the_cone_reading_is_the_chord_below_the_flank_of_a_flat_topped_pile():
     """The rig's two readings on a pile of flank 30° whose top is flat over 30 % of its radius: the flank fit
     gives the flank, the cone reading (apex height over base radius) the chord atan(0.7 tan 30°) = 22.0°."""
-    from warpdem.calibration.rigs import cone_reading_deg
+    from warpdem.scenes.measure import cone_reading_deg
 
     x, r = synthetic_pile(30.0, seed=7, top_fraction=0.3)
     result = repose_angle(x, r, centre=(0.0, 0.0, 0.0), floor_height=0.0)

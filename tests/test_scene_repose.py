@@ -53,6 +53,16 @@ def test_more_friction_gives_a_steeper_pile(batch):
     assert high["pile_height_mm"].value > low["pile_height_mm"].value
 
 
+def test_the_cone_reading_is_the_chord_of_the_pile(batch):
+    """cone_angle_deg = atan(height / base radius) of the pile's own results, and more friction steepens it too
+    (how it compares with the flank fit depends on the pile's shape: tests/test_measure_repose.py)."""
+    _, (low, high) = batch
+    for r in (low, high):
+        chord = math.degrees(math.atan2(r["pile_height_mm"].value, r["pile_radius_mm"].value))
+        assert r["cone_angle_deg"].value == pytest.approx(chord, rel=1e-12)
+    assert high["cone_angle_deg"].value > low["cone_angle_deg"].value
+
+
 def test_mass_balance_closes(batch):
     sim, results = batch
     balance = mass_balance(sim)

@@ -1,11 +1,21 @@
 """The history slots every contact kernel shares.
 
-Each particle owns ``count`` slots of a slot array; slot s of particle i is at i·particle_stride + s·slot_stride
-(particle- or slot-major, see :attr:`warpdem.engine.types.Model.contact_slot_major`). A slot holds a key (the partner
-particle, plane or body; −1 = free) and the contact's history. A slot keeps its place while its contact lasts;
-a new contact takes a free slot (its history zeroed); a slot not touched in a step is freed and zeroed (history
-zeroed explicitly on separation, as DEM-Engine does). More contacts than slots count as an overflow, which the
-host turns into an error: a contact is never dropped silently.
+Each particle owns ``count`` slots of a slot array; slot s of particle i is at :func:`slot_address` (particle- or
+slot-major, see :attr:`warpdem.engine.types.Model.contact_slot_major`; the one place of that formula). A slot
+holds a key (the partner particle, plane or body; −1 = free) and the contact's history. A new contact takes a
+free slot (its history zeroed); a slot not touched in a search is freed and zeroed (history zeroed explicitly on
+separation, as DEM-Engine does). More contacts than slots count as an overflow, which the host turns into an
+error: a contact is never dropped silently.
+
+Two ways of keeping a particle's slots:
+
+- *packed* (particle–particle and plane contacts): the occupied slots are slots 0 … c−1, the first free slot
+  ends the list, so a kernel walks only the c slots a particle uses (:func:`find_slot` stops at the end,
+  :func:`pack_touched_slots` closes the gaps that ended contacts leave, moving each survivor with its history,
+  in its order). No count array is needed: the end is the count, which also makes every writer that frees all
+  of a particle's slots (activation, deactivation) leave a valid empty list.
+- *in place* (the mesh stage, whose slots carry a surface normal outside :class:`ContactSlots`): a slot keeps its
+  place while its contact lasts (:func:`release_untouched_slots` leaves holes).
 """
 
 import warp as wp
@@ -42,17 +52,15 @@ def slot_address(slots: ContactSlots, particle: int, slot: int):
 
 @wp.func
 def find_slot(slots: ContactSlots, particle: int, key: int):
-    """(the slot of ``particle`` holding ``key`` or −1, the first free slot or −1)."""
-    slot = int(-1)
-    free = int(-1)
+    """In a packed list: (the slot of ``particle`` holding ``key`` or −1, the list's end — its first free slot —
+    or −1 when every slot is taken). Walks the occupied slots only."""
     for s in range(slots.count):
         k = slots.key[slot_address(slots, particle, s)]
         if k == key:
-            slot = s
-            break  # the first free slot matters only when the key has none
-        elif k < 0 and free < 0:
-            free = s
-    return slot, free
+            return s, int(-1)  # the end matters only when the key has no slot
+        if k < 0:
+            return int(-1), s
+    return int(-1), int(-1)
 
 
 @wp.func
@@ -100,3 +108,31 @@ def read_history(slots: ContactSlots, address: int):
 def write_history(slots: ContactSlots, address: int, history: ContactHistory):
     slots.tangential_spring[address] = history.tangential_spring
     slots.rolling_spring[address] = history.rolling_spring
+
+
+@wp.func
+def move_slot(slots: ContactSlots, source: int, target: int):
+    """Copy the key and history of the slot at address ``source`` to the slot at address ``target``."""
+    slots.key[target] = slots.key[source]
+    write_history(slots, target, read_history(slots, source))
+
+
+@wp.func
+def pack_touched_slots(slots: ContactSlots, particle: int, touched: int):
+    """Close a packed list after a search: keep the slots of ``particle`` whose bit is set in ``touched``, moved
+    to the front in their order with their history; free and zero the rest (contacts that ended)."""
+    kept = int(0)
+    end = slots.count
+    for s in range(slots.count):
+        address = slot_address(slots, particle, s)
+        if slots.key[address] < 0:
+            end = s
+            break
+        if (touched >> s) & 1 != 0:
+            if kept != s:
+                move_slot(slots, address, slot_address(slots, particle, kept))
+            kept += 1
+    for s in range(kept, end):
+        address = slot_address(slots, particle, s)
+        slots.key[address] = -1
+        clear_history(slots, address)

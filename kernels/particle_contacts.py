@@ -35,7 +35,7 @@ from warpdem.kernels.contact_slots import (
     clear_history,
     find_slot,
     read_history,
-    release_untouched_slots,
+    pack_touched_slots,
     slot_address,
     write_history,
 )
@@ -113,7 +113,7 @@ def update_contact_slots(
                 slot = acquire_slot(slots, i, slot, free, j, overflow_out)
                 if slot >= 0:
                     touched = touched | (1 << slot)
-    release_untouched_slots(slots, i, touched)
+    pack_touched_slots(slots, i, touched)
 
 
 @wp.kernel
@@ -155,7 +155,7 @@ def particle_particle_forces(
             address = slot_address(slots, i, s)
             j = slots.key[address]
             if j < 0:
-                continue
+                break  # the end of the packed list: the particle's slots are walked only as far as it has partners
             reaction = newton3 != 0 and j >= first and j < last
             if reaction and j < i:
                 continue  # computed by j

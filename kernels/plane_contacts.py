@@ -17,7 +17,7 @@ from warpdem.kernels.contact_slots import (
     acquire_slot,
     find_slot,
     read_history,
-    release_untouched_slots,
+    pack_touched_slots,
     slot_address,
     write_history,
 )
@@ -39,6 +39,15 @@ class Planes:
     """Velocity of the plane's surface [m/s], shape [plane_count]."""
     material: wp.array(dtype=wp.int32)
     """Material index, shape [plane_count]."""
+
+
+@wp.func
+def touches_a_plane(planes: Planes, world: int, x: wp.vec3, radius: float):
+    """Whether a sphere of ``radius`` [m] at ``x`` [m] overlaps any plane of ``world``."""
+    for p in range(planes.world_plane_start[world], planes.world_plane_start[world + 1]):
+        if radius - wp.dot(x - planes.point[p], planes.normal[p]) > 0.0:
+            return True
+    return False
 
 
 @wp.kernel
@@ -63,16 +72,22 @@ def particle_plane_contacts(
     """Adds the force and torque of every plane of its world that particle i overlaps (:func:`contact_response`
     with the normal from the particle into the wall and the plane's surface velocity). An inactive particle does
     no work and writes nothing: activating a slot frees its wall slots
-    (:func:`warpdem.kernels.insertion.write_sphere_slot`), so what it held before is never read again."""
+    (:func:`warpdem.kernels.insertion.write_sphere_slot`), so what it held before is never read again. A
+    particle that touches no plane and held no wall contact (most of a bed) reads only its position, radius and
+    world: the overlap test comes first (:func:`touches_a_plane`)."""
     i = first + wp.tid()
     if particle_state_in.active[i] == 0:
         return
+    world = particles.world[i]
+    if not touches_a_plane(planes, world, particle_state_in.q[i], particles.radius[i]):
+        if slots.key[slot_address(slots, i, 0)] < 0:
+            return  # no wall contact now or before: nothing to add, nothing to release
     touched = int(0)
     sphere = read_sphere(particles, particle_state_in, i)
     force = wp.vec3(0.0)
     torque = wp.vec3(0.0)
     count = int(0)
-    for p in range(planes.world_plane_start[sphere.world], planes.world_plane_start[sphere.world + 1]):
+    for p in range(planes.world_plane_start[world], planes.world_plane_start[world + 1]):
         wall_n = planes.normal[p]
         overlap = sphere.radius - wp.dot(sphere.position - planes.point[p], wall_n)
         if overlap <= 0.0:
@@ -92,5 +107,7 @@ def particle_plane_contacts(
         write_history(slots, address, history)
         force = force + f
         torque = torque + t
-    add_particle_result(particle_force_out, particle_torque_out, particle_contact_count_out, i, force, torque, count)
-    release_untouched_slots(slots, i, touched)
+    if count > 0:
+        add_particle_result(particle_force_out, particle_torque_out, particle_contact_count_out, i, force, torque,
+                            count)
+    pack_touched_slots(slots, i, touched)

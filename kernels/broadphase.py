@@ -14,6 +14,25 @@ import warp as wp
 wp.set_module_options({"enable_backward": False})
 
 
+@wp.struct
+class CellGrid:
+    """The broad phase of one search: cells of edge 1 / ``inv_cell_size`` hashed with their world into
+    ``table_size`` keys, and the particles sorted by key (what :func:`compute_cell_keys`, the sort and
+    :func:`find_cell_starts` write; what the neighbour search reads)."""
+
+    inv_cell_size: float
+    """1 / cell edge [1/m]."""
+    table_size: int
+    """Keys of the hash table, a power of two; an inactive particle gets the key ``table_size``."""
+    particle_count: int
+    sorted_key: wp.array(dtype=wp.int32)
+    """Key of each sorted position, shape [2 · particle_count] (the second half is the sort's scratch)."""
+    sorted_particle: wp.array(dtype=wp.int32)
+    """Particle at each sorted position, same shape."""
+    cell_start: wp.array(dtype=wp.int32)
+    """First sorted position of each key, shape [table_size] (stale where ``sorted_key`` there differs)."""
+
+
 @wp.func
 def cell_coord(x: wp.vec3, inv_cell_size: float):
     return wp.vec3i(
@@ -38,35 +57,37 @@ def cell_hash(c: wp.vec3i, world: int, table_mask: int):
 def compute_cell_keys(
     # Model:
     particle_world: wp.array(dtype=wp.int32),
-    inv_cell_size: float,
-    table_mask: int,
-    table_size: int,
     # State in:
+    grid_in: CellGrid,
     particle_q_in: wp.array(dtype=wp.vec3),
     particle_active_in: wp.array(dtype=wp.int32),
-    # Out:
-    keys_out: wp.array(dtype=wp.int32),
-    values_out: wp.array(dtype=wp.int32),
+    # State out:
+    cell_key_out: wp.array(dtype=wp.int32),
+    cell_particle_out: wp.array(dtype=wp.int32),
 ):
+    """Key and index of each particle, which the sort then orders in place (the grid's ``sorted_key`` and
+    ``sorted_particle``)."""
     i = wp.tid()
     if particle_active_in[i] == 0:
-        keys_out[i] = table_size
+        cell_key_out[i] = grid_in.table_size
     else:
-        keys_out[i] = cell_hash(cell_coord(particle_q_in[i], inv_cell_size), particle_world[i], table_mask)
-    values_out[i] = i
+        cell = cell_coord(particle_q_in[i], grid_in.inv_cell_size)
+        cell_key_out[i] = cell_hash(cell, particle_world[i], grid_in.table_size - 1)
+    cell_particle_out[i] = i
 
 
 @wp.kernel
 def find_cell_starts(
-    particle_count: int,
-    table_size: int,
-    sorted_keys_in: wp.array(dtype=wp.int32),
+    # State in:
+    grid_in: CellGrid,
+    # State out:
     cell_start_out: wp.array(dtype=wp.int32),
 ):
+    """``cell_start_out[key]`` ← the first sorted position of each key present (the grid's ``cell_start``)."""
     k = wp.tid()
-    key = sorted_keys_in[k]
-    if key < table_size:
+    key = grid_in.sorted_key[k]
+    if key < grid_in.table_size:
         if k == 0:
             cell_start_out[key] = k
-        elif sorted_keys_in[k - 1] != key:
+        elif grid_in.sorted_key[k - 1] != key:
             cell_start_out[key] = k

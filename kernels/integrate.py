@@ -2,6 +2,8 @@
 
 import warp as wp
 
+from warpdem.kernels.contact_law import ParticleModel
+
 wp.set_module_options({"enable_backward": False})
 
 
@@ -21,56 +23,69 @@ def outside_domain(x: wp.vec3, domain_lower: wp.vec3, domain_upper: wp.vec3):
     return outside
 
 
+@wp.struct
+class Integrator:
+    """What the integration of a step reads besides the particles: the time step, gravity and the domain box
+    outside which a particle is deactivated."""
+
+    dt: float
+    """Time step [s]."""
+    gravity: wp.vec3
+    """[m/s²]."""
+    domain_lower: wp.vec3
+    """Lower corner of the domain box [m]."""
+    domain_upper: wp.vec3
+    """Upper corner of the domain box [m]."""
+
+
 @wp.kernel
 def integrate_spheres(
     # Model:
-    particle_inv_mass: wp.array(dtype=float),
-    particle_inv_inertia: wp.array(dtype=float),
-    particle_world: wp.array(dtype=wp.int32),
+    particles: ParticleModel,
     particle_body: wp.array(dtype=wp.int32),
-    gravity: wp.vec3,
-    domain_lower: wp.vec3,
-    domain_upper: wp.vec3,
-    dt: float,
+    integrator: Integrator,
     # State in:
     particle_force_in: wp.array(dtype=wp.vec3),
     particle_torque_in: wp.array(dtype=wp.vec3),
     # State in/out:
-    particle_q: wp.array(dtype=wp.vec3),
-    particle_qd: wp.array(dtype=wp.vec3),
-    particle_omega: wp.array(dtype=wp.vec3),
-    particle_active: wp.array(dtype=wp.int32),
-    # Out:
+    particle_q_out: wp.array(dtype=wp.vec3),
+    particle_qd_out: wp.array(dtype=wp.vec3),
+    particle_omega_out: wp.array(dtype=wp.vec3),
+    particle_active_out: wp.array(dtype=wp.int32),
+    # State out:
     world_left_domain_out: wp.array(dtype=wp.int32),
 ):
     """v ← v + (F/m + g) dt;  x ← x + v dt;  ω ← ω + τ/I dt (sphere: isotropic inertia). A particle whose
     centre leaves the box [domain_lower, domain_upper] is deactivated and counted for its world. Clump members
     (body ≥ 0) are moved by the clump stage instead."""
     i = wp.tid()
-    if particle_active[i] == 0 or particle_body[i] >= 0:
+    if particle_active_out[i] == 0 or particle_body[i] >= 0:
         return
-    v = particle_qd[i] + (particle_force_in[i] * particle_inv_mass[i] + gravity) * dt
-    x = particle_q[i] + v * dt
-    particle_qd[i] = v
-    particle_q[i] = x
-    particle_omega[i] = particle_omega[i] + particle_torque_in[i] * (particle_inv_inertia[i] * dt)
-    if outside_domain(x, domain_lower, domain_upper):
-        particle_active[i] = 0
-        wp.atomic_add(world_left_domain_out, particle_world[i], 1)
+    dt = integrator.dt
+    v = particle_qd_out[i] + (particle_force_in[i] * particles.inv_mass[i] + integrator.gravity) * dt
+    x = particle_q_out[i] + v * dt
+    particle_qd_out[i] = v
+    particle_q_out[i] = x
+    particle_omega_out[i] = particle_omega_out[i] + particle_torque_in[i] * (particles.inv_inertia[i] * dt)
+    if outside_domain(x, integrator.domain_lower, integrator.domain_upper):
+        particle_active_out[i] = 0
+        wp.atomic_add(world_left_domain_out, particles.world[i], 1)
 
 
 @wp.kernel
 def find_invalid_particles(
-    particle_q: wp.array(dtype=wp.vec3),
-    particle_qd: wp.array(dtype=wp.vec3),
-    particle_omega: wp.array(dtype=wp.vec3),
-    particle_active: wp.array(dtype=wp.int32),
+    # State in:
+    particle_q_in: wp.array(dtype=wp.vec3),
+    particle_qd_in: wp.array(dtype=wp.vec3),
+    particle_omega_in: wp.array(dtype=wp.vec3),
+    particle_active_in: wp.array(dtype=wp.int32),
+    # State out:
     first_invalid_out: wp.array(dtype=wp.int32),
 ):
     """Lowest index of an active particle with a NaN or Inf in position, velocity or spin (stays at the initial
     value, the particle count, when all are finite)."""
     i = wp.tid()
-    if particle_active[i] == 0:
+    if particle_active_in[i] == 0:
         return
-    if not state_is_finite(particle_q[i], particle_qd[i], particle_omega[i]):
+    if not state_is_finite(particle_q_in[i], particle_qd_in[i], particle_omega_in[i]):
         wp.atomic_min(first_invalid_out, 0, i)

@@ -1,14 +1,15 @@
 """Particle–particle contacts in two kernels: find the touching pairs and keep their history slots, then
-compute the forces slot by slot. Each particle gathers its own result (no atomics).
+compute the forces slot by slot (each particle gathers its own result on CUDA; on the CPU each pair is computed
+once, :func:`particle_particle_forces`).
 
-Every particle owns ``slots.count`` contact slots keyed by partner id (:mod:`warpdem.kernels.contact_slots`).
+Every particle owns ``slots.count`` contact slots keyed by partner id (:mod:`warpdem.kernels.contact_slots`),
+packed: its partners fill its first slots, so the force kernel walks only as many slots as it has partners.
 Each side of a pair computes the same contact with mirrored vectors, so the two forces are equal and opposite to
 rounding. More contacts than slots increments ``overflow_out``: the host turns that into an
 error; a contact is never dropped silently.
 
 Why two kernels: the grid search (27 cells) and the contact law in one kernel needed 255 registers and spilled on
-sm_90, which starved the GPU of warps. Split, each is light, and the force kernel loops over at most
-``slot_count`` known partners.
+sm_90, which starved the GPU of warps. Split, each is light, and the force kernel loops over known partners.
 
 Neighbour skin (a Verlet list kept in the slots): with ``skin`` > 0 the slots hold every partner closer than
 R_i + R_j + skin, and the grid search runs only when some particle has moved more than skin / 2 since the last
@@ -18,7 +19,7 @@ the skin but not touching carries no history (zeroed each step it does not touch
 
 import warp as wp
 
-from warpdem.kernels.broadphase import cell_coord, cell_hash
+from warpdem.kernels.broadphase import CellGrid, cell_coord, cell_hash
 from warpdem.kernels.contact_law import (
     ContactTables,
     ParticleModel,
@@ -34,8 +35,8 @@ from warpdem.kernels.contact_slots import (
     acquire_slot,
     clear_history,
     find_slot,
-    read_history,
     pack_touched_slots,
+    read_history,
     slot_address,
     write_history,
 )
@@ -46,66 +47,62 @@ wp.set_module_options({"enable_backward": False})
 @wp.kernel
 def update_contact_slots(
     # Model:
-    particle_radius: wp.array(dtype=float),
-    particle_world: wp.array(dtype=wp.int32),
+    particles: ParticleModel,
     particle_body: wp.array(dtype=wp.int32),
-    inv_cell_size: float,
-    table_mask: int,
-    particle_count: int,
     skin: float,
-    # State in (the broad phase, and the worlds to search):
-    sorted_keys: wp.array(dtype=wp.int32),
-    sorted_index: wp.array(dtype=wp.int32),
-    cell_start: wp.array(dtype=wp.int32),
-    world_search_flag: wp.array(dtype=wp.int32),
-    particle_q_in: wp.array(dtype=wp.vec3),
-    particle_active_in: wp.array(dtype=wp.int32),
+    # State in:
+    grid_in: CellGrid,
+    world_search_flag_in: wp.array(dtype=wp.int32),
+    particle_state_in: ParticleState,
     # Contacts in/out:
     slots: ContactSlots,
     # State out:
     neighbor_reference_q_out: wp.array(dtype=wp.vec3),
     overflow_out: wp.array(dtype=wp.int32),
-    # Model (the particle range of this launch: a CPU thread's share; all particles on CUDA):
+    # Model:
     first: int,
     last: int,
 ):
-    """Narrow phase and history bookkeeping: every partner closer than R_i + R_j + skin (same world, not the
-    same clump) gets a slot; slots of partners that left are freed. Only worlds whose ``world_search_flag`` is
-    set are searched: the others keep their lists, so a world's search times, hence its slot order and float
-    summation order, do not depend on the other worlds of its batch."""
+    """Narrow phase and history bookkeeping: every partner closer than R_i + R_j + ``skin`` [m] (same world, not
+    the same clump: ``particle_body``) gets a slot; slots of partners that left are freed, the list stays packed
+    (:func:`pack_touched_slots`). Only worlds whose ``world_search_flag_in`` is set are searched: the others keep
+    their lists, so a world's search times, hence its slot order and float summation order, do not depend on the
+    other worlds of its batch. [first, last): the particle range of this launch (a CPU thread's share; all
+    particles on CUDA)."""
     i = first + wp.tid()
-    if world_search_flag[particle_world[i]] == 0:
+    world = particles.world[i]
+    if world_search_flag_in[world] == 0:
         return
     touched = int(0)
     inf = float(1.0e30)
     neighbor_reference_q_out[i] = wp.vec3(inf, inf, inf)
-    if particle_active_in[i] != 0:
-        x_i = particle_q_in[i]
+    if particle_state_in.active[i] != 0:
+        x_i = particle_state_in.q[i]
         neighbor_reference_q_out[i] = x_i
-        r_i = particle_radius[i]
-        world = particle_world[i]
+        r_i = particles.radius[i]
         body = particle_body[i]
-        c = cell_coord(x_i, inv_cell_size)
+        n = grid_in.particle_count
+        c = cell_coord(x_i, grid_in.inv_cell_size)
         for cell in range(27):  # one loop, not three nested: the compiler keeps it rolled (fewer registers)
             cc = wp.vec3i(c[0] + cell % 3 - 1, c[1] + (cell // 3) % 3 - 1, c[2] + cell // 9 - 1)
-            key = cell_hash(cc, world, table_mask)
-            k = cell_start[key]
-            if k < 0 or k >= particle_count:
+            key = cell_hash(cc, world, grid_in.table_size - 1)
+            k = grid_in.cell_start[key]
+            if k < 0 or k >= n:
                 continue
-            while k < particle_count:
-                if sorted_keys[k] != key:
+            while k < n:
+                if grid_in.sorted_key[k] != key:
                     break
-                j = sorted_index[k]
+                j = grid_in.sorted_particle[k]
                 k += 1
-                if j == i or particle_world[j] != world:
+                if j == i or particles.world[j] != world:
                     continue
                 if body >= 0 and particle_body[j] == body:
                     continue
-                x_j = particle_q_in[j]
-                cj = cell_coord(x_j, inv_cell_size)
+                x_j = particle_state_in.q[j]
+                cj = cell_coord(x_j, grid_in.inv_cell_size)
                 if cj[0] != cc[0] or cj[1] != cc[1] or cj[2] != cc[2]:
                     continue
-                reach = r_i + particle_radius[j] + skin
+                reach = r_i + particles.radius[j] + skin
                 d = x_j - x_i
                 if wp.dot(d, d) >= reach * reach:
                     continue
@@ -130,7 +127,7 @@ def particle_particle_forces(
     particle_force_out: wp.array(dtype=wp.vec3),
     particle_torque_out: wp.array(dtype=wp.vec3),
     particle_contact_count_out: wp.array(dtype=wp.int32),
-    # Model (the particle range of this launch: a CPU thread's share; all particles on CUDA):
+    # Model:
     first: int,
     last: int,
 ):
@@ -140,9 +137,10 @@ def particle_particle_forces(
     atomics. ``newton3`` = 1 (CPU, one thread): each pair is computed once, by its lower-index partner, which also
     adds the reaction to the other (force −F, torque from :func:`reaction_torque`) — half the contact-law work;
     the output arrays must be zeroed before the launch. The pair's history then lives in the lower-index
-    partner's slot only. Threads that split the particles into ranges [first, last) use newton3 only for pairs
-    inside their range; a pair across two ranges is computed by each side for itself (no write outside the
-    range, so the threads never race).
+    partner's slot only. Threads that split the particles into ranges [first, last) (a CPU thread's share; all
+    particles on CUDA) use newton3 only for pairs inside their range; a pair across two ranges is computed by
+    each side for itself (no write outside the range, so the threads never race). The walk over a particle's
+    slots ends at its first free slot (the lists are packed).
     """
     i = first + wp.tid()
     force = wp.vec3(0.0)

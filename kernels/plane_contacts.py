@@ -16,8 +16,8 @@ from warpdem.kernels.contact_slots import (
     ContactSlots,
     acquire_slot,
     find_slot,
-    read_history,
     pack_touched_slots,
+    read_history,
     slot_address,
     write_history,
 )
@@ -58,19 +58,21 @@ def particle_plane_contacts(
     planes: Planes,
     # State in:
     particle_state_in: ParticleState,
-    # Contacts in/out (keyed by plane index):
+    # Contacts in/out:
     slots: ContactSlots,
-    # State out (added to the particle–particle result):
+    # State in/out:
     particle_force_out: wp.array(dtype=wp.vec3),
     particle_torque_out: wp.array(dtype=wp.vec3),
     particle_contact_count_out: wp.array(dtype=wp.int32),
     overflow_out: wp.array(dtype=wp.int32),
-    # Model (the particle range of this launch: a CPU thread's share; all particles on CUDA):
+    # Model:
     first: int,
     last: int,
 ):
     """Adds the force and torque of every plane of its world that particle i overlaps (:func:`contact_response`
-    with the normal from the particle into the wall and the plane's surface velocity). An inactive particle does
+    with the normal from the particle into the wall and the plane's surface velocity) to the particle–particle
+    result; ``slots`` are keyed by plane index. [first, last): the particle range of this launch (a CPU thread's
+    share; all particles on CUDA). An inactive particle does
     no work and writes nothing: activating a slot frees its wall slots
     (:func:`warpdem.kernels.insertion.write_sphere_slot`), so what it held before is never read again. A
     particle that touches no plane and held no wall contact (most of a bed) reads only its position, radius and

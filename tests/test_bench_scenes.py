@@ -225,3 +225,22 @@ def test_bad_flags_name_the_flag(argv, flag):
     with pytest.raises(ParameterError) as err:
         bench.run(_args(*argv))
     assert err.value.field == flag
+
+
+def test_settle_counts_sphere_contacts_like_the_peers_and_times_cpu_seconds(tmp_path):
+    """``bench settle`` reports the sphere–sphere contacts per sphere the way LIGGGHTS' contact/atom counts
+    them (each contact at both spheres, walls left out: the brute-force count over all pairs) and, on the CPU,
+    the process CPU time of the timed steps (the per-CPU-second rate the peers report)."""
+    from warpdem.engine.solver import Solver
+    from warpdem.tools.bench import build_settle, sphere_contacts_per_particle
+
+    model, state = build_settle(300, "cpu", jitter=0.05)
+    Solver(model, state, dt=1e-5, impact_speed=2.0).step(2500)
+    q, r = state.particle_q.numpy(), model.particle_radius.numpy()
+    d = np.linalg.norm(q[:, None] - q[None, :], axis=-1)
+    touching = (d < r[:, None] + r[None, :]) & ~np.eye(len(q), dtype=bool)
+    assert touching.sum() > 100  # the lowest layers have landed
+    assert sphere_contacts_per_particle(model, state) == pytest.approx(touching.sum() / len(q))
+    r = _bench(tmp_path, "settle", "--n", "64", "--steps", "20", "--settle-time", "0.002")
+    assert 0 < r["cpu_s"] and r["sphere_steps_per_cpu_s"] == pytest.approx(64 * 20 / r["cpu_s"])
+    assert 0.0 <= r["sphere_contacts_per_particle"] <= r["contacts_per_particle"]

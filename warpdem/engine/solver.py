@@ -9,8 +9,8 @@ import numpy as np
 import warp as wp
 
 from warpdem.errors import CapacityError, ParameterError, SimulationError, check_range
-from warpdem.kernels.broadphase import compute_cell_keys, find_cell_starts
-from warpdem.kernels.integrate import find_invalid_particles, integrate_spheres
+from warpdem.kernels.broadphase import CellGrid, compute_cell_keys, find_cell_starts
+from warpdem.kernels.integrate import Integrator, find_invalid_particles, integrate_spheres
 from warpdem.kernels.particle_contacts import flag_neighbor_search, particle_particle_forces, update_contact_slots
 from warpdem.kernels.contact_law import ParticleModel, ParticleState
 from warpdem.kernels.contact_slots import ContactSlots
@@ -31,6 +31,21 @@ def warp_struct(struct_type, **fields):
     for name, field_value in fields.items():
         setattr(value, name, field_value)
     return value
+
+
+def kernel_arguments(kernel, arguments: dict, leave_out: int = 0) -> list:
+    """The values of ``arguments`` — every parameter of ``kernel`` by name, but its last ``leave_out`` — in the
+    kernel's order, for ``wp.launch``: a launch then reads as a table of the kernel's own names, checked against
+    its signature. A missing or unknown name raises a TypeError naming it."""
+    names = [arg.label for arg in kernel.adj.args]
+    names = names[: len(names) - leave_out]
+    missing = [name for name in names if name not in arguments]
+    unknown = [name for name in arguments if name not in names]
+    if missing or unknown:
+        raise TypeError(f"launch of {kernel.key}: " + "; ".join(
+            ([f"missing {', '.join(missing)}"] if missing else []) + ([f"no parameter {', '.join(unknown)}"]
+                                                                       if unknown else [])))
+    return [arguments[name] for name in names]
 
 
 class Stage:
@@ -133,31 +148,14 @@ class Solver:
         self.table_size = 1 << max(10, int(math.ceil(math.log2(2 * n))))
         self._sort_bits = int(math.log2(self.table_size)) + 1  # keys in [0, table_size]
         with wp.ScopedDevice(self.device):
-            self.keys = wp.zeros(2 * n, dtype=wp.int32)
+            self.keys = wp.zeros(2 * n, dtype=wp.int32)  # the radix sort's pairs: 2 n, half of it scratch
             self.values = wp.zeros(2 * n, dtype=wp.int32)
             self.cell_start = wp.full(self.table_size, -1, dtype=wp.int32)
             self.overflow = wp.zeros(1, dtype=wp.int32)
             self.first_invalid = wp.full(1, n, dtype=wp.int32)
             self.search_flag = wp.ones(1, dtype=wp.int32)  # any world to search: the branch taken on the device
             self.world_search_flag = wp.ones(max(model.world_count, 1), dtype=wp.int32)  # which worlds
-        self.contact_tables = model.contact.tables(model, self.dt)
-        """The contact laws, the time step and the model's pair tables (:class:`ContactTables`)."""
-        self.particle_model = warp_struct(ParticleModel, radius=model.particle_radius, inv_mass=model.particle_inv_mass,
-                                      inv_inertia=model.particle_inv_inertia, material=model.particle_material,
-                                      world=model.particle_world)
-        """The static particle arrays of the contact kernels (:class:`ParticleModel`)."""
-        self.particle_state = warp_struct(ParticleState, q=state.particle_q, qd=state.particle_qd,
-                                      omega=state.particle_omega, active=state.particle_active)
-        """The dynamic particle arrays the contact kernels read (:class:`ParticleState`)."""
-        self._contact_slots = warp_struct(ContactSlots, count=model.contact_slot_count,
-                                      particle_stride=model.contact_strides[0], slot_stride=model.contact_strides[1],
-                                      key=state.contact_partner, tangential_spring=state.contact_tangential_spring,
-                                      rolling_spring=state.contact_rolling_spring)
-        self._wall_slots = warp_struct(ContactSlots, count=model.wall_slot_count, particle_stride=model.wall_slot_count,
-                                   slot_stride=1, key=state.wall_key, tangential_spring=state.wall_tangential_spring,
-                                   rolling_spring=state.wall_rolling_spring)
-        self._planes = warp_struct(Planes, world_plane_start=model.world_plane_start, point=model.plane_point,
-                               normal=model.plane_normal, velocity=model.plane_velocity, material=model.plane_material)
+        self._kernel_structs(model, state)
         self._graphs = {}
         self._profile = None
         self._profile_inner: list[float] = []  # time of the stages timed inside each open one [s]
@@ -165,17 +163,51 @@ class Solver:
         self._warm = False
         self._since_check = 0
 
+    def _kernel_structs(self, model: Model, state: State) -> None:
+        """The Warp structs the step's kernels read, built once (launches are recorded with them)."""
+        self.contact_tables = model.contact.tables(model, self.dt)
+        """The contact laws, the time step and the model's pair tables (:class:`ContactTables`)."""
+        self.particle_model = warp_struct(ParticleModel, radius=model.particle_radius, inv_mass=model.particle_inv_mass,
+                                          inv_inertia=model.particle_inv_inertia, material=model.particle_material,
+                                          world=model.particle_world)
+        """The static particle arrays of the contact kernels (:class:`ParticleModel`)."""
+        self.particle_state = warp_struct(ParticleState, q=state.particle_q, qd=state.particle_qd,
+                                          omega=state.particle_omega, active=state.particle_active)
+        """The dynamic particle arrays the contact kernels read (:class:`ParticleState`)."""
+        self._contact_slots = warp_struct(ContactSlots, count=model.contact_slot_count,
+                                          particle_stride=model.contact_strides[0],
+                                          slot_stride=model.contact_strides[1], key=state.contact_partner,
+                                          tangential_spring=state.contact_tangential_spring,
+                                          rolling_spring=state.contact_rolling_spring)
+        self._wall_slots = warp_struct(ContactSlots, count=model.wall_slot_count,
+                                       particle_stride=model.wall_slot_count, slot_stride=1, key=state.wall_key,
+                                       tangential_spring=state.wall_tangential_spring,
+                                       rolling_spring=state.wall_rolling_spring)
+        self._planes = warp_struct(Planes, world_plane_start=model.world_plane_start, point=model.plane_point,
+                                   normal=model.plane_normal, velocity=model.plane_velocity,
+                                   material=model.plane_material)
+        self._grid = warp_struct(CellGrid, inv_cell_size=1.0 / self.search_cell_size, table_size=self.table_size,
+                                 particle_count=model.particle_count, sorted_key=self.keys,
+                                 sorted_particle=self.values, cell_start=self.cell_start)
+        self._integrator = warp_struct(Integrator, dt=self.dt, gravity=wp.vec3(*model.gravity),
+                                       domain_lower=wp.vec3(*model.domain_lower),
+                                       domain_upper=wp.vec3(*model.domain_upper))
+
     # -- one step, as a sequence of stages ------------------------------------------------------------------------
     def launch(self, key: str, kernel, dim, inputs, outputs=(), split: bool = False):
         """Launch a kernel of the step under the name ``key`` (unique per solver; extra stages launch through
-        this too). Its arguments never change between steps (arrays are fixed, dt is fixed), so the launch is
-        recorded once and replayed: this removes Python's per-launch cost, which dominates small CPU runs
-        (tests, single-particle rigs). ``split``: a per-particle kernel whose last two parameters are its
+        this too). ``inputs``: the kernel's arguments by name (a dict, :func:`kernel_arguments`), or in order
+        with ``outputs`` after them. Its arguments never change between steps (arrays are fixed, dt is fixed),
+        so the launch is recorded once and replayed: this removes Python's per-launch cost, which dominates small
+        CPU runs (tests, single-particle rigs). ``split``: a per-particle kernel whose last two parameters are its
         particle range [first, last); with ``threads`` > 1 each CPU thread runs one range (Warp releases the
         GIL while a CPU kernel runs). While :meth:`profile_steps` runs, each key is timed as a stage."""
         cmds = self._commands.get(key)
         if cmds is None:
-            args = list(inputs) + list(outputs)
+            if isinstance(inputs, dict):
+                args = kernel_arguments(kernel, inputs, leave_out=2 if split else 0)
+            else:
+                args = list(inputs) + list(outputs)
             ranges = self._ranges if split else [None]
             cmds = [wp.launch(kernel, dim if r is None else r[1] - r[0], inputs=args + ([] if r is None else list(r)),
                               device=self.device, record_cmd=True) for r in ranges]
@@ -218,30 +250,27 @@ class Solver:
     def _broad_phase(self):
         m, s = self.model, self.state
         n = m.particle_count
-        self.launch(
-            "cell_keys",
-            compute_cell_keys,
-            n,
-            inputs=[m.particle_world, 1.0 / self.search_cell_size, self.table_size - 1, self.table_size,
-                    s.particle_q, s.particle_active],
-            outputs=[self.keys, self.values],
-        )
+        self.launch("cell_keys", compute_cell_keys, n, inputs=dict(
+            particle_world=m.particle_world,
+            grid_in=self._grid, particle_q_in=s.particle_q, particle_active_in=s.particle_active,
+            cell_key_out=self._grid.sorted_key, cell_particle_out=self._grid.sorted_particle))
         self._run("sort", lambda: wp.utils.radix_sort_pairs(self.keys, self.values, n, 0, self._sort_bits))
-        self.launch("cell_starts", find_cell_starts, n, inputs=[n, self.table_size, self.keys],
-                    outputs=[self.cell_start])
+        self.launch("cell_starts", find_cell_starts, n, inputs=dict(
+            grid_in=self._grid, cell_start_out=self._grid.cell_start))
 
     def _flag_neighbor_search(self):
         """With a skin: flag each world in which a particle moved more than skin / 2 since its last search, and
         set ``search_flag`` when any world is flagged. Without a skin the flags stay 1 (a search every step)."""
         if self.skin <= 0.0:
             return
-        s = self.state
+        m, s = self.model, self.state
         self.search_flag.zero_()
         self.world_search_flag.zero_()
-        self.launch("neighbor_flag", flag_neighbor_search, self.model.particle_count,
-                    inputs=[0.5 * self.skin, self.model.particle_world, s.particle_q, s.particle_active,
-                            s.neighbor_reference_q],
-                    outputs=[self.search_flag, self.world_search_flag])
+        self.launch("neighbor_flag", flag_neighbor_search, m.particle_count, inputs=dict(
+            half_skin=0.5 * self.skin, particle_world=m.particle_world,
+            particle_q_in=s.particle_q, particle_active_in=s.particle_active,
+            neighbor_reference_q_in=s.neighbor_reference_q,
+            search_flag_out=self.search_flag, world_search_flag_out=self.world_search_flag))
 
     def _search(self):
         self._broad_phase()
@@ -249,17 +278,11 @@ class Solver:
 
     def _contact_search(self):
         m, s = self.model, self.state
-        n = m.particle_count
-        self.launch(
-            "contact_slots",
-            update_contact_slots,
-            n,
-            inputs=[m.particle_radius, m.particle_world, m.particle_body, 1.0 / self.search_cell_size,
-                    self.table_size - 1, n, self.skin, self.keys, self.values, self.cell_start,
-                    self.world_search_flag, s.particle_q, s.particle_active, self._contact_slots],
-            outputs=[s.neighbor_reference_q, self.overflow],
-            split=True,
-        )
+        self.launch("contact_slots", update_contact_slots, m.particle_count, inputs=dict(
+            particles=self.particle_model, particle_body=m.particle_body, skin=self.skin,
+            grid_in=self._grid, world_search_flag_in=self.world_search_flag, particle_state_in=self.particle_state,
+            slots=self._contact_slots,
+            neighbor_reference_q_out=s.neighbor_reference_q, overflow_out=self.overflow), split=True)
 
     def _particle_forces(self):
         s = self.state
@@ -267,42 +290,32 @@ class Solver:
             s.particle_force.zero_()
             s.particle_torque.zero_()
             s.particle_contact_count.zero_()
-        self.launch(
-            "particle_forces",
-            particle_particle_forces,
-            self.model.particle_count,
-            inputs=[self.particle_model, self.contact_tables, int(self.newton3), self.particle_state,
-                    self._contact_slots],
-            outputs=[s.particle_force, s.particle_torque, s.particle_contact_count],
-            split=True,
-        )
+        self.launch("particle_forces", particle_particle_forces, self.model.particle_count, inputs=dict(
+            particles=self.particle_model, contact=self.contact_tables, newton3=int(self.newton3),
+            particle_state_in=self.particle_state,
+            slots=self._contact_slots,
+            particle_force_out=s.particle_force, particle_torque_out=s.particle_torque,
+            particle_contact_count_out=s.particle_contact_count), split=True)
 
     def _plane_contacts(self):
         m, s = self.model, self.state
         if m.plane_count == 0:
             return
-        self.launch(
-            "plane_contacts",
-            particle_plane_contacts,
-            m.particle_count,
-            inputs=[self.particle_model, self.contact_tables, self._planes, self.particle_state, self._wall_slots],
-            outputs=[s.particle_force, s.particle_torque, s.particle_contact_count, self.overflow],
-            split=True,
-        )
+        self.launch("plane_contacts", particle_plane_contacts, m.particle_count, inputs=dict(
+            particles=self.particle_model, contact=self.contact_tables, planes=self._planes,
+            particle_state_in=self.particle_state,
+            slots=self._wall_slots,
+            particle_force_out=s.particle_force, particle_torque_out=s.particle_torque,
+            particle_contact_count_out=s.particle_contact_count, overflow_out=self.overflow), split=True)
 
     def _integrate(self):
         m, s = self.model, self.state
-        self.launch(
-            "integrate",
-            integrate_spheres,
-            m.particle_count,
-            inputs=[m.particle_inv_mass, m.particle_inv_inertia, m.particle_world, m.particle_body,
-                    wp.vec3(*m.gravity),
-                    wp.vec3(*m.domain_lower), wp.vec3(*m.domain_upper), self.dt,
-                    s.particle_force, s.particle_torque,
-                    s.particle_q, s.particle_qd, s.particle_omega, s.particle_active],
-            outputs=[s.world_left_domain],
-        )
+        self.launch("integrate", integrate_spheres, m.particle_count, inputs=dict(
+            particles=self.particle_model, particle_body=m.particle_body, integrator=self._integrator,
+            particle_force_in=s.particle_force, particle_torque_in=s.particle_torque,
+            particle_q_out=s.particle_q, particle_qd_out=s.particle_qd, particle_omega_out=s.particle_omega,
+            particle_active_out=s.particle_active,
+            world_left_domain_out=s.world_left_domain))
 
     def _extensions(self, phase: str) -> None:
         """Run ``phase`` (before_contacts, contacts, after_integrate) of every extra stage; while
@@ -421,9 +434,9 @@ class Solver:
         n = self.model.particle_count
         self.first_invalid.fill_(n)
         s = self.state
-        wp.launch(find_invalid_particles, n, inputs=[s.particle_q, s.particle_qd, s.particle_omega,
-                                                     s.particle_active], outputs=[self.first_invalid],
-                  device=self.device)
+        wp.launch(find_invalid_particles, n, device=self.device, inputs=kernel_arguments(find_invalid_particles, dict(
+            particle_q_in=s.particle_q, particle_qd_in=s.particle_qd, particle_omega_in=s.particle_omega,
+            particle_active_in=s.particle_active, first_invalid_out=self.first_invalid)))
         for ext in self.model.extensions:
             ext.check(self)
         bad = int(self.first_invalid.numpy()[0])

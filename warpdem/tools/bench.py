@@ -63,10 +63,12 @@ def bench_settle(n: int, steps: int, device=None, settle_time: float = SETTLE_TI
     if device.is_cuda:
         solver.step(solver.steps_per_graph)  # graph captured and replayed once before timing
     wp.synchronize_device(device)
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     solver.step(steps)
     wp.synchronize_device(device)
     wall = time.perf_counter() - t0
+    cpu = None if device.is_cuda else time.process_time() - cpu0  # a shared host's wall clock counts other jobs
+    sphere_contacts = sphere_contacts_per_particle(model, state)
     profile = solver.profile_steps(profile_steps) if profile_steps > 0 else None
     counts = state.particle_contact_count.numpy()
     active = state.particle_active.numpy().astype(bool)
@@ -86,6 +88,9 @@ def bench_settle(n: int, steps: int, device=None, settle_time: float = SETTLE_TI
         "wall_s": wall,
         "sphere_steps_per_s": n * steps / wall,
         "contacts_per_particle": float(counts[active].mean()),
+        "sphere_contacts_per_particle": sphere_contacts,
+        "cpu_s": cpu,
+        "sphere_steps_per_cpu_s": n * steps / cpu if cpu else None,
         "peak_device_memory_bytes": peak,
         "array_bytes": arrays,
         "array_bytes_per_particle": arrays / n,
@@ -99,6 +104,18 @@ def bench_settle(n: int, steps: int, device=None, settle_time: float = SETTLE_TI
         "warp_version": wp.__version__,
         "cpu_threads": threads if not device.is_cuda else None,
     }
+
+
+def sphere_contacts_per_particle(model, state) -> float:
+    """Sphere–sphere contacts per active sphere, each counted at both spheres (as LIGGGHTS' ``contact/atom``;
+    ``contacts_per_particle`` counts the walls too): the partners in a sphere's slots that overlap it."""
+    q = state.particle_q.numpy()
+    r = model.particle_radius.numpy()
+    partner = model.contact_slot_table(state.contact_partner.numpy())
+    j = np.maximum(partner, 0)
+    touching = (partner >= 0) & (np.linalg.norm(q[j] - q[:, None, :], axis=-1) < r[:, None] + r[j])
+    active = state.particle_active.numpy() != 0
+    return float(touching.sum(axis=1)[active].mean()) if active.any() else 0.0
 
 
 def bench_scaling(n_values, steps: int, device=None, settle_time: float = 0.05, jitter: float = 0.0,

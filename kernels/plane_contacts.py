@@ -72,11 +72,10 @@ def particle_plane_contacts(
     """Adds the force and torque of every plane of its world that particle i overlaps (:func:`contact_response`
     with the normal from the particle into the wall and the plane's surface velocity) to the particle–particle
     result; ``slots`` are keyed by plane index. [first, last): the particle range of this launch (a CPU thread's
-    share; all particles on CUDA). An inactive particle does
-    no work and writes nothing: activating a slot frees its wall slots
-    (:func:`warpdem.kernels.insertion.write_sphere_slot`), so what it held before is never read again. A
-    particle that touches no plane and held no wall contact (most of a bed) reads only its position, radius and
-    world: the overlap test comes first (:func:`touches_a_plane`)."""
+    share; all particles on CUDA). An inactive particle does no work and writes nothing: activating a slot
+    frees its wall slots (:func:`warpdem.kernels.insertion.write_sphere_slot`), so what it held before is never
+    read again. A particle that touches no plane and held no wall contact (most of a bed) reads only its
+    position, radius and world: the overlap test comes first (:func:`touches_a_plane`)."""
     i = first + wp.tid()
     if particle_state_in.active[i] == 0:
         return

@@ -14,13 +14,25 @@ SLOTS = 6
 
 
 @wp.kernel
-def _pack(slots: ContactSlots, touched_in: wp.array(dtype=wp.int32)):
+def _pack(
+    # State in:
+    touched_in: wp.array(dtype=wp.int32),
+    # Contacts in/out:
+    slots: ContactSlots,
+):
     i = wp.tid()
     pack_touched_slots(slots, i, touched_in[i])
 
 
 @wp.kernel
-def _find(slots: ContactSlots, key_in: wp.array(dtype=wp.int32), found_out: wp.array(dtype=wp.vec2i)):
+def _find(
+    # State in:
+    key_in: wp.array(dtype=wp.int32),
+    # Contacts in/out:
+    slots: ContactSlots,
+    # State out:
+    found_out: wp.array(dtype=wp.vec2i),
+):
     i = wp.tid()
     slot, end = find_slot(slots, i, key_in[i])
     found_out[i] = wp.vec2i(slot, end)
@@ -55,7 +67,7 @@ def test_pack_keeps_the_touched_slots_in_order_with_their_history(slot_major):
                      [10, 12, -1, -1, -1, -1]])
     touched = np.array([0b1101, 0b101010, 0, 0b00])
     slots = _slots(keys, slot_major)
-    wp.launch(_pack, 4, inputs=[slots, wp.array(touched, dtype=wp.int32, device="cpu")], device="cpu")
+    wp.launch(_pack, 4, inputs=[wp.array(touched, dtype=wp.int32, device="cpu"), slots], device="cpu")
     expected = [[7, 9, 4], [8, 6, 11], [], []]
     got = _table(slots, 4, slot_major)
     spring = _table(slots, 4, slot_major, "tangential_spring")
@@ -72,7 +84,7 @@ def test_find_slot_returns_the_slot_or_the_end_of_the_list():
     keys = np.array([[7, 3, 9, -1, -1, -1], [7, 3, 9, -1, -1, -1], [5, 8, 2, 6, 1, 11], [-1] * SLOTS])
     slots = _slots(keys, False)
     found = wp.zeros(4, dtype=wp.vec2i, device="cpu")
-    wp.launch(_find, 4, inputs=[slots, wp.array([9, 4, 4, 4], dtype=wp.int32, device="cpu"), found], device="cpu")
+    wp.launch(_find, 4, inputs=[wp.array([9, 4, 4, 4], dtype=wp.int32, device="cpu"), slots, found], device="cpu")
     assert found.numpy().tolist() == [[2, -1], [-1, 3], [-1, -1], [-1, 0]]
 
 

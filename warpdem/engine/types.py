@@ -160,13 +160,15 @@ class State:
     particle_contact_count: wp.array
     """Contacts (particles and walls) of each particle in the last step, shape [particle_count], int32."""
     contact_partner: wp.array
-    """Partner particle of each contact slot, −1 = free, shape [particle_count · contact_slot_count], int32."""
+    """Partner particle of each contact slot, −1 = free, shape [particle_count · contact_slot_count], int32;
+    packed: a particle's partners fill its first slots (:mod:`warpdem.kernels.contact_slots`)."""
     contact_tangential_spring: wp.array
     """Tangential spring ξ of each slot [m], same shape, vec3."""
     contact_rolling_spring: wp.array
     """EPSD rolling spring torque of each slot [N m], same shape, vec3."""
     wall_key: wp.array
-    """Wall feature of each wall-contact slot (plane index), −1 = free, shape [particle_count · wall_slot_count]."""
+    """Wall feature of each wall-contact slot (plane index), −1 = free, shape [particle_count · wall_slot_count];
+    packed like :attr:`contact_partner`."""
     wall_tangential_spring: wp.array
     """Tangential spring of each wall slot [m], same shape, vec3."""
     wall_rolling_spring: wp.array

@@ -81,7 +81,7 @@ def test_study_data_ships_tables_2_20_and_the_repose_angle():
     cells = [o for o in d.observations.values() if o.observable.startswith("cell_masses_g")]
     assert len(cells) == 5 and all(len(o.values) == 5 for o in cells)
     assert cells[0].stats()[0] == pytest.approx(np.mean([25.13, 22.03, 20.78, 21.57, 20.69]))  # Table 20 grid 1
-    rep = next(o for o in d.observations.values() if o.observable == "repose_angle_deg")
+    rep = next(o for o in d.observations.values() if o.observable == "cone_angle_deg")
     assert rep.stats() == (22.57, None, 5)
 
 

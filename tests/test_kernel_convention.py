@@ -289,7 +289,7 @@ def long_functions(path: str, source: str, limit: int = MAX_FUNCTION_LINES) -> l
 # -- the repository follows it ----------------------------------------------------------------------------------
 # The slots branch (issue 27 for the particle-contact kernels) applies the convention to these modules: remove them
 # once that branch is merged (strict: the test fails as soon as a module passes).
-AWAITING_SLOTS_BRANCH = {"broadphase", "integrate", "particle_contacts"}
+AWAITING_SLOTS_BRANCH: set[str] = set()
 # The solver's own stages are launched from warpdem/engine/solver.py, not beside their kernels: a module leaves this
 # set when its launches move into it as launch_… functions (strict, as above).
 LAUNCHED_FROM_THE_SOLVER = {"broadphase", "integrate", "particle_contacts", "plane_contacts"}

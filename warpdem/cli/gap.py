@@ -185,9 +185,9 @@ def predict(scene, preset, condition: dict, seeds, effect_setting, device=None, 
     """Mean and 5–95 % spread over seeds of the compared results at ``condition`` (with ``effect_setting``).
 
     A seed whose value is undefined (e.g. CVFU with an empty cell) is left out of that quantity and counted."""
-    from warpdem.calibration.gap.attribution import simulate
+    from warpdem.calibration.gap import runner  # looked up at call time: one simulate, wherever it is replaced
 
-    res = simulate(scene, preset, [condition], seeds, [effect_setting], device, overrides)[0][0]
+    res = runner.simulate(scene, preset, [condition], seeds, [effect_setting], device, overrides)[0][0]
     names = sorted({n for r in res for n in r}, key=lambda n: (n.split("[")[0], len(n), n))
     out = []
     for n in names:

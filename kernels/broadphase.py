@@ -91,3 +91,19 @@ def find_cell_starts(
             cell_start_out[key] = k
         elif grid_in.sorted_key[k - 1] != key:
             cell_start_out[key] = k
+
+
+# -- launches ----------------------------------------------------------------------------------------------------
+def launch_compute_cell_keys(solver, key: str, *, particle_world: wp.array, grid_in: CellGrid,
+                             particle_q_in: wp.array, particle_active_in: wp.array, cell_key_out: wp.array,
+                             cell_particle_out: wp.array) -> None:
+    """:func:`compute_cell_keys`, one thread per particle, as the step's stage ``key`` (``solver.launch``)."""
+    solver.launch(key, compute_cell_keys, grid_in.particle_count, inputs=dict(
+        particle_world=particle_world, grid_in=grid_in, particle_q_in=particle_q_in,
+        particle_active_in=particle_active_in, cell_key_out=cell_key_out, cell_particle_out=cell_particle_out))
+
+
+def launch_find_cell_starts(solver, key: str, *, grid_in: CellGrid, cell_start_out: wp.array) -> None:
+    """:func:`find_cell_starts`, one thread per sorted particle, as the step's stage ``key``."""
+    solver.launch(key, find_cell_starts, grid_in.particle_count,
+                  inputs=dict(grid_in=grid_in, cell_start_out=cell_start_out))

@@ -89,3 +89,25 @@ def find_invalid_particles(
         return
     if not state_is_finite(particle_q_in[i], particle_qd_in[i], particle_omega_in[i]):
         wp.atomic_min(first_invalid_out, 0, i)
+
+
+# -- launches ----------------------------------------------------------------------------------------------------
+def launch_integrate_spheres(solver, key: str, *, particles: ParticleModel, particle_body: wp.array,
+                             integrator: Integrator, particle_force_in: wp.array, particle_torque_in: wp.array,
+                             particle_q_out: wp.array, particle_qd_out: wp.array, particle_omega_out: wp.array,
+                             particle_active_out: wp.array, world_left_domain_out: wp.array) -> None:
+    """:func:`integrate_spheres`, one thread per particle, as the step's stage ``key`` (``solver.launch``)."""
+    solver.launch(key, integrate_spheres, particle_q_out.shape[0], inputs=dict(
+        particles=particles, particle_body=particle_body, integrator=integrator,
+        particle_force_in=particle_force_in, particle_torque_in=particle_torque_in, particle_q_out=particle_q_out,
+        particle_qd_out=particle_qd_out, particle_omega_out=particle_omega_out,
+        particle_active_out=particle_active_out, world_left_domain_out=world_left_domain_out))
+
+
+def launch_find_invalid_particles(device, *, particle_q_in: wp.array, particle_qd_in: wp.array,
+                                  particle_omega_in: wp.array, particle_active_in: wp.array,
+                                  first_invalid_out: wp.array) -> None:
+    """:func:`find_invalid_particles` on ``device``, one thread per particle (a host check between launches,
+    never inside the step)."""
+    wp.launch(find_invalid_particles, particle_q_in.shape[0], device=device,
+              inputs=[particle_q_in, particle_qd_in, particle_omega_in, particle_active_in, first_invalid_out])

@@ -211,3 +211,37 @@ def flag_neighbor_search(
     if not (wp.dot(d, d) <= half_skin * half_skin):
         world_search_flag_out[particle_world[i]] = 1
         search_flag_out[0] = 1
+
+
+# -- launches ----------------------------------------------------------------------------------------------------
+def launch_update_contact_slots(solver, key: str, *, particles: ParticleModel, particle_body: wp.array, skin: float,
+                                grid_in: CellGrid, world_search_flag_in: wp.array,
+                                particle_state_in: ParticleState, slots: ContactSlots,
+                                neighbor_reference_q_out: wp.array, overflow_out: wp.array) -> None:
+    """:func:`update_contact_slots` over the particle ranges, as the step's stage ``key`` (``solver.launch``)."""
+    solver.launch(key, update_contact_slots, particle_body.shape[0], inputs=dict(
+        particles=particles, particle_body=particle_body, skin=skin, grid_in=grid_in,
+        world_search_flag_in=world_search_flag_in, particle_state_in=particle_state_in, slots=slots,
+        neighbor_reference_q_out=neighbor_reference_q_out, overflow_out=overflow_out), split=True)
+
+
+def launch_particle_particle_forces(solver, key: str, *, particles: ParticleModel, contact: ContactTables,
+                                    newton3: int, particle_state_in: ParticleState, slots: ContactSlots,
+                                    particle_force_out: wp.array, particle_torque_out: wp.array,
+                                    particle_contact_count_out: wp.array) -> None:
+    """:func:`particle_particle_forces` over the particle ranges, as the step's stage ``key``."""
+    solver.launch(key, particle_particle_forces, particle_force_out.shape[0], inputs=dict(
+        particles=particles, contact=contact, newton3=newton3, particle_state_in=particle_state_in, slots=slots,
+        particle_force_out=particle_force_out, particle_torque_out=particle_torque_out,
+        particle_contact_count_out=particle_contact_count_out), split=True)
+
+
+def launch_flag_neighbor_search(solver, key: str, *, half_skin: float, particle_world: wp.array,
+                                particle_q_in: wp.array, particle_active_in: wp.array,
+                                neighbor_reference_q_in: wp.array, search_flag_out: wp.array,
+                                world_search_flag_out: wp.array) -> None:
+    """:func:`flag_neighbor_search`, one thread per particle, as the step's stage ``key``."""
+    solver.launch(key, flag_neighbor_search, particle_world.shape[0], inputs=dict(
+        half_skin=half_skin, particle_world=particle_world, particle_q_in=particle_q_in,
+        particle_active_in=particle_active_in, neighbor_reference_q_in=neighbor_reference_q_in,
+        search_flag_out=search_flag_out, world_search_flag_out=world_search_flag_out))

@@ -112,3 +112,15 @@ def particle_plane_contacts(
         add_particle_result(particle_force_out, particle_torque_out, particle_contact_count_out, i, force, torque,
                             count)
     pack_touched_slots(slots, i, touched)
+
+
+# -- launches ----------------------------------------------------------------------------------------------------
+def launch_particle_plane_contacts(solver, key: str, *, particles: ParticleModel, contact: ContactTables,
+                                   planes: Planes, particle_state_in: ParticleState, slots: ContactSlots,
+                                   particle_force_out: wp.array, particle_torque_out: wp.array,
+                                   particle_contact_count_out: wp.array, overflow_out: wp.array) -> None:
+    """:func:`particle_plane_contacts` over the particle ranges, as the step's stage ``key`` (``solver.launch``)."""
+    solver.launch(key, particle_plane_contacts, particle_force_out.shape[0], inputs=dict(
+        particles=particles, contact=contact, planes=planes, particle_state_in=particle_state_in, slots=slots,
+        particle_force_out=particle_force_out, particle_torque_out=particle_torque_out,
+        particle_contact_count_out=particle_contact_count_out, overflow_out=overflow_out), split=True)

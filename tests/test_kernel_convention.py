@@ -292,7 +292,7 @@ def long_functions(path: str, source: str, limit: int = MAX_FUNCTION_LINES) -> l
 AWAITING_SLOTS_BRANCH: set[str] = set()
 # The solver's own stages are launched from warpdem/engine/solver.py, not beside their kernels: a module leaves this
 # set when its launches move into it as launch_… functions (strict, as above).
-LAUNCHED_FROM_THE_SOLVER = {"broadphase", "integrate", "particle_contacts", "plane_contacts"}
+LAUNCHED_FROM_THE_SOLVER: set[str] = set()
 
 
 def _per_module(pending: set[str], reason: str) -> list:

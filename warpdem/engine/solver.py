@@ -9,12 +9,13 @@ import numpy as np
 import warp as wp
 
 from warpdem.errors import CapacityError, ParameterError, SimulationError, check_range
-from warpdem.kernels.broadphase import CellGrid, compute_cell_keys, find_cell_starts
-from warpdem.kernels.integrate import Integrator, find_invalid_particles, integrate_spheres
-from warpdem.kernels.particle_contacts import flag_neighbor_search, particle_particle_forces, update_contact_slots
+from warpdem.kernels.broadphase import CellGrid, launch_compute_cell_keys, launch_find_cell_starts
+from warpdem.kernels.integrate import Integrator, launch_find_invalid_particles, launch_integrate_spheres
+from warpdem.kernels.particle_contacts import (launch_flag_neighbor_search, launch_particle_particle_forces,
+                                               launch_update_contact_slots)
 from warpdem.kernels.contact_law import ParticleModel, ParticleState
 from warpdem.kernels.contact_slots import ContactSlots
-from warpdem.kernels.plane_contacts import Planes, particle_plane_contacts
+from warpdem.kernels.plane_contacts import Planes, launch_particle_plane_contacts
 from warpdem.engine.timestep import DEFAULT_IMPACT_SPEED, TimeStepAdvice
 from warpdem.engine.types import Model, State
 
@@ -250,13 +251,12 @@ class Solver:
     def _broad_phase(self):
         m, s = self.model, self.state
         n = m.particle_count
-        self.launch("cell_keys", compute_cell_keys, n, inputs=dict(
-            particle_world=m.particle_world,
+        launch_compute_cell_keys(
+            self, "cell_keys", particle_world=m.particle_world,
             grid_in=self._grid, particle_q_in=s.particle_q, particle_active_in=s.particle_active,
-            cell_key_out=self._grid.sorted_key, cell_particle_out=self._grid.sorted_particle))
+            cell_key_out=self._grid.sorted_key, cell_particle_out=self._grid.sorted_particle)
         self._run("sort", lambda: wp.utils.radix_sort_pairs(self.keys, self.values, n, 0, self._sort_bits))
-        self.launch("cell_starts", find_cell_starts, n, inputs=dict(
-            grid_in=self._grid, cell_start_out=self._grid.cell_start))
+        launch_find_cell_starts(self, "cell_starts", grid_in=self._grid, cell_start_out=self._grid.cell_start)
 
     def _flag_neighbor_search(self):
         """With a skin: flag each world in which a particle moved more than skin / 2 since its last search, and
@@ -266,11 +266,11 @@ class Solver:
         m, s = self.model, self.state
         self.search_flag.zero_()
         self.world_search_flag.zero_()
-        self.launch("neighbor_flag", flag_neighbor_search, m.particle_count, inputs=dict(
-            half_skin=0.5 * self.skin, particle_world=m.particle_world,
+        launch_flag_neighbor_search(
+            self, "neighbor_flag", half_skin=0.5 * self.skin, particle_world=m.particle_world,
             particle_q_in=s.particle_q, particle_active_in=s.particle_active,
             neighbor_reference_q_in=s.neighbor_reference_q,
-            search_flag_out=self.search_flag, world_search_flag_out=self.world_search_flag))
+            search_flag_out=self.search_flag, world_search_flag_out=self.world_search_flag)
 
     def _search(self):
         self._broad_phase()
@@ -278,11 +278,11 @@ class Solver:
 
     def _contact_search(self):
         m, s = self.model, self.state
-        self.launch("contact_slots", update_contact_slots, m.particle_count, inputs=dict(
-            particles=self.particle_model, particle_body=m.particle_body, skin=self.skin,
+        launch_update_contact_slots(
+            self, "contact_slots", particles=self.particle_model, particle_body=m.particle_body, skin=self.skin,
             grid_in=self._grid, world_search_flag_in=self.world_search_flag, particle_state_in=self.particle_state,
             slots=self._contact_slots,
-            neighbor_reference_q_out=s.neighbor_reference_q, overflow_out=self.overflow), split=True)
+            neighbor_reference_q_out=s.neighbor_reference_q, overflow_out=self.overflow)
 
     def _particle_forces(self):
         s = self.state
@@ -290,32 +290,29 @@ class Solver:
             s.particle_force.zero_()
             s.particle_torque.zero_()
             s.particle_contact_count.zero_()
-        self.launch("particle_forces", particle_particle_forces, self.model.particle_count, inputs=dict(
-            particles=self.particle_model, contact=self.contact_tables, newton3=int(self.newton3),
-            particle_state_in=self.particle_state,
-            slots=self._contact_slots,
+        launch_particle_particle_forces(
+            self, "particle_forces", particles=self.particle_model, contact=self.contact_tables,
+            newton3=int(self.newton3), particle_state_in=self.particle_state, slots=self._contact_slots,
             particle_force_out=s.particle_force, particle_torque_out=s.particle_torque,
-            particle_contact_count_out=s.particle_contact_count), split=True)
+            particle_contact_count_out=s.particle_contact_count)
 
     def _plane_contacts(self):
         m, s = self.model, self.state
         if m.plane_count == 0:
             return
-        self.launch("plane_contacts", particle_plane_contacts, m.particle_count, inputs=dict(
-            particles=self.particle_model, contact=self.contact_tables, planes=self._planes,
-            particle_state_in=self.particle_state,
-            slots=self._wall_slots,
+        launch_particle_plane_contacts(
+            self, "plane_contacts", particles=self.particle_model, contact=self.contact_tables, planes=self._planes,
+            particle_state_in=self.particle_state, slots=self._wall_slots,
             particle_force_out=s.particle_force, particle_torque_out=s.particle_torque,
-            particle_contact_count_out=s.particle_contact_count, overflow_out=self.overflow), split=True)
+            particle_contact_count_out=s.particle_contact_count, overflow_out=self.overflow)
 
     def _integrate(self):
         m, s = self.model, self.state
-        self.launch("integrate", integrate_spheres, m.particle_count, inputs=dict(
-            particles=self.particle_model, particle_body=m.particle_body, integrator=self._integrator,
-            particle_force_in=s.particle_force, particle_torque_in=s.particle_torque,
+        launch_integrate_spheres(
+            self, "integrate", particles=self.particle_model, particle_body=m.particle_body,
+            integrator=self._integrator, particle_force_in=s.particle_force, particle_torque_in=s.particle_torque,
             particle_q_out=s.particle_q, particle_qd_out=s.particle_qd, particle_omega_out=s.particle_omega,
-            particle_active_out=s.particle_active,
-            world_left_domain_out=s.world_left_domain))
+            particle_active_out=s.particle_active, world_left_domain_out=s.world_left_domain)
 
     def _extensions(self, phase: str) -> None:
         """Run ``phase`` (before_contacts, contacts, after_integrate) of every extra stage; while
@@ -434,9 +431,9 @@ class Solver:
         n = self.model.particle_count
         self.first_invalid.fill_(n)
         s = self.state
-        wp.launch(find_invalid_particles, n, device=self.device, inputs=kernel_arguments(find_invalid_particles, dict(
-            particle_q_in=s.particle_q, particle_qd_in=s.particle_qd, particle_omega_in=s.particle_omega,
-            particle_active_in=s.particle_active, first_invalid_out=self.first_invalid)))
+        launch_find_invalid_particles(
+            self.device, particle_q_in=s.particle_q, particle_qd_in=s.particle_qd, particle_omega_in=s.particle_omega,
+            particle_active_in=s.particle_active, first_invalid_out=self.first_invalid)
         for ext in self.model.extensions:
             ext.check(self)
         bad = int(self.first_invalid.numpy()[0])

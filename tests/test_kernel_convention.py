@@ -326,9 +326,9 @@ def test_every_warp_kernel_lives_in_kernels():
     assert not found, "\n".join(found)
 
 
-def test_no_function_over_80_lines_in_kernels_and_engine():
+def test_no_function_over_80_lines_anywhere_in_the_package():
     found = []
-    for folder in ("kernels", "warpdem/engine"):
+    for folder in ("kernels", "warpdem", "scenes", "calibration"):
         for path in sorted((ROOT / folder).rglob("*.py")):
             found += long_functions(str(path.relative_to(ROOT)), path.read_text())
     assert not found, "\n".join(found)

@@ -229,14 +229,14 @@ def check_shared(worlds, keys) -> None:
             raise ParameterError(key, sorted(values, key=str), "one value for every world of a batch")
 
 
-def parse_assignment(text: str) -> tuple[str, str]:
-    """Split one ``--set`` argument ``key=value`` into its key and its (string) value."""
+def parse_assignment(text: str, flag: str = "--set") -> tuple[str, str]:
+    """Split one ``key=value`` argument of ``flag`` (``--set``, ``--predict``) into its key and its string value."""
     if "=" not in text:
-        raise ParameterError("--set", text, "key=value (e.g. grooves=6)")
+        raise ParameterError(flag, text, "key=value (e.g. grooves=6)")
     key, value = text.split("=", 1)
     key = key.strip()
     if not key:
-        raise ParameterError("--set", text, "key=value with a non-empty key")
+        raise ParameterError(flag, text, "key=value with a non-empty key")
     return key, value.strip()
 
 

@@ -45,6 +45,8 @@ BAD = [
      ["not found", "did you mean 'table20_soilbin_cells.csv'"]),
     ("gap-no-data", ["gap", "diagnose"], ["--real = 'none'", "--study"]),
     ("gap-seeds", ["gap", "diagnose", "--real", TABLE20, "--seeds", "3"], ["--seeds = 3", ">= 5"]),
+    ("gap-grid", ["gap", "diagnose", "--real", TABLE20, "--grid", "0"], ["--grid = 0", "[3, 50]"]),
+    ("gap-predict", ["gap", "diagnose", "--real", TABLE20, "--predict", "foo"], ["--predict = 'foo'", "key=value"]),
     ("gap-preset", ["gap", "diagnose", "--real", TABLE20, "--preset", "tiyn"], ["did you mean 'tiny'"]),
     ("gap-scene", ["gap", "diagnose", "--real", TABLE20, "--scene", "meterign"], ["did you mean 'metering'"]),
     ("gap-effect", ["gap", "diagnose", "--real", TABLE20, "--effects", "cohesoin"], ["did you mean 'cohesion'"]),

@@ -174,11 +174,11 @@ def _check_real_path(path) -> None:
         raise ParameterError("--real", str(path), "an existing measured-data CSV file (not found)", hint)
 
 
-def _parse_sets(items) -> dict:
+def _parse_sets(items, flag: str = "--set") -> dict:
     from warpdem.scenes.params import parse_assignment
     from warpdem.calibration.gap.data import _coerce
 
-    return {k: _coerce(v) for k, v in (parse_assignment(t) for t in items)}
+    return {k: _coerce(v) for k, v in (parse_assignment(t, flag) for t in items)}
 
 
 def predict(scene, preset, condition: dict, seeds, effect_setting, device=None, overrides=None) -> dict:
@@ -355,6 +355,9 @@ def parse_heldout(text: str, count: int) -> list[int]:
     return [n - 1 for n in numbers]
 
 
+MIN_GRID, MAX_GRID = 3, 50  # --grid: prior points along one parameter (a quadratic needs 3; 50 is a campaign)
+
+
 def _diagnose(args) -> int:
     """``warpdem gap diagnose``: every input checked before anything is written, then the runs (resumable from
     the store), then the report."""
@@ -364,6 +367,9 @@ def _diagnose(args) -> int:
     cv = parse_measurement_cv(args.measurement_cv)
     if args.seeds < 5:
         raise ParameterError("--seeds", args.seeds, "an integer >= 5 (the ledger needs a seed spread)")
+    if not MIN_GRID <= args.grid <= MAX_GRID:
+        raise ParameterError("--grid", args.grid, f"an integer in [{MIN_GRID}, {MAX_GRID}] (a candidate's quadratic "
+                             f"response surface needs {MIN_GRID} points along each parameter)")
     real = _read_real_data(args)
     scene = _data_scene(args, real)
     conditions = [c for s, c in real.conditions() if s == scene.name]
@@ -377,7 +383,7 @@ def _diagnose(args) -> int:
     catalogue(scene, args.preset, conditions, effects, parameters, overrides)  # a bad key fails before the runs
     target = None
     if args.predict is not None:
-        target = dict(STUDY_OPTIMUM) if args.predict in ([], ["optimum"]) else _parse_sets(args.predict)
+        target = dict(STUDY_OPTIMUM) if args.predict in ([], ["optimum"]) else _parse_sets(args.predict, "--predict")
         scene.resolve({**target, **(overrides or {})}, preset=args.preset)  # a bad key fails before the runs
     t0 = time.perf_counter()
     ran = _run_stored(args, scene, conditions, real, heldout, effects, parameters, overrides, cv)

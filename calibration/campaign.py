@@ -65,7 +65,7 @@ from warpdem.engine.types import array_bytes
 from warpdem.errors import ParameterError, WarpDEMError
 from warpdem.scenes.params import did_you_mean, flatten_table
 from warpdem.scenes.progress import Progress
-from warpdem.scenes.scene import get_scene
+from warpdem.scenes.scene import batch_wide_parameters, get_scene
 
 DESIGN_KINDS = ("pb", "bbd", "ccd", "full_factorial", "steepest_ascent", "table")
 
@@ -340,9 +340,14 @@ def auto_batch_size(campaign: Campaign, task_count: int, device=None) -> int:
     return max(1, min(fit, task_count))
 
 
-def batches(tasks: list[Task], size: int) -> list[list[Task]]:
-    """Consecutive groups of at most ``size`` tasks."""
-    return [tasks[i: i + size] for i in range(0, len(tasks), size)]
+def batches(tasks: list[Task], size: int, shared: tuple[str, ...] = ()) -> list[list[Task]]:
+    """Groups of at most ``size`` consecutive tasks among those that agree in the parameters ``shared`` (a
+    scene's batch-wide parameters, :func:`warpdem.scenes.scene.batch_wide_parameters`: a factor such as the
+    stiffness scale gives one build per level)."""
+    alike: dict[tuple, list[Task]] = {}
+    for t in tasks:
+        alike.setdefault(tuple(str(t.params.get(k)) for k in shared), []).append(t)
+    return [group[i: i + size] for group in alike.values() for i in range(0, len(group), size)]
 
 
 # --- the campaign loop -----------------------------------------------------------------------------------------
@@ -499,7 +504,7 @@ def run_campaign(campaign: Campaign, store: CampaignStore | str | Path, executor
             workers = executor.worker_count()
             if campaign.batch_size is None and workers > 1:  # every worker (GPU) gets a share of the rows
                 size = min(size, -(-len(rest) // workers))
-            groups += batches(rest, size)
+            groups += batches(rest, size, batch_wide_parameters(get_scene(campaign.scene)))
         stopped = []
         if groups:
             count = sum(len(g) for g in groups)

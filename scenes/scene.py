@@ -20,6 +20,7 @@ Running a scene (the loop, its progress, frames and the run folder) is :mod:`war
 from __future__ import annotations
 
 import importlib
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -173,6 +174,14 @@ SCENES = {
     "metering": "warpdem.scenes.metering",
 }
 """Scene name -> the module holding its ``SCENE`` (imported on first use by :func:`get_scene`)."""
+
+
+def batch_wide_parameters(scene: Scene) -> tuple[str, ...]:
+    """Parameters every world of one build of ``scene`` must share: its module's ``SHARED`` (one material table,
+    one run length), the rolling law and the time step. Worlds that differ in one of them are built apart (the
+    gap runner and the DOE campaigns group them so)."""
+    shared = getattr(sys.modules.get(type(scene).__module__), "SHARED", ())
+    return tuple(dict.fromkeys((*shared, "rolling_model", "dt")))
 
 
 def get_scene(name: str) -> Scene:

@@ -269,3 +269,24 @@ def test_executors_do_not_import_the_campaign_module():
     names += [n.module or "" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)]
     names += [f"{n.module}.{a.name}" for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) for a in n.names]
     assert not [n for n in names if n.startswith("warpdem.calibration.campaign")], names
+
+
+def test_a_factor_every_world_of_a_build_must_share_gives_one_batch_per_level():
+    """A repose DOE over the stiffness scale (one material table per build): its batches split by level instead
+    of failing at the build with 'one value for every world of a batch'; other rows still fill a batch."""
+    from warpdem.scenes.scene import batch_wide_parameters, get_scene
+
+    c = cp.campaign_from_dict({
+        "name": "repose-stiffness", "scene": "repose", "preset": "tiny", "device": "cpu",
+        "responses": ["repose_angle_deg"], "seeds_per_row": 2, "design": {"kind": "full_factorial", "levels": 2},
+        "factors": [{"name": "stiffness_scale", "low": 0.005, "high": 0.01},
+                    {"name": "pair.fertilizer.fertilizer.sliding_friction", "low": 0.3, "high": 0.6}]})
+    shared = batch_wide_parameters(get_scene("repose"))
+    assert "stiffness_scale" in shared and "dt" in shared
+    tasks = c.tasks()
+    groups = cp.batches(tasks, 16, shared)
+    assert sorted(len(g) for g in groups) == [4, 4]  # 2 levels x (2 friction levels x 2 seeds)
+    assert all(len({t.params["stiffness_scale"] for t in g}) == 1 for g in groups)
+    assert sorted((t.row, t.seed) for g in groups for t in g) == sorted((t.row, t.seed) for t in tasks)
+    assert [len(g) for g in cp.batches(tasks, 3, shared)] == [3, 1, 3, 1]
+    assert [len(g) for g in cp.batches(tasks, 3)] == [3, 3, 2]  # nothing shared: consecutive groups

@@ -26,10 +26,11 @@ from warpdem.errors import ParameterError
 
 
 def batch_keys(scene) -> tuple[str, ...]:
-    """Parameters a scene needs equal in every world of one build (its module's ``SHARED``, the rolling model
-    and the time step): worlds differing in them are built separately."""
-    shared = getattr(sys.modules.get(type(scene).__module__), "SHARED", ())
-    return tuple(dict.fromkeys((*shared, "rolling_model", "dt")))
+    """Parameters a scene needs equal in every world of one build (:func:`warpdem.scenes.scene.
+    batch_wide_parameters`): worlds differing in them are built separately."""
+    from warpdem.scenes.scene import batch_wide_parameters
+
+    return batch_wide_parameters(scene)
 
 
 def split_variant(variant) -> tuple[dict, dict]:

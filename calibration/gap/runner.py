@@ -11,6 +11,7 @@ in worker processes, and says how far it is.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import os
 import sys
@@ -78,6 +79,47 @@ def simulate(scene, preset: str, conditions: list[dict], seeds: list[int], varia
         for (vi, c, si, _, params, _), r in zip(group, scene.measure(sim)):
             out[vi][c][si] = selected(scene.name, flatten_results({**r, **derived(scene.name, params, r)}))
     return out
+
+
+def prior_extremes(candidate) -> list[dict]:
+    """The corners of a candidate's prior (each parameter at its low and high end; every choice of a discrete
+    one): where a parameter that sets the time step takes it furthest."""
+    if getattr(candidate, "discrete", False):
+        return candidate.prior_grid(2)
+    params = getattr(candidate, "params", None)
+    if params and all(hasattr(q, "lo") and hasattr(q, "hi") for q in params):
+        return [dict(zip([q.name for q in params], corner))
+                for corner in itertools.product(*[(float(q.lo), float(q.hi)) for q in params])]
+    grid = candidate.prior_grid(2)
+    return [grid[0], grid[-1]]
+
+
+def diagnosis_dt(scene, preset: str, conditions: list[dict], catalogue: dict,
+                 overrides: dict | None = None) -> float | None:
+    """One time step for every run of a diagnosis, so that no world's result depends on the worlds it is built
+    with (a batch shares one step, and drop, incline and repose take theirs from the batch's tallest drop and
+    stiffest plate; DOE campaigns do the same, :func:`warpdem.calibration.campaign.campaign_dt`): the smallest
+    step a one-world probe build (CPU, nothing stepped) gets at any condition, unmodified or at a corner of any
+    candidate's prior. None — the scene's own rule stands — where the scene has no ``dt``, ``overrides`` sets it,
+    or the probes that one build could hold (equal in :func:`batch_keys`) all get the same step already (the
+    metering device: its step follows from the size distribution and the batch-wide stiffness)."""
+    from warpdem.calibration.gap.parameters import scene_values
+
+    if "dt" not in scene.params.specs or (overrides or {}).get("dt") is not None:
+        return None
+    keys = batch_keys(scene)
+    steps: dict[tuple, set] = {}
+    variants = [None] + [{name: point} for name, cand in catalogue.items() for point in prior_extremes(cand)]
+    for variant in variants:
+        effects, hypotheses = split_variant(variant)
+        for cond in conditions:
+            base = {**cond, **(overrides or {})}
+            params = scene.resolve({**base, **scene_values(scene, preset, base, hypotheses)}, preset=preset)
+            sim = build_with_effects(scene, [params], [0], "cpu", [effects or None])
+            steps.setdefault(tuple(str(params.values.get(k)) for k in keys), set()).add(float(sim.solver.dt))
+    if all(len(dts) == 1 for dts in steps.values()):
+        return None
+    return min(min(dts) for dts in steps.values())
 
 
 def worker_processes(device, workers: int) -> dict[str, dict]:

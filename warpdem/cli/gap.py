@@ -106,7 +106,9 @@ def register(parser) -> None:
     d.add_argument("--out", default="gap-report", metavar="DIR",
                    help="output folder for report.md, report.json, waterfall.png (default: %(default)s)")
     d.add_argument("--no-plot", action="store_true", help="do not draw waterfall.png (no matplotlib needed)")
-    _store_arguments(d, f"OUT/{DEFAULT_STORE}, so the same command resumes")
+    _store_arguments(d, f"OUT/{DEFAULT_STORE}, so the same command resumes",
+                     f"{DEFAULT_CHUNK_WORLDS['cpu']} on the CPU, {DEFAULT_CHUNK_WORLDS['cuda']} on CUDA: every run "
+                     "has one time step, so the chunks do not change a result")
     s = sub.add_parser("selftest", help="withheld-cause check on synthetic data (nulls, effects, parameter errors)",
                        description=SELFTEST_HELP)
     s.add_argument("--scene", default="drop", help=" | ".join(SCENES) + " | all: a scene whose declaration has a selftest "
@@ -125,14 +127,18 @@ def register(parser) -> None:
     o.add_argument("scene", help="drop | incline | repose | metering")
 
 
-def _store_arguments(p, default: str = "none") -> None:
+DEFAULT_CHUNK_WORLDS = {"cpu": 60, "cuda": 240}
+"""``gap diagnose``'s worlds per batched build without --chunk-worlds: a stop loses at most one chunk."""
+
+
+def _store_arguments(p, default: str = "none", default_chunk: str = "all of a stage at once") -> None:
     p.add_argument("--store", default=None, metavar="FILE",
                    help="SQLite file keeping every finished batch of runs: the same command started again with it "
                         f"(after Ctrl-C, a wall-time limit or a kill) simulates only what it had not finished "
                         f"(default: {default})")
     p.add_argument("--chunk-worlds", type=int, default=None, metavar="N",
-                   help="at most N worlds per batched build (default: all of a stage at once); with --store, what "
-                        "a stop loses is at most one chunk")
+                   help=f"at most N worlds per batched build (default: {default_chunk}); with a store, what a "
+                        "stop loses is at most one chunk")
     p.add_argument("--workers", type=int, default=1, metavar="N",
                    help="simulate in N processes at once (default 1): on the CPU one core each (a Warp CPU kernel "
                         "uses one thread), on CUDA one GPU each")
@@ -380,7 +386,8 @@ def _diagnose(args) -> int:
     if args.parameters is not None:
         parameters = [] if args.parameters.strip() == "none" else [p.strip() for p in args.parameters.split(",")
                                                                    if p.strip()]
-    catalogue(scene, args.preset, conditions, effects, parameters, overrides)  # a bad key fails before the runs
+    cat = catalogue(scene, args.preset, conditions, effects, parameters, overrides)  # a bad key fails before runs
+    overrides = _one_time_step(scene, args.preset, conditions, cat, overrides)
     target = None
     if args.predict is not None:
         target = dict(STUDY_OPTIMUM) if args.predict in ([], ["optimum"]) else _parse_sets(args.predict, "--predict")
@@ -446,6 +453,29 @@ def _chosen_effects(text: str, scene_name: str) -> list[str]:
     return effects
 
 
+def _one_time_step(scene, preset, conditions, cat, overrides):
+    """``overrides`` with the diagnosis' one time step (:func:`warpdem.calibration.gap.runner.diagnosis_dt`), said
+    on the console; unchanged where the scene's own step already depends on nothing a build's worlds differ in."""
+    from warpdem.calibration.gap.runner import diagnosis_dt
+
+    dt = diagnosis_dt(scene, preset, conditions, cat, overrides)
+    if dt is None:
+        return overrides
+    print(f"gap diagnose: every run at dt = {dt:.4g} s, the smallest step of any condition at any corner of a "
+          "candidate's prior (a build's worlds share one step: so no result depends on the worlds beside it)",
+          file=sys.stderr)
+    return {**(overrides or {}), "dt": dt}
+
+
+def _chunk_worlds(args) -> int:
+    """--chunk-worlds, else :data:`DEFAULT_CHUNK_WORLDS` for the device."""
+    if args.chunk_worlds is not None:
+        return args.chunk_worlds
+    from warpdem.engine.builder import resolve_device
+
+    return DEFAULT_CHUNK_WORLDS["cuda" if resolve_device(args.device).is_cuda else "cpu"]
+
+
 def _run_stored(args, scene, conditions, real, heldout, effects, parameters, overrides, cv):
     """The diagnosis' runs through the store (``--store``, else ``--out``/runs.sqlite): (Diagnosis, raw), or None
     when interrupted (what finished is kept; the same command resumes). Only now is anything written."""
@@ -461,7 +491,7 @@ def _run_stored(args, scene, conditions, real, heldout, effects, parameters, ove
     runner = None
     try:
         with Runner(scene, args.preset, conditions, list(range(args.seeds)), args.device, overrides, store,
-                    args.chunk_worlds, say, args.workers) as runner:
+                    _chunk_worlds(args), say, args.workers) as runner:
             if runner.loaded:
                 say(f"gap diagnose: {runner.loaded} worlds read back from the store {store_path} (a run of the same "
                     "conditions, seeds and settings); delete it to simulate afresh")
@@ -469,8 +499,7 @@ def _run_stored(args, scene, conditions, real, heldout, effects, parameters, ove
                                  args.grid, args.device, overrides, parameters=parameters, runner=runner, cv=cv)
     except KeyboardInterrupt:
         kept = (runner.runs + runner.loaded) if runner is not None else 0
-        lost = "" if args.chunk_worlds else (" (the stage that was running starts again: --chunk-worlds N keeps a "
-                                             "stage's finished chunks of N worlds)")
+        lost = f" (of the chunk that was running, at most {_chunk_worlds(args)} worlds, nothing is kept)"
         say(f"\ngap diagnose: interrupted; {kept} finished worlds are kept in {store_path}{lost}. The same command "
             "resumes, simulating only the rest:\n" + shlex.join(["warpdem", *getattr(args, "argv", sys.argv[1:])]))
         return None

@@ -185,7 +185,10 @@ class Pipeline:
         scene, why = _scene(repose.NAME)
         if scene is None:
             return {"skipped": why}
-        response = "repose_angle_deg"
+        # the study read its 22.57° (and its EDEM piles) with an angle tool on a side image: the chord from the
+        # pile's edge to its apex, the scene's cone reading (in the study's cylinder at its verification point it
+        # gives EDEM's three runs within 0.1°; the flank fit reads 4.5° more)
+        response = "cone_angle_deg"
         factors, labels, left_out = [], {}, []
         for label, names, lo, hi in TABLE6_FACTORS:
             name = next((n for n in names if n.startswith("pair.") or n in scene.params), None)
@@ -232,7 +235,7 @@ class Pipeline:
             ttest = {"t": tt.t, "df": tt.df, "p": tt.p, "t_critical": tt.t_critical, "significant": tt.significant}
         except ParameterError as err:  # e.g. identical runs of a deterministic scene
             ttest = {"error": str(err)}
-        return {"factors_left_out": left_out, "pb": stats, "chosen": [s["factor"] for s in chosen],
+        return {"response": response, "factors_left_out": left_out, "pb": stats, "chosen": [s["factor"] for s in chosen],
                 "path": {"natural": nat.tolist(), "angle_deg": angles.tolist(), "best_run": best + 1},
                 "bbd_factors": [{"name": f.name, "low": f.low, "high": f.high} for f in bbd_f],
                 "bbd_r2": sfit.r2, "predicted_deg": opt.value, "calibrated": {**calibrated, **centre},
@@ -347,6 +350,9 @@ def report_markdown(results: dict, fits: dict, out: Path) -> str:
         r = st["repose"]
         if not _heading(L, "2. Angle of repose (PB → steepest ascent → BBD → 22.57° → verification)", r,
                         " Later stages use Table 13's fertilizer contacts."):
+            if r.get("response") == "cone_angle_deg":
+                L += ["Response: `cone_angle_deg`, the cone reading (atan of the pile's height over its base radius: "
+                      "the chord the study's angle tool drew on a side image).", ""]
             if r["factors_left_out"]:
                 L += ["Left out of the PB design: " + "; ".join(r["factors_left_out"]), ""]
             L += ["| factor | effect [deg] | p |", "|---|---|---|"]

@@ -65,7 +65,7 @@ from warpdem.engine.types import array_bytes
 from warpdem.errors import ParameterError, WarpDEMError
 from warpdem.scenes.params import did_you_mean, flatten_table
 from warpdem.scenes.progress import Progress
-from warpdem.scenes.scene import batch_wide_parameters, get_scene
+from warpdem.scenes.scene import batch_key, batch_wide_parameters, get_scene
 
 DESIGN_KINDS = ("pb", "bbd", "ccd", "full_factorial", "steepest_ascent", "table")
 
@@ -346,7 +346,7 @@ def batches(tasks: list[Task], size: int, shared: tuple[str, ...] = ()) -> list[
     stiffness scale gives one build per level)."""
     alike: dict[tuple, list[Task]] = {}
     for t in tasks:
-        alike.setdefault(tuple(str(t.params.get(k)) for k in shared), []).append(t)
+        alike.setdefault(batch_key(t.params, shared), []).append(t)
     return [group[i: i + size] for group in alike.values() for i in range(0, len(group), size)]
 
 

@@ -184,6 +184,12 @@ def batch_wide_parameters(scene: Scene) -> tuple[str, ...]:
     return tuple(dict.fromkeys((*shared, "rolling_model", "dt")))
 
 
+def batch_key(values, keys: tuple[str, ...]) -> tuple:
+    """The values of ``keys`` (:func:`batch_wide_parameters`) in a world's parameters ``values`` as one key:
+    worlds with equal keys may share a build."""
+    return tuple(str(values.get(k)) for k in keys)
+
+
 def get_scene(name: str) -> Scene:
     """The scene object of ``name`` (its module's ``SCENE``)."""
     if name not in SCENES:

@@ -43,8 +43,9 @@ import numpy as np
 
 from warpdem.calibration.gap.data import RealData
 from warpdem.calibration.gap.runner import (CODE_PACKAGES, PROGRESS_EVERY_S, Runner, _simulate_in_worker,
-                                            _start_worker, batch_keys, code_fingerprint, loaded_code,
-                                            simulate, split_variant, stage_label, variant_key, worker_processes)
+                                            _start_worker, batch_keys, code_fingerprint, loaded_code, simulate,
+                                            split_variant, stage_label, variant_key, with_one_time_step,
+                                            worker_processes)
 from warpdem.calibration.gap.search import (ALIAS_CORRELATION, BOOTSTRAP, FINE_ROUNDS, LATTICE, MIN_SHRINK,
                                             SENSITIVITY_FACTORS, VERDICTS, Candidate, Diagnosis, Surrogate,
                                             accepted, alias_groups, cv_sensitivity, diagnose, diagnosis_steps,
@@ -80,7 +81,9 @@ def run_diagnosis(scene, preset: str, conditions: list[dict], real: RealData, he
 
     cat = make_catalogue(scene, preset, conditions, effects, parameters, overrides)
     grids = prior_grids(cat, grid_points)
-    runner = runner or Runner(scene, preset, conditions, seeds, device, overrides)
+    if runner is None:  # a Runner passed in carries its own overrides (the CLI gives it the one step too)
+        runner = Runner(scene, preset, conditions, seeds, device,
+                        with_one_time_step(scene, preset, conditions, cat, overrides))
     rows = measured_rows(scene.name, conditions, real, heldout, observables, cv=cv)
     # the unmodified model first (one batch), so a preset that measures nothing stops before the candidates run
     check_measured(scene.name, preset, conditions, runner.results([None])[0], {o for _, o in rows.keys})

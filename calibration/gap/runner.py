@@ -24,14 +24,20 @@ from warpdem.calibration.gap.effects import EFFECTS, build_with_effects
 from warpdem.calibration.gap.ledger import flatten_results
 from warpdem.calibration.gap.statistics import sim_matrix
 from warpdem.errors import ParameterError
+from warpdem.scenes.scene import batch_key, batch_wide_parameters
 
 
-def batch_keys(scene) -> tuple[str, ...]:
-    """Parameters a scene needs equal in every world of one build (:func:`warpdem.scenes.scene.
-    batch_wide_parameters`): worlds differing in them are built separately."""
-    from warpdem.scenes.scene import batch_wide_parameters
+batch_keys = batch_wide_parameters
+"""Parameters a scene needs equal in every world of one build: worlds differing in them are built separately."""
 
-    return batch_wide_parameters(scene)
+
+def world_params(scene, preset: str, condition: dict, overrides: dict | None, hypotheses: dict):
+    """The resolved parameters of one world: ``condition`` with ``overrides`` over it and the variant's
+    ``hypotheses`` (re-fits, shared factors, set-up values) turned into scene parameters over both."""
+    from warpdem.calibration.gap.parameters import scene_values
+
+    base = {**condition, **(overrides or {})}
+    return scene.resolve({**base, **scene_values(scene, preset, base, hypotheses)}, preset=preset)
 
 
 def split_variant(variant) -> tuple[dict, dict]:
@@ -57,19 +63,16 @@ def simulate(scene, preset: str, conditions: list[dict], seeds: list[int], varia
     from warpdem.calibration.gap.observables import derived, selected
     from warpdem.scenes.run import advance
 
-    from warpdem.calibration.gap.parameters import scene_values
-
     jobs = []
     for vi, variant in enumerate(variants):
         effects, hypotheses = split_variant(variant)
         for c, cond in enumerate(conditions):
-            base = {**cond, **(overrides or {})}
-            params = scene.resolve({**base, **scene_values(scene, preset, base, hypotheses)}, preset=preset)
+            params = world_params(scene, preset, cond, overrides, hypotheses)
             jobs += [(vi, c, si, int(s), params, effects or None) for si, s in enumerate(seeds)]
     keys = batch_keys(scene)
     groups: dict[tuple, list] = {}
     for job in jobs:
-        groups.setdefault(tuple(str(job[4].values.get(k)) for k in keys), []).append(job)
+        groups.setdefault(batch_key(job[4].values, keys), []).append(job)
     out = [[[None] * len(seeds) for _ in conditions] for _ in variants]
     done = 0
     for group in groups.values():
@@ -103,8 +106,6 @@ def diagnosis_dt(scene, preset: str, conditions: list[dict], catalogue: dict,
     candidate's prior. None — the scene's own rule stands — where the scene has no ``dt``, ``overrides`` sets it,
     or the probes that one build could hold (equal in :func:`batch_keys`) all get the same step already (the
     metering device: its step follows from the size distribution and the batch-wide stiffness)."""
-    from warpdem.calibration.gap.parameters import scene_values
-
     if "dt" not in scene.params.specs or (overrides or {}).get("dt") is not None:
         return None
     keys = batch_keys(scene)
@@ -113,13 +114,25 @@ def diagnosis_dt(scene, preset: str, conditions: list[dict], catalogue: dict,
     for variant in variants:
         effects, hypotheses = split_variant(variant)
         for cond in conditions:
-            base = {**cond, **(overrides or {})}
-            params = scene.resolve({**base, **scene_values(scene, preset, base, hypotheses)}, preset=preset)
+            params = world_params(scene, preset, cond, overrides, hypotheses)
             sim = build_with_effects(scene, [params], [0], "cpu", [effects or None])
-            steps.setdefault(tuple(str(params.values.get(k)) for k in keys), set()).add(float(sim.solver.dt))
+            steps.setdefault(batch_key(params.values, keys), set()).add(float(sim.solver.dt))
     if all(len(dts) == 1 for dts in steps.values()):
         return None
     return min(min(dts) for dts in steps.values())
+
+
+def with_one_time_step(scene, preset: str, conditions: list[dict], catalogue: dict, overrides: dict | None,
+                       say=None) -> dict | None:
+    """``overrides`` with the diagnosis' one time step (:func:`diagnosis_dt`), said through ``say``; unchanged
+    where the scene's own step already depends on nothing a build's worlds differ in."""
+    dt = diagnosis_dt(scene, preset, conditions, catalogue, overrides)
+    if dt is None:
+        return overrides
+    if say is not None:
+        say(f"gap diagnose: every run at dt = {dt:.4g} s, the smallest step of any condition at any corner of a "
+            "candidate's prior (a build's worlds share one step: so no result depends on the worlds beside it)")
+    return {**(overrides or {}), "dt": dt}
 
 
 def worker_processes(device, workers: int) -> dict[str, dict]:

@@ -368,6 +368,7 @@ def _diagnose(args) -> int:
     """``warpdem gap diagnose``: every input checked before anything is written, then the runs (resumable from
     the store), then the report."""
     from warpdem.calibration.gap.parameters import catalogue
+    from warpdem.calibration.gap.runner import with_one_time_step
 
     _check_chunk(args)
     cv = parse_measurement_cv(args.measurement_cv)
@@ -387,7 +388,8 @@ def _diagnose(args) -> int:
         parameters = [] if args.parameters.strip() == "none" else [p.strip() for p in args.parameters.split(",")
                                                                    if p.strip()]
     cat = catalogue(scene, args.preset, conditions, effects, parameters, overrides)  # a bad key fails before runs
-    overrides = _one_time_step(scene, args.preset, conditions, cat, overrides)
+    overrides = with_one_time_step(scene, args.preset, conditions, cat, overrides,
+                                   lambda m: print(m, file=sys.stderr))
     target = None
     if args.predict is not None:
         target = dict(STUDY_OPTIMUM) if args.predict in ([], ["optimum"]) else _parse_sets(args.predict, "--predict")
@@ -451,20 +453,6 @@ def _chosen_effects(text: str, scene_name: str) -> list[str]:
             raise ParameterError("--effects", e, f"effects of scene {scene_name!r}: " + ", ".join(offered),
                                  did_you_mean(e, offered))
     return effects
-
-
-def _one_time_step(scene, preset, conditions, cat, overrides):
-    """``overrides`` with the diagnosis' one time step (:func:`warpdem.calibration.gap.runner.diagnosis_dt`), said
-    on the console; unchanged where the scene's own step already depends on nothing a build's worlds differ in."""
-    from warpdem.calibration.gap.runner import diagnosis_dt
-
-    dt = diagnosis_dt(scene, preset, conditions, cat, overrides)
-    if dt is None:
-        return overrides
-    print(f"gap diagnose: every run at dt = {dt:.4g} s, the smallest step of any condition at any corner of a "
-          "candidate's prior (a build's worlds share one step: so no result depends on the worlds beside it)",
-          file=sys.stderr)
-    return {**(overrides or {}), "dt": dt}
 
 
 def _chunk_worlds(args) -> int:
